@@ -1,0 +1,34 @@
+# Set-up and the two main commands. Everything installs from pyproject.toml into .venv.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: test test-all reproduce bench clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+
+$(VENV)/.installed-test: pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $@
+
+$(VENV)/.installed: pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install -q -e .
+	touch $@
+
+test: $(VENV)/.installed-test
+	$(BIN)/python -m pytest -q
+
+test-all: $(VENV)/.installed-test
+	$(BIN)/python -m pytest -q -m ''
+
+reproduce: $(VENV)/.installed
+	$(BIN)/uuvpid reproduce --out runs/paper
+
+bench: $(VENV)/.installed
+	$(BIN)/python benchmarks/throughput.py --json runs/bench/throughput.json
+	$(BIN)/python benchmarks/train_speed.py --json runs/bench/train_speed.json
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

@@ -1,0 +1,212 @@
+"""The compiled closed loop: controller, thrusters, RK4 plant and the Lyapunov metrics, per step.
+
+One call runs B episodes of T control steps in parallel (one vehicle per thread iteration). Step k:
+
+1. measure eta_m = eta + sensor noise, nu_m = nu (+ noise if configured);
+2. controller -> body wrench command (gains from the measured state, `uuvpid.control`);
+3. metrics on the TRUE state with the gains of this step (log level 2): V, the frozen-gain V_dot
+   with the plant's nu_dot (actual thrust, current, model error included), the five margins,
+   the paper's check;
+4. allocation + actuator noise + saturation -> rotor set-points; one control period of RK4;
+5. V(x_{k+1}; gains_k) for the finite-difference diagnostics; cost += 1/6 sum_i e_i^2 (true state,
+   angles wrapped).
+
+Log levels: 0 = cost only (training), 1 = + states, wrench commands and actions, 2 = + metrics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from .control import KIND_FIXED_GAINS, KIND_POLICY, _control
+from .dynamics import _nu_dot
+from .kinematics import _jacobian_inv, _wrap
+from .lyapunov import _V, _V_dot, _margins
+from .scenarios import Episodes
+from .simulator import CONTROL_DT, DEFAULT_SUBSTEPS, _new_workspace, _thruster_period
+from .thrusters import _command, _wrench
+
+__all__ = ["RolloutLog", "rollout"]
+
+
+@njit(cache=True, parallel=True)
+def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, action_noise,
+             dt, n_sub, log, o_eta, o_nu, o_tau, o_action, o_alpha, o_V, o_Vdot, o_Vnext,
+             o_margins, o_paper, cost):
+    B, T = eta0.shape[0], current.shape[1]
+    n_thr = actuator.shape[2]
+    lyap = ck.kind == KIND_FIXED_GAINS or ck.kind == KIND_POLICY
+    for b in prange(B):
+        ws, J, R = _new_workspace()
+        gw = np.zeros((12, 6, 6))
+        dJi = np.empty((3, 6, 6))
+        cw = np.zeros((6, 32))
+        v6 = np.empty((4, 6))
+        eta, nu = eta0[b].copy(), nu0[b].copy()
+        eta_m, nu_m = np.empty(6), np.empty(6)
+        integral = np.zeros(6)
+        omega = np.zeros(n_thr)
+        omega_cmd = np.empty(n_thr)
+        action = np.zeros(19)
+        tau = np.empty(6)
+        tau_thr = np.empty(6)
+        nud = np.empty(6)
+        marg = np.empty(5)
+        z = np.empty(6)
+        J6 = np.empty((6, 6))
+        c = 0.0
+        if log >= 1:
+            o_eta[b, 0] = eta
+            o_nu[b, 0] = nu
+        for k in range(T):
+            for i in range(6):
+                eta_m[i] = eta[i] + sensor[b, k, i]
+                nu_m[i] = nu[i] + sensor_nu[b, k, i]
+            alpha, ok = _control(ck, model, b, eta_m, nu_m, integral, action_noise[b, k], dt,
+                                 gw, dJi, cw, action, tau)
+            if log >= 2:
+                if lyap:
+                    _margins(gw, alpha, marg)
+                    for i in range(5):
+                        o_margins[b, k, i] = marg[i]
+                    o_paper[b, k] = ok
+                    for i in range(6):
+                        z[i] = -integral[i]
+                    _jacobian_inv(eta, gw[0])
+                    o_V[b, k] = _V(model.M, eta, nu, z, gw, alpha, v6)
+                    _wrench(plant, omega, omega, 0.0, tau_thr)  # thrust now: rotor state only
+                    _nu_dot(plant, eta, nu, tau_thr, current[b, k], nud, ws[12:16], R)
+                    o_Vdot[b, k] = _V_dot(model.M, eta, nu, nud, z, gw, dJi, alpha, v6, J6)
+                else:
+                    o_V[b, k] = np.nan
+                    o_Vdot[b, k] = np.nan
+                    o_Vnext[b, k] = np.nan
+                    o_paper[b, k] = False
+                    for i in range(5):
+                        o_margins[b, k, i] = np.nan
+            _command(plant, tau, actuator[b, k], omega_cmd)
+            _thruster_period(plant, eta, nu, omega, omega_cmd, current[b, k], dt, n_sub, ws, J, R)
+            e2 = 0.0
+            for i in range(6):
+                ei = eta[i] if i < 3 else _wrap(eta[i])
+                e2 += ei * ei
+            c += e2 / 6.0
+            if log >= 1:
+                o_eta[b, k + 1] = eta
+                o_nu[b, k + 1] = nu
+                o_alpha[b, k] = alpha
+                for i in range(6):
+                    o_tau[b, k, i] = tau[i]
+                for i in range(19):
+                    o_action[b, k, i] = action[i]
+            if log >= 2 and lyap:
+                # V(x_{k+1}; gains_k): z advances as the controller's integral would at k + 1
+                for i in range(6):
+                    em = eta[i] + sensor[b, k + 1, i]
+                    z[i] = -(integral[i] + dt * (-em if i < 3 else -_wrap(em)))
+                _jacobian_inv(eta, gw[0])
+                o_Vnext[b, k] = _V(model.M, eta, nu, z, gw, alpha, v6)
+        cost[b] = c
+
+
+@dataclass
+class RolloutLog:
+    """What a closed-loop rollout of B episodes of T steps returns.
+
+    Attributes
+    ----------
+    cost : (B,)      sum over the T steps of 1/6 sum_i e_i^2 (true state) [m^2, rad^2]
+    eta, nu : (B, T + 1, 6) true states at t = 0, dt, ..., T dt  (log >= 1)
+    tau_cmd : (B, T, 6)  body wrench commands [N, N m]         (log >= 1)
+    action : (B, T, 19)  applied LB actions (NaN for fixed gains)  (log >= 1)
+    alpha : (B, T)                                              (log >= 1)
+    V, V_dot, V_next : (B, T)  V(x_k; g_k), frozen V_dot, V(x_{k+1}; g_k)  (log >= 2)
+    margins : (B, T, 5)  c1..c5                                 (log >= 2)
+    paper_ok : (B, T) bool  all 19 parameters > 0               (log >= 2)
+    """
+
+    cost: np.ndarray
+    dt: float
+    eta: np.ndarray | None = None
+    nu: np.ndarray | None = None
+    tau_cmd: np.ndarray | None = None
+    action: np.ndarray | None = None
+    alpha: np.ndarray | None = None
+    V: np.ndarray | None = None
+    V_dot: np.ndarray | None = None
+    V_next: np.ndarray | None = None
+    margins: np.ndarray | None = None
+    paper_ok: np.ndarray | None = None
+
+    @property
+    def t(self) -> np.ndarray:
+        """Sample times of ``eta``/``nu`` [s]."""
+        return np.arange(self.eta.shape[1]) * self.dt
+
+    @property
+    def V_dot_fd_frozen(self) -> np.ndarray:
+        """[V(x_{k+1}; g_k) - V(x_k; g_k)] / dt, (B, T)."""
+        return (self.V_next - self.V) / self.dt
+
+    @property
+    def V_dot_fd_realized(self) -> np.ndarray:
+        """[V(x_{k+1}; g_{k+1}) - V(x_k; g_k)] / dt, (B, T - 1)."""
+        return np.diff(self.V, axis=1) / self.dt
+
+    @property
+    def state_stable(self) -> np.ndarray:
+        """V > 0 and V_dot < 0 per step, (B, T) bool."""
+        return (self.V > 0) & (self.V_dot < 0)
+
+    @property
+    def rigorous_ok(self) -> np.ndarray:
+        """All five margins > 0 per step, (B, T) bool."""
+        return np.all(self.margins > 0, axis=-1)
+
+
+def rollout(plant, controller_kernel, episodes: Episodes, *, model=None, log: int = 1,
+            dt: float = CONTROL_DT, substeps: int = DEFAULT_SUBSTEPS) -> RolloutLog:
+    """Run B closed-loop episodes in compiled code.
+
+    Parameters
+    ----------
+    plant : Vehicle
+        The simulated vehicle.
+    controller_kernel : ControllerKernel
+        From ``controller.kernel(B)`` (`uuvpid.control`).
+    episodes : Episodes
+        Initial states and pre-drawn disturbances, batch B, T steps.
+    model : Vehicle, optional
+        The controller's model (defaults to the plant).
+    log : int
+        0 cost only, 1 + trajectories, 2 + Lyapunov metrics.
+    """
+    if log not in (0, 1, 2):
+        raise ValueError(f"log must be 0, 1 or 2, got {log}")
+    model = plant if model is None else model
+    B, T = episodes.batch, episodes.steps
+    if episodes.actuator.shape[2] != plant.n_thrusters:
+        raise ValueError(f"episodes: drawn for {episodes.actuator.shape[2]} thrusters, the plant has "
+                         f"{plant.n_thrusters}")
+    if controller_kernel.member.shape != (B,):
+        raise ValueError(f"controller kernel built for batch {controller_kernel.member.shape[0]}, "
+                         f"episodes have {B}")
+
+    def arr(*shape, on=1, dtype=float):
+        return np.empty(shape if log >= on else (0,) * len(shape), dtype=dtype)
+
+    out = dict(eta=arr(B, T + 1, 6), nu=arr(B, T + 1, 6), tau_cmd=arr(B, T, 6),
+               action=arr(B, T, 19), alpha=arr(B, T), V=arr(B, T, on=2), V_dot=arr(B, T, on=2),
+               V_next=arr(B, T, on=2), margins=arr(B, T, 5, on=2),
+               paper_ok=arr(B, T, on=2, dtype=np.bool_))
+    cost = np.empty(B)
+    c = np.ascontiguousarray
+    _rollout(plant.kernel(), model.kernel(), controller_kernel, c(episodes.eta0), c(episodes.nu0),
+             c(episodes.sensor), c(episodes.sensor_nu), c(episodes.actuator), c(episodes.current),
+             c(episodes.action_noise), float(dt), int(substeps), int(log), out["eta"], out["nu"],
+             out["tau_cmd"], out["action"], out["alpha"], out["V"], out["V_dot"], out["V_next"],
+             out["margins"], out["paper_ok"], cost)
+    return RolloutLog(cost=cost, dt=dt, **{k: v for k, v in out.items() if v.size})

@@ -1,0 +1,248 @@
+"""Evaluation and training scenarios: initial states, sensor and actuator noise, sea currents.
+
+Every random draw of an episode (initial state, noise, current, the policy's action noise) is made
+ahead of time from that episode's own generator, spawned from the one generator passed in. So the
+draws of episode i do not depend on the batch size, and controllers compared on the same
+`Episodes` see identical initial states, noise and currents (common random numbers).
+
+Currents (DESIGN §4): v_c = V_c (cos b cos g, sin b cos g, sin g) in NED, from the speed V_c, the
+horizontal angle b (from north towards east) and the vertical angle g (positive down), each a
+first-order Gauss-Markov process dX = -mu (X - mean) dt + sigma dW, discretised exactly at the
+control period and clipped to [lo, hi]:
+
+    X_{k+1} = mean + (X_k - mean) a + sigma sqrt((1 - a^2) / (2 mu)) xi,   a = exp(-mu dt).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+
+import numpy as np
+
+__all__ = ["Episodes", "GaussMarkov", "SCENARIOS", "Scenario", "gauss_markov", "get_scenario",
+           "sample_episodes"]
+
+
+@dataclass(frozen=True)
+class GaussMarkov:
+    """A clipped first-order Gauss-Markov process. ``init_range`` draws X_0 ~ U(lo0, hi0) per episode."""
+
+    mean: float = 0.0
+    mu: float = 0.0  # 1/s
+    sigma: float = 0.0  # unit/sqrt(s)
+    lo: float = -math.inf
+    hi: float = math.inf
+    init_range: tuple[float, float] | None = None
+
+    def __post_init__(self):
+        if self.mu < 0 or self.sigma < 0:
+            raise ValueError(f"mu and sigma must be >= 0, got mu={self.mu}, sigma={self.sigma}")
+        if self.lo > self.hi:
+            raise ValueError(f"lo must be <= hi, got lo={self.lo}, hi={self.hi}")
+        if self.init_range is not None:
+            object.__setattr__(self, "init_range", tuple(float(x) for x in self.init_range))
+            if len(self.init_range) != 2 or self.init_range[0] > self.init_range[1]:
+                raise ValueError(f"init_range must be [low, high], got {self.init_range}")
+
+
+def gauss_markov(process: GaussMarkov, x0: np.ndarray, xi: np.ndarray, dt: float) -> np.ndarray:
+    """Sample paths of a Gauss-Markov process.
+
+    Parameters
+    ----------
+    x0 : ndarray, shape (B,)
+        Initial values.
+    xi : ndarray, shape (B, T)
+        Standard normal draws; step k uses xi[:, k - 1].
+    dt : float
+        Sampling period [s].
+
+    Returns
+    -------
+    ndarray, shape (B, T)
+        X_0 .. X_{T-1} (X_0 = clip(x0)).
+    """
+    B, T = xi.shape
+    a = math.exp(-process.mu * dt)
+    s = process.sigma * (math.sqrt((1 - a * a) / (2 * process.mu)) if process.mu > 0 else math.sqrt(dt))
+    out = np.empty((B, T))
+    x = np.clip(np.asarray(x0, dtype=float), process.lo, process.hi)
+    for k in range(T):
+        out[:, k] = x
+        x = np.clip(process.mean + (x - process.mean) * a + s * xi[:, k], process.lo, process.hi)
+    return out
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Disturbances and initial-state distribution of an episode (SI units, radians).
+
+    Initial state: x, y, z ~ U(-init_position, init_position), phi, theta ~ U(-init_roll_pitch,
+    init_roll_pitch), psi ~ U(-init_yaw, init_yaw), nu = 0.
+    """
+
+    name: str = "nominal"
+    sensor_sigma_position: float = 0.0  # m, on measured x, y, z
+    sensor_sigma_orientation: float = 0.0  # rad, on measured phi, theta, psi
+    sensor_sigma_velocity: float = 0.0  # m/s, rad/s, on measured nu
+    actuator_sigma: float = 0.0  # N, on each thruster force command
+    current_speed: GaussMarkov = field(default_factory=GaussMarkov)  # m/s
+    current_horizontal_angle: GaussMarkov = field(default_factory=GaussMarkov)  # rad
+    current_vertical_angle: GaussMarkov = field(default_factory=GaussMarkov)  # rad
+    init_position: float = 1.0
+    init_roll_pitch: float = 0.1
+    init_yaw: float = 0.5
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float) and not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"scenario {self.name!r}: {f.name} must be finite and >= 0, got {v}")
+
+    @property
+    def has_current(self) -> bool:
+        """True if the current can be non-zero."""
+        s = self.current_speed
+        return s.mean != 0 or s.sigma != 0 or (s.init_range is not None and s.init_range != (0.0, 0.0))
+
+    @classmethod
+    def from_dict(cls, d: dict, base: "Scenario | None" = None) -> "Scenario":
+        """Build from a TOML table (unknown keys are an error); ``base`` supplies the defaults."""
+        base = base or cls(name=d.get("name", "custom"))
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"scenario: unknown key(s): {', '.join(unknown)}")
+        kw = {}
+        for k, v in d.items():
+            if k.startswith("current_"):
+                if not isinstance(v, dict):
+                    raise ValueError(f"scenario: {k} must be a table")
+                gk = {f.name for f in fields(GaussMarkov)}
+                bad = sorted(set(v) - gk)
+                if bad:
+                    raise ValueError(f"scenario: {k}: unknown key(s): {', '.join(bad)}")
+                try:
+                    kw[k] = replace(getattr(base, k), **v)
+                except ValueError as exc:
+                    raise ValueError(f"scenario: {k}: {exc}") from None
+            else:
+                kw[k] = v
+        try:
+            return replace(base, **kw)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"scenario: {exc}") from None
+
+    def to_dict(self) -> dict:
+        """Plain-dict form (for TOML/JSON output)."""
+        d = asdict(self)
+        for k in ("current_speed", "current_horizontal_angle", "current_vertical_angle"):
+            d[k] = {kk: (list(vv) if isinstance(vv, tuple) else vv) for kk, vv in d[k].items()
+                    if vv is not None and not (isinstance(vv, float) and math.isinf(vv))}
+        return d
+
+
+SCENARIOS: dict[str, Scenario] = {
+    "nominal": Scenario(name="nominal"),
+    "sensor_noise": Scenario(name="sensor_noise", sensor_sigma_position=0.05,
+                             sensor_sigma_orientation=0.05),
+    "actuator_noise_current": Scenario(
+        name="actuator_noise_current", actuator_sigma=77.0,
+        current_speed=GaussMarkov(mean=0.3, mu=0.05, sigma=0.02, lo=0.0, hi=1.0),
+        current_horizontal_angle=GaussMarkov(init_range=(-math.pi, math.pi)),
+        current_vertical_angle=GaussMarkov()),
+}
+
+
+def get_scenario(name_or_scenario: "str | Scenario") -> Scenario:
+    """A built-in scenario by name (``nominal``, ``sensor_noise``, ``actuator_noise_current``)."""
+    if isinstance(name_or_scenario, Scenario):
+        return name_or_scenario
+    try:
+        return SCENARIOS[name_or_scenario]
+    except KeyError:
+        raise ValueError(f"unknown scenario {name_or_scenario!r}; choose from "
+                         f"{', '.join(SCENARIOS)}") from None
+
+
+@dataclass(frozen=True)
+class Episodes:
+    """Pre-drawn randomness of B episodes of T control steps.
+
+    Attributes
+    ----------
+    eta0, nu0 : ndarray, shape (B, 6)
+        Initial states.
+    sensor : ndarray, shape (B, T + 1, 6)
+        Additive noise on the measured eta at each control step (m, rad).
+    sensor_nu : ndarray, shape (B, T + 1, 6)
+        Additive noise on the measured nu.
+    actuator : ndarray, shape (B, T, n)
+        Additive noise on each thruster force command [N].
+    current : ndarray, shape (B, T, 3)
+        NED current velocity held over each control period [m/s].
+    action_noise : ndarray, shape (B, T, n_action)
+        Standard normal draws for a stochastic policy.
+    """
+
+    eta0: np.ndarray
+    nu0: np.ndarray
+    sensor: np.ndarray
+    sensor_nu: np.ndarray
+    actuator: np.ndarray
+    current: np.ndarray
+    action_noise: np.ndarray
+
+    @property
+    def batch(self) -> int:
+        """Number of episodes B."""
+        return self.eta0.shape[0]
+
+    @property
+    def steps(self) -> int:
+        """Control steps per episode T."""
+        return self.current.shape[1]
+
+
+def sample_episodes(scenario: "str | Scenario", n: int, steps: int, n_thrusters: int,
+                    rng: np.random.Generator, dt: float = 0.05, n_action: int = 19,
+                    eta0: np.ndarray | None = None) -> Episodes:
+    """Draw the randomness of ``n`` episodes of ``steps`` control steps, one child generator each.
+
+    ``eta0`` (n, 6) overrides the random initial poses.
+    """
+    sc = get_scenario(scenario)
+    if n < 1 or steps < 1:
+        raise ValueError(f"need n >= 1 and steps >= 1, got n={n}, steps={steps}")
+    T = steps
+    e0 = np.empty((n, 6))
+    sensor = np.zeros((n, T + 1, 6))
+    sensor_nu = np.zeros((n, T + 1, 6))
+    act = np.zeros((n, T, n_thrusters))
+    xi = np.zeros((n, 3, T))
+    x0 = np.empty((n, 3))
+    a_noise = np.empty((n, T, n_action))
+    sig = np.array([sc.sensor_sigma_position] * 3 + [sc.sensor_sigma_orientation] * 3)
+    procs = (sc.current_speed, sc.current_horizontal_angle, sc.current_vertical_angle)
+    lim = np.array([sc.init_position] * 3 + [sc.init_roll_pitch] * 2 + [sc.init_yaw])
+    for i, g in enumerate(rng.spawn(n)):
+        # fixed draw order per episode, so each stream is reproducible on its own
+        e0[i] = g.uniform(-lim, lim)
+        a_noise[i] = g.standard_normal((T, n_action))
+        if sig.any():
+            sensor[i] = g.standard_normal((T + 1, 6)) * sig
+        if sc.sensor_sigma_velocity > 0:
+            sensor_nu[i] = g.standard_normal((T + 1, 6)) * sc.sensor_sigma_velocity
+        if sc.actuator_sigma > 0:
+            act[i] = g.standard_normal((T, n_thrusters)) * sc.actuator_sigma
+        for j, p in enumerate(procs):
+            x0[i, j] = g.uniform(*p.init_range) if p.init_range is not None else p.mean
+            if p.sigma > 0:
+                xi[i, j] = g.standard_normal(T)
+    if eta0 is not None:
+        e0 = np.broadcast_to(np.asarray(eta0, dtype=float), (n, 6)).copy()
+    V, b, gam = (gauss_markov(p, x0[:, j], xi[:, j], dt) for j, p in enumerate(procs))
+    current = np.stack([V * np.cos(b) * np.cos(gam), V * np.sin(b) * np.cos(gam), V * np.sin(gam)], -1)
+    return Episodes(eta0=e0, nu0=np.zeros((n, 6)), sensor=sensor, sensor_nu=sensor_nu, actuator=act,
+                    current=np.ascontiguousarray(current), action_noise=a_noise)

@@ -1,0 +1,299 @@
+"""Vehicle data: rigid body, hydrostatics, hydrodynamics and thrusters, loaded from TOML.
+
+A vehicle file (TOML, unknown keys are an error) has the keys
+
+=================== =============== ==========================================================
+key                 shape           meaning (SI units, body frame FRD, SNAME order)
+=================== =============== ==========================================================
+name                str             a label
+mass                scalar          m [kg]
+gravity             scalar          g [m/s^2]
+density             scalar          fluid density rho [kg/m^3]
+volume              scalar          displaced volume V [m^3] (buoyancy B = rho g V)
+inertia             (3, 3)          inertia tensor about the CoG [kg m^2], symmetric PD
+cog, cob            (3,)            centres of gravity and buoyancy from the body origin [m]
+added_mass          (6,) or (6, 6)  M_A (diagonal or full), symmetric PSD
+linear_damping      (6,) or (6, 6)  D_l, elementwise >= 0 on the diagonal
+quadratic_damping   (6,)            D_q (diag), >= 0: D(nu_r) = D_l + diag(D_q |nu_r|)
+[[thrusters]]       optional array  position (3,), axis (3,), max_thrust [N],
+                                    time_constant [s], rotor_constant [N/(rad/s)^2]
+=================== =============== ==========================================================
+
+Built-in vehicles live in ``uuvpid/data/vehicles``: ``rexrov2`` (the default, as UUV Simulator's
+Gazebo plugin simulates it) and ``rexrov2-simple`` (the diagonal model of ``rexrov2_control``).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from functools import cached_property
+from importlib import resources
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["Thruster", "Vehicle", "VehicleKernel", "builtin_vehicles", "load_vehicle"]
+
+_REQUIRED = ("name", "mass", "gravity", "density", "volume", "inertia", "cog", "cob",
+             "added_mass", "linear_damping", "quadratic_damping")
+_OPTIONAL = ("thrusters",)
+_THRUSTER_KEYS = ("position", "axis", "max_thrust", "time_constant", "rotor_constant")
+
+
+def skew(a: np.ndarray) -> np.ndarray:
+    """Skew-symmetric matrix S(a) with S(a) b = a x b; (3,) -> (3, 3)."""
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+@dataclass(frozen=True)
+class Thruster:
+    """One thruster: force ``k |w| w`` along ``axis`` applied at ``position`` (body FRD)."""
+
+    position: np.ndarray  # (3,) m
+    axis: np.ndarray  # (3,) unit vector
+    max_thrust: float  # N, per-thruster saturation of the commanded force
+    time_constant: float  # s, first-order lag of the rotor speed
+    rotor_constant: float  # N/(rad/s)^2
+
+
+class VehicleKernel(NamedTuple):
+    """Float64 arrays of a vehicle, in the form the compiled kernels take (see ``Vehicle.kernel``)."""
+
+    M: np.ndarray  # (6, 6) total mass M_RB + M_A
+    M_inv: np.ndarray  # (6, 6)
+    M_rb: np.ndarray  # (6, 6)
+    M_a: np.ndarray  # (6, 6)
+    D_lin: np.ndarray  # (6, 6)
+    D_quad: np.ndarray  # (6,)
+    W: float  # N
+    B: float  # N
+    r_g: np.ndarray  # (3,)
+    r_b: np.ndarray  # (3,)
+    allocation: np.ndarray  # (6, n) thruster allocation matrix B_thr
+    allocation_pinv: np.ndarray  # (n, 6)
+    max_thrust: np.ndarray  # (n,)
+    time_constant: np.ndarray  # (n,)
+    rotor_constant: np.ndarray  # (n,)
+
+
+@dataclass(frozen=True, eq=False)
+class Vehicle:
+    """A 6-DOF underwater vehicle (Fossen 2011 model parameters). Build it with `load_vehicle`."""
+
+    name: str
+    mass: float
+    gravity: float
+    density: float
+    volume: float
+    inertia: np.ndarray  # (3, 3) about the CoG
+    cog: np.ndarray  # (3,)
+    cob: np.ndarray  # (3,)
+    M_a: np.ndarray  # (6, 6) added mass
+    D_lin: np.ndarray  # (6, 6) linear damping
+    D_quad: np.ndarray  # (6,) quadratic damping
+    thrusters: tuple[Thruster, ...] = ()
+
+    @property
+    def weight(self) -> float:
+        """W = m g [N]."""
+        return self.mass * self.gravity
+
+    @property
+    def buoyancy(self) -> float:
+        """B = rho g V [N]."""
+        return self.density * self.gravity * self.volume
+
+    @cached_property
+    def M_rb(self) -> np.ndarray:
+        """Rigid-body mass matrix about the body origin (Fossen 2011, eq. 3.44), (6, 6)."""
+        m, S = self.mass, skew(self.cog)
+        M = np.zeros((6, 6))
+        M[:3, :3] = m * np.eye(3)
+        M[:3, 3:] = -m * S
+        M[3:, :3] = m * S
+        M[3:, 3:] = self.inertia - m * S @ S  # parallel-axis theorem
+        return M
+
+    @cached_property
+    def M(self) -> np.ndarray:
+        """Total mass matrix M = M_RB + M_A, symmetric positive definite, (6, 6)."""
+        return self.M_rb + self.M_a
+
+    @cached_property
+    def M_inv(self) -> np.ndarray:
+        """Inverse of the total mass matrix, (6, 6)."""
+        return np.linalg.inv(self.M)
+
+    @cached_property
+    def allocation(self) -> np.ndarray:
+        """Thruster allocation matrix B_thr, (6, n): column i = [a_i; r_i x a_i]."""
+        cols = [np.concatenate([t.axis, np.cross(t.position, t.axis)]) for t in self.thrusters]
+        return np.array(cols).T.reshape(6, len(self.thrusters))
+
+    @cached_property
+    def allocation_pinv(self) -> np.ndarray:
+        """Moore-Penrose pseudo-inverse B_thr^+, (n, 6)."""
+        return np.linalg.pinv(self.allocation) if self.thrusters else np.zeros((0, 6))
+
+    @property
+    def n_thrusters(self) -> int:
+        """Number of thrusters."""
+        return len(self.thrusters)
+
+    def kernel(self) -> VehicleKernel:
+        """The vehicle as contiguous float64 arrays for the compiled kernels."""
+        if "_kernel" not in self.__dict__:
+            f = np.ascontiguousarray
+            th = self.thrusters
+            object.__setattr__(self, "_kernel", VehicleKernel(
+                M=f(self.M), M_inv=f(self.M_inv), M_rb=f(self.M_rb), M_a=f(self.M_a),
+                D_lin=f(self.D_lin), D_quad=f(self.D_quad), W=float(self.weight),
+                B=float(self.buoyancy), r_g=f(self.cog), r_b=f(self.cob),
+                allocation=f(self.allocation), allocation_pinv=f(self.allocation_pinv),
+                max_thrust=np.array([t.max_thrust for t in th], dtype=float),
+                time_constant=np.array([t.time_constant for t in th], dtype=float),
+                rotor_constant=np.array([t.rotor_constant for t in th], dtype=float)))
+        return self.__dict__["_kernel"]
+
+    def to_dict(self) -> dict:
+        """The vehicle in the TOML file layout (plain Python types)."""
+        d = {"name": self.name, "mass": self.mass, "gravity": self.gravity,
+             "density": self.density, "volume": self.volume, "inertia": self.inertia.tolist(),
+             "cog": self.cog.tolist(), "cob": self.cob.tolist(), "added_mass": self.M_a.tolist(),
+             "linear_damping": self.D_lin.tolist(), "quadratic_damping": self.D_quad.tolist()}
+        if self.thrusters:
+            d["thrusters"] = [{"position": t.position.tolist(), "axis": t.axis.tolist(),
+                               "max_thrust": t.max_thrust, "time_constant": t.time_constant,
+                               "rotor_constant": t.rotor_constant} for t in self.thrusters]
+        return d
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading and validation
+
+
+def _scalar(d: dict, key: str, where: str, positive: bool = True) -> float:
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"{where}{key}: expected a number, got {v!r}")
+    v = float(v)
+    if not np.isfinite(v) or (positive and v <= 0):
+        raise ValueError(f"{where}{key}: must be a finite positive number, got {v}")
+    return v
+
+
+def _array(d: dict, key: str, shapes: tuple[tuple[int, ...], ...], where: str = "") -> np.ndarray:
+    try:
+        a = np.array(d[key], dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}{key}: expected an array of numbers, got {d[key]!r}") from None
+    if a.shape not in shapes:
+        want = " or ".join(str(s) for s in shapes)
+        raise ValueError(f"{where}{key}: expected shape {want}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{where}{key}: contains a non-finite value")
+    return a
+
+
+def _check_keys(d: dict, required: tuple, optional: tuple, where: str) -> None:
+    missing = [k for k in required if k not in d]
+    if missing:
+        raise ValueError(f"{where}missing key(s): {', '.join(missing)}")
+    unknown = [k for k in d if k not in required + optional]
+    if unknown:
+        raise ValueError(f"{where}unknown key(s): {', '.join(unknown)}")
+
+
+def _spd(A: np.ndarray, field: str, semi: bool = False) -> None:
+    if not np.allclose(A, A.T, rtol=1e-9, atol=1e-9 * max(1.0, np.abs(A).max())):
+        raise ValueError(f"{field}: must be symmetric (max |A - A^T| = {np.abs(A - A.T).max():.3g})")
+    lmin = np.linalg.eigvalsh(A).min()
+    if lmin < 0 or (not semi and lmin <= 0):
+        kind = "positive semi-definite" if semi else "positive definite"
+        raise ValueError(f"{field}: must be {kind} (smallest eigenvalue {lmin:.6g})")
+
+
+def vehicle_from_dict(d: dict, source: str = "vehicle") -> Vehicle:
+    """Build and validate a `Vehicle` from a dict in the TOML layout; raises ValueError naming the field."""
+    where = f"{source}: "
+    _check_keys(d, _REQUIRED, _OPTIONAL, where)
+    if not isinstance(d["name"], str) or not d["name"]:
+        raise ValueError(f"{where}name: expected a non-empty string")
+    mass = _scalar(d, "mass", where)
+    gravity = _scalar(d, "gravity", where)
+    density = _scalar(d, "density", where)
+    volume = _scalar(d, "volume", where)
+    inertia = _array(d, "inertia", ((3, 3),), where)
+    _spd(inertia, f"{where}inertia")
+    cog = _array(d, "cog", ((3,),), where)
+    cob = _array(d, "cob", ((3,),), where)
+    Ma = _array(d, "added_mass", ((6,), (6, 6)), where)
+    Ma = np.diag(Ma) if Ma.ndim == 1 else Ma
+    _spd(Ma, f"{where}added_mass", semi=True)
+    Dl = _array(d, "linear_damping", ((6,), (6, 6)), where)
+    if np.any((np.diag(Dl) if Dl.ndim == 2 else Dl) < 0):
+        raise ValueError(f"{where}linear_damping: coefficients must be >= 0 (dissipative)")
+    Dl = np.diag(Dl) if Dl.ndim == 1 else Dl
+    Dq = _array(d, "quadratic_damping", ((6,),), where)
+    if np.any(Dq < 0):
+        raise ValueError(f"{where}quadratic_damping: coefficients must be >= 0 (dissipative)")
+    thrusters = []
+    raw = d.get("thrusters", [])
+    if not isinstance(raw, list):
+        raise ValueError(f"{where}thrusters: expected an array of tables")
+    for i, t in enumerate(raw):
+        tw = f"{where}thrusters[{i}]."
+        if not isinstance(t, dict):
+            raise ValueError(f"{tw[:-1]}: expected a table")
+        _check_keys(t, _THRUSTER_KEYS, (), tw)
+        axis = _array(t, "axis", ((3,),), tw)
+        norm = np.linalg.norm(axis)
+        if abs(norm - 1.0) > 1e-6:
+            raise ValueError(f"{tw}axis: must be a unit vector, |axis| = {norm:.6g}")
+        thrusters.append(Thruster(position=_array(t, "position", ((3,),), tw), axis=axis / norm,
+                                  max_thrust=_scalar(t, "max_thrust", tw),
+                                  time_constant=_scalar(t, "time_constant", tw),
+                                  rotor_constant=_scalar(t, "rotor_constant", tw)))
+    v = Vehicle(name=d["name"], mass=mass, gravity=gravity, density=density, volume=volume,
+                inertia=inertia, cog=cog, cob=cob, M_a=Ma, D_lin=Dl, D_quad=Dq,
+                thrusters=tuple(thrusters))
+    _spd(v.M, f"{where}mass matrix M_RB + M_A")
+    if thrusters and np.linalg.matrix_rank(v.allocation) < 6:
+        raise ValueError(f"{where}thrusters: the allocation matrix has rank "
+                         f"{np.linalg.matrix_rank(v.allocation)} < 6 (not fully actuated)")
+    return v
+
+
+def builtin_vehicles() -> list[str]:
+    """Names of the vehicles shipped with the package."""
+    root = resources.files("uuvpid") / "data" / "vehicles"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def load_vehicle(name_or_path: str | Path | Vehicle = "rexrov2") -> Vehicle:
+    """Load a built-in vehicle by name (``"rexrov2"``, ``"rexrov2-simple"``) or a TOML file by path.
+
+    Raises
+    ------
+    ValueError
+        Unknown name, unreadable file, or invalid content (the message names the field).
+    """
+    if isinstance(name_or_path, Vehicle):
+        return name_or_path
+    s = str(name_or_path)
+    if s in builtin_vehicles():
+        text = (resources.files("uuvpid") / "data" / "vehicles" / f"{s}.toml").read_text()
+        source = s
+    else:
+        path = Path(s)
+        if not path.is_file():
+            raise ValueError(f"unknown vehicle {s!r}: not a built-in ({', '.join(builtin_vehicles())}) "
+                             "and no such file")
+        text, source = path.read_text(), str(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{source}: invalid TOML: {exc}") from None
+    return vehicle_from_dict(data, source)
