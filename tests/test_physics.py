@@ -418,7 +418,13 @@ def test_thrust_saturation_per_thruster(rexrov2):
 def test_allocation_matrix_is_flipped_tam(rexrov2, simple):
     for v in (rexrov2, simple):
         assert v.allocation.shape == (6, 6)
-        np.testing.assert_allclose(v.allocation, T6 @ TAM_FLU, atol=1e-12)
+        # TAM.yaml is itself inconsistent at ~5e-8: the thruster manager zeroed the ~9e-8 x
+        # components of axes 2 and 3 (d2r truncation) in the Fx row but kept them in the moment
+        # rows. Our file uses the zeroed axes with r x a, so those two moments differ by 4.6e-8.
+        np.testing.assert_allclose(v.allocation, T6 @ TAM_FLU, atol=1e-7, rtol=0)
+        mask = np.ones((6, 6), bool)
+        mask[4:, 2:4] = False
+        np.testing.assert_allclose(v.allocation[mask], (T6 @ TAM_FLU)[mask], atol=1e-13, rtol=0)
         np.testing.assert_allclose(v.allocation, np.array(ref.allocation_matrix(v)), atol=1e-15)
     # the reference's properties: condition number 2.882 (derived)
     assert np.linalg.cond(rexrov2.allocation) == pytest.approx(2.882, abs=1e-3)
@@ -464,9 +470,10 @@ def test_free_rise_terminal_speed(rexrov2):
     # ref §11.4 (Gazebo-like, g = 9.8, lagged added mass): rise 0.463 m at 5 s, 3.654 m at 20 s,
     # 12.834 m at 60 s. Ours has g = 9.81 (B - W 0.1 % larger) and implicit added mass: loose check.
     rise = 20.0 - z
-    for t, r in [(5.0, 0.463), (20.0, 3.654), (60.0, 12.834)]:
+    # (measured: 0.0231, 0.4630, 3.6563, 12.8430 m)
+    for t, r in [(1.0, 0.023), (5.0, 0.463), (20.0, 3.654), (60.0, 12.834)]:
         k = int(round(t / H_DEFAULT))
-        assert rise[k] == pytest.approx(r, rel=0.03, abs=0.02), (t, rise[k], r)
+        assert rise[k] == pytest.approx(r, rel=0.01, abs=0.002), (t, rise[k], r)
     # initial acceleration is (B - W) / (m + M_A33)-ish with the added mass implicit, not (B - W)/m
     a0 = state_derivative(rexrov2, np.zeros(6), np.zeros(6), np.zeros(6))[1][2]
     assert -0.06 < a0 < -0.04

@@ -29,7 +29,7 @@ from .scenarios import Episodes
 from .simulator import CONTROL_DT, DEFAULT_SUBSTEPS, _new_workspace, _thruster_period
 from .thrusters import _command, _wrench
 
-__all__ = ["RolloutLog", "rollout"]
+__all__ = ["RolloutLog", "rollout", "simulate_closed_loop"]
 
 
 @njit(cache=True, parallel=True)
@@ -210,3 +210,75 @@ def rollout(plant, controller_kernel, episodes: Episodes, *, model=None, log: in
              out["tau_cmd"], out["action"], out["alpha"], out["V"], out["V_dot"], out["V_next"],
              out["margins"], out["paper_ok"], cost)
     return RolloutLog(cost=cost, dt=dt, **{k: v for k, v in out.items() if v.size})
+
+
+def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller="naive",
+                         scenario="nominal", seed: int = 0, *, model=None,
+                         substeps: int = DEFAULT_SUBSTEPS):
+    """One closed-loop episode (or a batch) of the paper's loop: 20 Hz control, thrusters, RK4.
+
+    Parameters
+    ----------
+    vehicle : Vehicle or str
+        The plant.
+    eta0 : ndarray, shape (6,) or (B, 6)
+        Initial pose (m, rad).
+    nu0 : ndarray, shape (6,) or (B, 6), optional
+        Initial body velocity (zero if omitted).
+    steps : int
+        Control steps (0.05 s each).
+    controller : str or controller object
+        ``"naive"``, ``"naive_alpha_paper"``, a trained policy (an `LBPolicy`, a ``policy.npz``
+        path or a run directory), or any object of `uuvpid.control` (``PD()``, ``FixedWrench()``).
+    scenario : str or Scenario
+        Disturbances (`uuvpid.scenarios`); the initial pose is ``eta0``, not drawn.
+    seed : int
+        Seed of the disturbance and action-noise draws.
+    model : Vehicle or str, optional
+        The controller's internal model (defaults to the plant).
+
+    Returns
+    -------
+    Trajectory
+        ``t`` (steps + 1,), ``eta``, ``nu`` (..., steps + 1, 6) true states at every control step,
+        and extras ``tau_cmd``, ``action``, ``alpha``, ``V``, ``V_dot``, ``V_next``, ``margins``,
+        ``paper_ok``, ``cost`` (the batch shape first).
+    """
+    from pathlib import Path
+
+    from .control import NaivePID
+    from .scenarios import sample_episodes
+    from .simulator import Trajectory
+    from .train import load_policy
+    from .vehicle import load_vehicle
+
+    plant = load_vehicle(vehicle)
+    mdl = plant if model is None else load_vehicle(model)
+    e0 = np.asarray(eta0, dtype=float)
+    single = e0.ndim == 1
+    e0 = np.atleast_2d(e0)
+    if e0.shape[-1] != 6 or e0.ndim != 2 or not np.all(np.isfinite(e0)):
+        raise ValueError(f"eta0: expected finite values of shape (6,) or (B, 6), got {np.shape(eta0)}")
+    if not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValueError(f"steps must be a positive integer, got {steps!r}")
+    B = e0.shape[0]
+    if isinstance(controller, str) and controller in ("naive", "naive_alpha_paper"):
+        ctrl = NaivePID("paper" if controller == "naive_alpha_paper" else "corrected")
+    elif isinstance(controller, (str, Path)):
+        ctrl = load_policy(controller)
+    else:
+        ctrl = controller
+    if not hasattr(ctrl, "kernel"):
+        raise ValueError(f"controller: expected 'naive', a policy path or a controller object, got {controller!r}")
+    ep = sample_episodes(scenario, B, int(steps), plant.n_thrusters, np.random.default_rng(seed),
+                         CONTROL_DT, eta0=e0)
+    if nu0 is not None:
+        ep = Episodes(**{**ep.__dict__, "nu0": np.broadcast_to(np.asarray(nu0, float), (B, 6)).copy()})
+    r = rollout(plant, ctrl.kernel(B), ep, model=mdl, log=2, substeps=substeps)
+    extras = {k: getattr(r, k) for k in ("tau_cmd", "action", "alpha", "V", "V_dot", "V_next",
+                                         "margins", "paper_ok")}
+    extras["cost"] = r.cost
+    if single:
+        extras = {k: v[0] for k, v in extras.items()}
+        return Trajectory(t=r.t, eta=r.eta[0], nu=r.nu[0], extras=extras)
+    return Trajectory(t=r.t, eta=r.eta, nu=r.nu, extras=extras)

@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .kinematics import _jacobian, _rotation, as_batch
+from .kinematics import _jacobian, _rotation, _safe_cos, as_batch
 
 __all__ = ["coriolis_matrix", "damping_matrix", "restoring_forces", "state_derivative"]
 
@@ -90,10 +90,16 @@ def _nu_dot(vk, eta, nu, tau, v_c, out, work, R):
     ``v_c`` (3,) is the NED current; ``work`` (4, 6) and ``R`` (3, 3) are scratch.
     """
     _rotation(eta[3], eta[4], eta[5], R)
+    _nu_dot_R(vk, R, eta, nu, tau, v_c, out, work)
+
+
+@njit(cache=True)
+def _nu_dot_R(vk, R, eta, nu, tau, v_c, out, work):
+    """As `_nu_dot`, with R(eta) (3, 3) already computed."""
     nu_r = work[0]
     rhs = work[1]
     tmp = work[2]
-    vcb = work[3]  # [R^T v_c; 0] then reused
+    vcb = work[3]  # R^T v_c
     for i in range(3):
         vcb[i] = R[0, i] * v_c[0] + R[1, i] * v_c[1] + R[2, i] * v_c[2]
     for i in range(6):
@@ -108,10 +114,19 @@ def _nu_dot(vk, eta, nu, tau, v_c, out, work, R):
         for j in range(6):
             d += vk.D_lin[i, j] * nu_r[j]
         rhs[i] -= tmp[i] + d
-    _restoring(vk.W, vk.B, vk.r_g, vk.r_b, eta[3], eta[4], tmp)
-    for i in range(6):
-        rhs[i] -= tmp[i]
-    # nu_c_dot = [-w x (R^T v_c); 0]
+    # restoring forces g(eta), eq. 4.6, from R's last row: -s_th = R20, c_th s_phi = R21, c_th c_phi = R22
+    st, ctsf, ctcf = -R[2, 0], R[2, 1], R[2, 2]
+    WB = vk.W - vk.B
+    gx = vk.r_g[0] * vk.W - vk.r_b[0] * vk.B
+    gy = vk.r_g[1] * vk.W - vk.r_b[1] * vk.B
+    gz = vk.r_g[2] * vk.W - vk.r_b[2] * vk.B
+    rhs[0] -= WB * st
+    rhs[1] -= -WB * ctsf
+    rhs[2] -= -WB * ctcf
+    rhs[3] -= -gy * ctcf + gz * ctsf
+    rhs[4] -= gz * st + gx * ctcf
+    rhs[5] -= -gx * ctsf - gy * st
+    # + M_A nu_c_dot, nu_c_dot = [-w x (R^T v_c); 0]
     p, q, r = nu[3], nu[4], nu[5]
     c0 = -(q * vcb[2] - r * vcb[1])
     c1 = -(r * vcb[0] - p * vcb[2])
@@ -123,6 +138,22 @@ def _nu_dot(vk, eta, nu, tau, v_c, out, work, R):
         for j in range(6):
             s += vk.M_inv[i, j] * rhs[j]
         out[i] = s
+
+
+@njit(cache=True)
+def _rhs(vk, eta, nu, tau, v_c, deta, dnu, work, R):
+    """Both halves of the state derivative, sharing R: deta = J(eta) nu, dnu = nu_dot."""
+    _rotation(eta[3], eta[4], eta[5], R)
+    for i in range(3):
+        deta[i] = R[i, 0] * nu[0] + R[i, 1] * nu[1] + R[i, 2] * nu[2]
+    # Theta_dot = T(phi, theta) w, with c_th s_phi = R21, c_th c_phi = R22, s_th = -R20
+    ct = _safe_cos(eta[4])
+    sf, cf = math.sin(eta[3]), math.cos(eta[3])
+    p, q, r = nu[3], nu[4], nu[5]
+    deta[3] = p + (sf * q + cf * r) * (-R[2, 0]) / ct
+    deta[4] = cf * q - sf * r
+    deta[5] = (sf * q + cf * r) / ct
+    _nu_dot_R(vk, R, eta, nu, tau, v_c, dnu, work)
 
 
 @njit(cache=True)

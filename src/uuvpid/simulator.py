@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit, prange
 
-from .dynamics import _eta_dot, _nu_dot
+from .dynamics import _rhs
 from .kinematics import as_batch
 from .thrusters import _command, _lag, _wrench
 from .vehicle import Vehicle, load_vehicle
@@ -28,27 +28,25 @@ DEFAULT_SUBSTEPS = 2
 
 
 # ---------------------------------------------------------------------------------------------
-# Compiled kernels (one vehicle; the workspace ``ws`` (16, 6), ``J`` (6, 6), ``R`` (3, 3) is scratch)
+# Compiled kernels (one vehicle; the workspace ``ws`` (17, 6), ``J`` (6, 6), ``R`` (3, 3) is scratch)
 
 
 @njit(cache=True)
 def _new_workspace():
-    return np.empty((16, 6)), np.empty((6, 6)), np.empty((3, 3))
+    return np.empty((17, 6)), np.empty((6, 6)), np.empty((3, 3))
 
 
 @njit(cache=True)
 def _rk4(vk, eta, nu, tau0, tauh, tau1, v_c, h, ws, J, R):
     """One classical RK4 step of (eta, nu) in place; tau0, tauh, tau1 at t, t + h/2, t + h."""
     ke, kn, et, nt, wk = ws[0:4], ws[4:8], ws[8], ws[9], ws[12:16]
-    _eta_dot(eta, nu, ke[0], J)
-    _nu_dot(vk, eta, nu, tau0, v_c, kn[0], wk, R)
+    _rhs(vk, eta, nu, tau0, v_c, ke[0], kn[0], wk, R)
     for s in range(1, 4):
         c = 0.5 * h if s < 3 else h
         for i in range(6):
             et[i] = eta[i] + c * ke[s - 1, i]
             nt[i] = nu[i] + c * kn[s - 1, i]
-        _eta_dot(et, nt, ke[s], J)
-        _nu_dot(vk, et, nt, tauh if s < 3 else tau1, v_c, kn[s], wk, R)
+        _rhs(vk, et, nt, tauh if s < 3 else tau1, v_c, ke[s], kn[s], wk, R)
     for i in range(6):
         eta[i] += h / 6.0 * (ke[0, i] + 2.0 * ke[1, i] + 2.0 * ke[2, i] + ke[3, i])
         nu[i] += h / 6.0 * (kn[0, i] + 2.0 * kn[1, i] + 2.0 * kn[2, i] + kn[3, i])
@@ -58,8 +56,7 @@ def _rk4(vk, eta, nu, tau0, tauh, tau1, v_c, h, ws, J, R):
 def _thruster_period(vk, eta, nu, omega, omega_cmd, v_c, dt, n_sub, ws, J, R):
     """Advance (eta, nu, omega) in place over one control period with rotor set-points omega_cmd."""
     h = dt / n_sub
-    tau0, tauh, tau1 = ws[10], ws[11], ws[8]  # ws[8:10] are free until _rk4 runs; copy tau1 first
-    t0 = np.empty(6)
+    tau0, tauh, t0 = ws[10], ws[11], ws[16]  # rows _rk4 leaves alone
     _wrench(vk, omega, omega_cmd, 0.0, t0)
     for s in range(n_sub):
         for i in range(6):

@@ -1,0 +1,116 @@
+"""Evaluation: every compared controller on every scenario, with common random numbers.
+
+For each scenario, ``evaluate.episodes`` episodes of ``evaluate.steps`` control steps are drawn once
+(initial states, sensor/actuator noise, currents, action noise) and every controller runs on the
+same draws. Metrics are computed on the true state (`uuvpid.metrics`).
+
+Files written to the run directory: ``metrics.json`` (``{scenario: {controller: {mse, mse_std,
+final_mse, ..., episodes, steps}}}``) and ``timeseries.npz`` with, for each ``{scenario}__{controller}``:
+``eta`` (E, T+1, 6), ``V``, ``V_dot`` (E, T), ``paper_ok``, ``rigorous_ok``, ``state_ok`` (E, T) bool,
+``margins`` (E, T, 5), ``alpha`` (E, T), all float32 except the flags.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from .closed_loop import rollout
+from .config import Config
+from .control import LBPolicy, NaivePID
+from .metrics import episode_metrics, summarize
+from .scenarios import sample_episodes
+from .vehicle import load_vehicle
+
+__all__ = ["EvalResult", "evaluate", "make_controller"]
+
+TRAINED = ("lb", "lb_constrained", "lb_scaled", "lb_alpha_paper")
+
+
+def make_controller(name: str, policies: dict[str, LBPolicy], deterministic: bool = False):
+    """The controller object for a name of `uuvpid.config.CONTROLLERS`."""
+    if name == "naive":
+        return NaivePID()
+    if name == "naive_alpha_paper":
+        return NaivePID(alpha_mode="paper")
+    if name in policies:
+        return replace(policies[name], deterministic=deterministic, name=name)
+    raise ValueError(f"controller {name!r}: no trained policy given (have: {', '.join(policies) or 'none'})")
+
+
+@dataclass
+class EvalResult:
+    """Metrics per scenario and controller, and the time series behind them."""
+
+    metrics: dict
+    timeseries: dict
+    wall_s: float
+
+
+def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
+             out_dir: str | Path | None = None, *, controllers=None, scenarios=None,
+             progress: bool = False) -> EvalResult:
+    """Evaluate the configured controllers on the configured scenarios.
+
+    Parameters
+    ----------
+    config : Config
+    policies : dict, optional
+        Trained policies by controller name (``lb``, ``lb_constrained``, ...).
+    out_dir : path, optional
+        Where ``metrics.json`` and ``timeseries.npz`` go.
+    controllers, scenarios : sequence of str, optional
+        Override the config's lists.
+    """
+    t0 = time.perf_counter()
+    policies = policies or {}
+    controllers = tuple(controllers or config.evaluate.controllers)
+    scenarios = tuple(scenarios or config.evaluate.scenarios)
+    for s in scenarios:
+        config.scenario(s)  # validates the name
+    ctrls = {c: make_controller(c, policies, config.policy.deterministic) for c in controllers}
+    plant = load_vehicle(config.vehicle.plant)
+    model = load_vehicle(config.vehicle.model)
+    E, T = config.evaluate.episodes, config.evaluate.steps
+    streams = np.random.SeedSequence([config.seed, 1]).spawn(len(scenarios))
+    metrics, series = {}, {}
+    bar = tqdm(total=len(scenarios) * len(ctrls), desc="evaluate", disable=not progress, leave=False)
+    for sname, ss in zip(scenarios, streams):
+        ep = sample_episodes(config.scenario(sname), E, T, plant.n_thrusters,
+                             np.random.default_rng(ss), config.sim.dt)
+        metrics[sname] = {}
+        for cname, ctrl in ctrls.items():
+            r = rollout(plant, ctrl.kernel(E), ep, model=model, log=2, dt=config.sim.dt,
+                        substeps=config.sim.substeps)
+            per = episode_metrics(r.eta, r.V, r.V_dot, r.paper_ok, r.margins)
+            metrics[sname][cname] = summarize(per, T)
+            f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
+            series[f"{sname}__{cname}"] = {
+                "eta": f32(r.eta), "V": f32(r.V), "V_dot": f32(r.V_dot), "alpha": f32(r.alpha),
+                "margins": f32(r.margins), "paper_ok": r.paper_ok, "rigorous_ok": r.rigorous_ok,
+                "state_ok": r.state_stable}
+            bar.update(1)
+    bar.close()
+    wall = time.perf_counter() - t0
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        np.savez_compressed(out / "timeseries.npz", **{f"{k}__{f}": v for k, d in series.items()
+                                                       for f, v in d.items()})
+    return EvalResult(metrics=metrics, timeseries=series, wall_s=wall)
+
+
+def load_timeseries(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
+    """Read ``timeseries.npz`` back into ``{"scenario__controller": {field: array}}``."""
+    out: dict[str, dict[str, np.ndarray]] = {}
+    with np.load(path) as z:
+        for key in z.files:
+            pair, field = key.rsplit("__", 1)
+            out.setdefault(pair, {})[field] = z[key]
+    return out
