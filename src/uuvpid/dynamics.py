@@ -110,9 +110,11 @@ def _nu_dot_R(vk, R, eta, nu, tau, v_c, out, work):
         rhs[i] = tau[i] - tmp[i]
     _coriolis_times(vk.M_a, nu_r, tmp)
     for i in range(6):
-        d = vk.D_quad[i] * abs(nu_r[i]) * nu_r[i]
-        for j in range(6):
-            d += vk.D_lin[i, j] * nu_r[j]
+        d = (vk.D_quad[i] * abs(nu_r[i]) + vk.D_lin[i, i]) * nu_r[i]
+        if vk.D_lin_full:  # off-diagonal linear damping only when the vehicle has it
+            for j in range(6):
+                if j != i:
+                    d += vk.D_lin[i, j] * nu_r[j]
         rhs[i] -= tmp[i] + d
     # restoring forces g(eta), eq. 4.6, from R's last row: -s_th = R20, c_th s_phi = R21, c_th c_phi = R22
     st, ctsf, ctcf = -R[2, 0], R[2, 1], R[2, 2]
@@ -143,16 +145,27 @@ def _nu_dot_R(vk, R, eta, nu, tau, v_c, out, work):
 @njit(cache=True)
 def _rhs(vk, eta, nu, tau, v_c, deta, dnu, work, R):
     """Both halves of the state derivative, sharing R: deta = J(eta) nu, dnu = nu_dot."""
-    _rotation(eta[3], eta[4], eta[5], R)
+    cf, sf = math.cos(eta[3]), math.sin(eta[3])
+    ct, st = math.cos(eta[4]), math.sin(eta[4])
+    cp, sp = math.cos(eta[5]), math.sin(eta[5])
+    R[0, 0] = cp * ct
+    R[0, 1] = -sp * cf + cp * st * sf
+    R[0, 2] = sp * sf + cp * cf * st
+    R[1, 0] = sp * ct
+    R[1, 1] = cp * cf + sf * st * sp
+    R[1, 2] = -cp * sf + st * sp * cf
+    R[2, 0] = -st
+    R[2, 1] = ct * sf
+    R[2, 2] = ct * cf
     for i in range(3):
         deta[i] = R[i, 0] * nu[0] + R[i, 1] * nu[1] + R[i, 2] * nu[2]
-    # Theta_dot = T(phi, theta) w, with c_th s_phi = R21, c_th c_phi = R22, s_th = -R20
-    ct = _safe_cos(eta[4])
-    sf, cf = math.sin(eta[3]), math.cos(eta[3])
+    # Theta_dot = T(phi, theta) w  (Fossen eq. 2.28)
+    ctg = _safe_cos(eta[4])
     p, q, r = nu[3], nu[4], nu[5]
-    deta[3] = p + (sf * q + cf * r) * (-R[2, 0]) / ct
+    a = sf * q + cf * r
+    deta[3] = p + a * st / ctg
     deta[4] = cf * q - sf * r
-    deta[5] = (sf * q + cf * r) / ct
+    deta[5] = a / ctg
     _nu_dot_R(vk, R, eta, nu, tau, v_c, dnu, work)
 
 

@@ -66,6 +66,7 @@ class VehicleKernel(NamedTuple):
     M_rb: np.ndarray  # (6, 6)
     M_a: np.ndarray  # (6, 6)
     D_lin: np.ndarray  # (6, 6)
+    D_lin_full: bool  # D_lin has off-diagonal entries
     D_quad: np.ndarray  # (6,)
     W: float  # N
     B: float  # N
@@ -149,7 +150,8 @@ class Vehicle:
             th = self.thrusters
             object.__setattr__(self, "_kernel", VehicleKernel(
                 M=f(self.M), M_inv=f(self.M_inv), M_rb=f(self.M_rb), M_a=f(self.M_a),
-                D_lin=f(self.D_lin), D_quad=f(self.D_quad), W=float(self.weight),
+                D_lin=f(self.D_lin), D_lin_full=bool(np.any(self.D_lin != np.diag(np.diag(self.D_lin)))),
+                D_quad=f(self.D_quad), W=float(self.weight),
                 B=float(self.buoyancy), r_g=f(self.cog), r_b=f(self.cob),
                 allocation=f(self.allocation), allocation_pinv=f(self.allocation_pinv),
                 max_thrust=np.array([t.max_thrust for t in th], dtype=float),

@@ -1,0 +1,290 @@
+"""Command line: ``uuvpid reproduce | train | evaluate | plot | simulate``.
+
+Every error in the input (bad config, unknown scenario, missing policy, an existing output
+directory) prints one line to stderr and exits with code 2; nothing is overwritten unless
+``--overwrite`` is given. Progress bars show on a terminal, never under ``--quiet``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["main"]
+
+
+class UsageError(ValueError):
+    """A user error, reported in one line with exit code 2."""
+
+
+def _progress(args) -> bool:
+    return not args.quiet and sys.stderr.isatty()
+
+
+def _say(args, msg: str) -> None:
+    if not args.quiet:
+        print(msg, flush=True)
+
+
+def _config(args, overrides: dict | None = None):
+    from .config import load_config
+
+    ov: dict = {}
+    if getattr(args, "seed", None) is not None:
+        ov["seed"] = args.seed
+    if getattr(args, "epochs", None) is not None:
+        ov.setdefault("train", {})["epochs"] = args.epochs
+    if getattr(args, "episodes", None) is not None:
+        ov.setdefault("evaluate", {})["episodes"] = args.episodes
+    if getattr(args, "steps", None) is not None and args.command == "evaluate":
+        ov.setdefault("evaluate", {})["steps"] = args.steps
+    for k, v in (overrides or {}).items():
+        ov.setdefault(k, {}).update(v) if isinstance(v, dict) else ov.__setitem__(k, v)
+    return load_config(args.config, ov)
+
+
+def _fresh_dir(path: Path, overwrite: bool) -> None:
+    """Refuse to write into an existing non-empty directory unless --overwrite."""
+    if path.exists() and (not path.is_dir() or any(path.iterdir())) and not overwrite:
+        raise UsageError(f"output directory {path} already exists and is not empty "
+                         "(choose another --out, or pass --overwrite)")
+    path.mkdir(parents=True, exist_ok=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# Subcommands
+
+
+def cmd_train(args) -> int:
+    from .train import train
+
+    cfg = _config(args)
+    out = Path(args.out or f"runs/{cfg.name}-{args.variant}-seed{cfg.seed}")
+    t0 = time.perf_counter()
+    res = train(cfg, args.variant, out, resume=args.resume, overwrite=args.overwrite,
+                progress=_progress(args))
+    last = res.log[-1]
+    _say(args, f"trained {args.variant}: {len(res.log)} epochs, best cost {last['best_cost']:.4g}, "
+               f"elite mean {last['elite_mean_cost']:.4g}; kept the {res.selected} "
+               f"(validation cost {res.validation_cost:.4g}); {time.perf_counter() - t0:.1f} s")
+    _say(args, f"policy: {out / 'policy.npz'}")
+    return 0
+
+
+def _policies(specs: list[str]) -> dict:
+    from .train import load_policy
+
+    pols = {}
+    for spec in specs or []:
+        name, _, path = spec.rpartition("=")
+        pol = load_policy(path)
+        pols[name or pol.name] = pol
+    return pols
+
+
+def cmd_evaluate(args) -> int:
+    from .evaluate import evaluate
+
+    cfg = _config(args)
+    pols = _policies(args.policy)
+    controllers = args.controllers or [c for c in cfg.evaluate.controllers
+                                       if c.startswith("naive") or c in pols]
+    for c in controllers:
+        if c.startswith("lb") and c not in pols:
+            raise UsageError(f"controller {c!r} needs a trained policy: --policy {c}=PATH/policy.npz")
+    for s in args.scenario or []:
+        cfg.scenario(s)
+    out = Path(args.out)
+    _fresh_dir(out, args.overwrite)
+    (out / "config.toml").write_text(cfg.to_toml())
+    res = evaluate(cfg, pols, out, controllers=controllers, scenarios=args.scenario,
+                   progress=_progress(args))
+    _print_table(args, res.metrics)
+    _say(args, f"metrics: {out / 'metrics.json'} ({res.wall_s:.1f} s)")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from .plots import plot_run
+    from .report import write_report
+
+    run = Path(args.run_dir)
+    if not (run / "metrics.json").is_file():
+        raise UsageError(f"{run} is not a run directory (no metrics.json)")
+    paths = plot_run(run)
+    info = json.loads((run / "run.json").read_text()) if (run / "run.json").is_file() else None
+    report = write_report(run, info)
+    _say(args, f"{len(paths)} figures in {run / 'figures'}; report: {report}")
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from .config import load_config
+    from .evaluate import TRAINED, evaluate
+    from .plots import plot_run
+    from .report import write_report
+    from .train import train
+
+    t0 = time.perf_counter()
+    base = "quick" if args.quick and args.config == "paper" else args.config
+    args.config = base
+    cfg = _config(args)
+    if args.quick and base != "quick":
+        q = load_config("quick")
+        cfg = cfg.replace(train=q.train, evaluate=q.evaluate.__class__(
+            episodes=q.evaluate.episodes, steps=q.evaluate.steps,
+            scenarios=cfg.evaluate.scenarios, controllers=cfg.evaluate.controllers))
+    out = Path(args.out or f"runs/{cfg.name}")
+    _fresh_dir(out, args.overwrite)
+    (out / "config.toml").write_text(cfg.to_toml())
+    variants = [c for c in cfg.evaluate.controllers if c in TRAINED]
+    pols, train_wall = {}, {}
+    for v in variants:
+        _say(args, f"[train] {v}: {cfg.train.epochs} epochs x {cfg.cem.popsize} candidates x "
+                   f"{cfg.train.steps} steps")
+        r = train(cfg, v, out / "train" / v, overwrite=args.overwrite, progress=_progress(args))
+        pols[v], train_wall[v] = r.policy, round(r.wall_s, 2)
+        _say(args, f"        best cost {r.log[-1]['best_cost']:.4g}, kept the {r.selected}, "
+                   f"{r.wall_s:.1f} s")
+    _say(args, f"[evaluate] {len(cfg.evaluate.controllers)} controllers x "
+               f"{len(cfg.evaluate.scenarios)} scenarios x {cfg.evaluate.episodes} episodes x "
+               f"{cfg.evaluate.steps} steps")
+    res = evaluate(cfg, pols, out, progress=_progress(args))
+    _print_table(args, res.metrics)
+    info = {"config": cfg.name, "config_hash": cfg.hash(), "seed": cfg.seed,
+            "train_wall_s": train_wall, "eval_wall_s": round(res.wall_s, 2)}
+    t_plot = time.perf_counter()
+    paths = plot_run(out)
+    info["plot_wall_s"] = round(time.perf_counter() - t_plot, 2)
+    info["total_wall_s"] = round(time.perf_counter() - t0, 2)
+    (out / "run.json").write_text(json.dumps(info, indent=2) + "\n")
+    report = write_report(out, info)
+    _say(args, f"[report] {len(paths)} figures; total {info['total_wall_s']:.1f} s")
+    _say(args, f"report: {report}")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    from .closed_loop import simulate_closed_loop
+    from .metrics import squared_error
+
+    eta0 = np.array([float(x) for x in args.eta0.split(",")]) if args.eta0 else None
+    if eta0 is not None and eta0.shape != (6,):
+        raise UsageError(f"--eta0: expected 6 comma-separated numbers, got {args.eta0!r}")
+    if eta0 is None:
+        rng = np.random.default_rng(args.seed)
+        eta0 = rng.uniform(-1, 1, 6) * np.array([1, 1, 1, 0.1, 0.1, 0.5])
+    tr = simulate_closed_loop(args.vehicle, eta0, steps=args.steps, controller=args.controller,
+                              scenario=args.scenario, seed=args.seed, model=args.model)
+    e2 = squared_error(tr.eta)
+    _say(args, f"{args.steps} steps ({args.steps * 0.05:.1f} s) of {args.controller} on {args.vehicle}, "
+               f"scenario {args.scenario if isinstance(args.scenario, str) else args.scenario.name}")
+    _say(args, f"  MSE {e2[1:].mean():.4g}, final MSE {e2[-max(1, args.steps // 10):].mean():.4g}, "
+               f"state stability {100 * np.mean((tr.V > 0) & (tr.V_dot < 0)):.1f} %")
+    _say(args, "  final eta: " + ", ".join(f"{x:+.4f}" for x in tr.eta[-1]))
+    if args.out:
+        tr.save_npz(args.out)
+        _say(args, f"  trajectory: {args.out}")
+    return 0
+
+
+def _print_table(args, metrics: dict) -> None:
+    if args.quiet:
+        return
+    for sname, per in metrics.items():
+        print(f"  {sname}")
+        print(f"    {'controller':<18} {'MSE':>10} {'final MSE':>10} {'state %':>8} {'param % (paper)':>16} "
+              f"{'(rigorous)':>10}")
+        for c, m in per.items():
+            print(f"    {c:<18} {m['mse']:>10.4g} {m['final_mse']:>10.3g} {m['state_stability_pct']:>8.1f} "
+                  f"{m['param_stability_paper_pct']:>16.1f} {m['param_stability_rigorous_pct']:>10.1f}")
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def _parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    p = argparse.ArgumentParser(prog="uuvpid", description=(
+        "Train, evaluate and analyse Cross-Entropy-tuned adaptive PID controllers for the 6-DOF "
+        "RexROV2 ROV (Kohler et al.), on a fast batched simulator."))
+    p.add_argument("--version", action="version", version=f"uuvpid {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def common(sp, config=True):
+        if config:
+            sp.add_argument("--config", default="paper", metavar="FILE|PRESET",
+                            help="a TOML file or a shipped preset (paper, quick, improved); default paper")
+            sp.add_argument("--seed", type=int, help="override the config's seed")
+        sp.add_argument("--quiet", action="store_true", help="print nothing but errors")
+
+    r = sub.add_parser("reproduce", help="the whole study: train, evaluate, plot, report")
+    common(r)
+    r.add_argument("--out", metavar="DIR", help="run directory (default runs/<config name>)")
+    r.add_argument("--quick", action="store_true", help="a small budget for a smoke run")
+    r.add_argument("--overwrite", action="store_true", help="reuse an existing run directory")
+    r.set_defaults(func=cmd_reproduce)
+
+    t = sub.add_parser("train", help="train one LB-PID variant with CEM")
+    common(t)
+    t.add_argument("--out", metavar="DIR", help="run directory (default runs/<config>-<variant>-seed<N>)")
+    t.add_argument("--epochs", type=int, help="override train.epochs")
+    t.add_argument("--variant", default="lb", choices=["lb", "lb_constrained", "lb_scaled", "lb_alpha_paper"],
+                   help="which LB variant (default lb, the paper's)")
+    t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    t.add_argument("--overwrite", action="store_true", help="start again in an existing --out")
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("evaluate", help="evaluate controllers on the scenarios")
+    common(e)
+    e.add_argument("--out", metavar="DIR", required=True, help="output directory")
+    e.add_argument("--policy", action="append", metavar="[NAME=]PATH",
+                   help="a trained policy (policy.npz or its run directory); repeatable")
+    e.add_argument("--controllers", nargs="+", metavar="NAME", help="controllers to compare")
+    e.add_argument("--scenario", action="append", metavar="NAME", help="scenario(s) (default: the config's)")
+    e.add_argument("--episodes", type=int, help="override evaluate.episodes")
+    e.add_argument("--steps", type=int, help="override evaluate.steps")
+    e.add_argument("--overwrite", action="store_true", help="reuse an existing output directory")
+    e.set_defaults(func=cmd_evaluate)
+
+    pl = sub.add_parser("plot", help="draw the figures and the report of a run directory")
+    pl.add_argument("run_dir", metavar="RUN_DIR")
+    common(pl, config=False)
+    pl.set_defaults(func=cmd_plot)
+
+    s = sub.add_parser("simulate", help="one closed-loop episode, summarised")
+    s.add_argument("--vehicle", default="rexrov2", help="built-in name or TOML file (default rexrov2)")
+    s.add_argument("--model", default=None, help="the controller's model (default: the plant)")
+    s.add_argument("--controller", default="naive", help="naive, naive_alpha_paper, or a policy path")
+    s.add_argument("--scenario", default="nominal", help="nominal, sensor_noise, actuator_noise_current")
+    s.add_argument("--steps", type=int, default=2000, help="control steps of 0.05 s (default 2000)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--eta0", metavar="x,y,z,phi,theta,psi", help="initial pose (default: random)")
+    s.add_argument("--out", metavar="FILE.npz", help="save the trajectory")
+    common(s, config=False)
+    s.set_defaults(func=cmd_simulate)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit code (2 for a usage or input error)."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as exc:  # includes UsageError, RunDirError and config/vehicle validation
+        print(f"uuvpid {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"uuvpid {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
