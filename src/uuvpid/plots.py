@@ -233,7 +233,7 @@ def plot_mse(series: Mapping[str, np.ndarray], scenario: str, ax=None, *, dt: fl
     """
     from .metrics import squared_error
 
-    fig, ax = _one_axes(ax, (8.0, 4.6))
+    fig, ax = _one_axes(ax, (10.0, 4.8))
     n_ep = None
     for c in _order(list(series)):
         e2 = squared_error(_eta_of(series[c]))
@@ -256,7 +256,7 @@ def plot_mse(series: Mapping[str, np.ndarray], scenario: str, ax=None, *, dt: fl
     ax.grid(True, which="minor", alpha=0.12)
     _seconds_axis(ax, dt)
     if n_ep:
-        ax.legend(loc="best", fontsize=8)
+        ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8)
     return fig
 
 
@@ -293,7 +293,7 @@ def plot_errors(eta: np.ndarray, scenario: str, controller: str, axes=None, *, d
     if eta.ndim != 2 or eta.shape[-1] != 6:
         raise ValueError(f"eta must have shape (T + 1, 6) or (E, T + 1, 6), got {eta.shape}")
     if axes is None:
-        fig, axes = _new_figure((8.0, 5.8), nrows=2)
+        fig, axes = _new_figure((9.0, 5.8), nrows=2)
     else:
         axes = list(axes)
         fig = axes[0].figure
@@ -311,11 +311,10 @@ def plot_errors(eta: np.ndarray, scenario: str, controller: str, axes=None, *, d
     for a in axes:
         a.axhline(0.0, color="0.4", linewidth=0.8, zorder=0)
         a.grid(True, alpha=0.35)
-        a.legend(loc="best", fontsize=8, ncols=3)
+        a.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=9)
     _seconds_axis(axes[0], dt)
-    axes[0].set_title(f"{controller_label(controller)}: errors $e = \\eta_d - \\eta$, "
-                      f"{scenario_title(scenario)}, episode {episode}", fontsize=10,
-                      color=controller_color(controller))
+    axes[0].set_title(f"{controller_label(controller)}: errors $e = \\eta_d - \\eta$ of episode {episode}\n"
+                      f"{scenario_title(scenario)}", fontsize=10)
     return fig
 
 
@@ -392,7 +391,7 @@ def plot_stability(flags: Mapping[str, Mapping[str, np.ndarray]], scenario: str,
     n_ep = next((np.atleast_2d(_flags(flags[c], "state_ok")).shape[0] for c in names
                  if _flags(flags[c], "state_ok") is not None), None)
     fig.suptitle(f"Running stability, {scenario_title(scenario)}"
-                 + (f" (mean over {n_ep} episodes)" if n_ep else ""), fontsize=11)
+                 + (f", mean over {n_ep} episodes" if n_ep else ""), fontsize=11)
     return fig
 
 

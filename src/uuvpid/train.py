@@ -12,7 +12,9 @@ At the end, the final CEM mean and the best candidate ever seen are both run on 
 lucky episode is not a reliable estimate of a candidate's quality.
 
 A run directory holds ``config.toml``, ``train_log.csv``, ``checkpoint.npz`` (written atomically
-every epoch: CEM state, episode generator, log position, wall time) and ``policy.npz``.
+every epoch: CEM state with its generator, the log, wall time, a key of the configuration) and
+``policy.npz``. Each epoch's episodes come from their own child stream (seed, epoch), so a resumed
+run continues bit for bit.
 """
 
 from __future__ import annotations
@@ -94,9 +96,20 @@ def _read_log(path: Path) -> list[dict]:
                 for r in csv.DictReader(f)]
 
 
-def _save_checkpoint(path: Path, cem: CEM, ep_rng: np.random.Generator, wall: float, rows) -> None:
+def _resume_key(config: Config) -> str:
+    """Hash of everything a resumed run must share with the original (the epoch budget may grow)."""
+    return config.replace(train=replace(config.train, epochs=1)).hash()
+
+
+def _episode_rng(ep_ss: np.random.SeedSequence, epoch: int) -> np.random.Generator:
+    """The training episodes of one epoch: a child stream per epoch, so a resume needs no state."""
+    return np.random.default_rng(np.random.SeedSequence(ep_ss.entropy,
+                                                        spawn_key=ep_ss.spawn_key + (epoch,)))
+
+
+def _save_checkpoint(path: Path, cem: CEM, key: str, wall: float, rows) -> None:
     state = cem.state_dict()
-    state["episode_rng_state_json"] = np.array(json.dumps(ep_rng.bit_generator.state))
+    state["resume_key"] = np.array(key)
     state["wall_s"] = np.array(wall)
     state["log_json"] = np.array(json.dumps(rows))
     tmp = path.with_suffix(".tmp.npz")
@@ -104,16 +117,19 @@ def _save_checkpoint(path: Path, cem: CEM, ep_rng: np.random.Generator, wall: fl
     os.replace(tmp, path)
 
 
-def _load_checkpoint(path: Path, cfg):
-    with np.load(path, allow_pickle=False) as z:
-        d = {k: z[k] for k in z.files}
-    ep_state = json.loads(str(d.pop("episode_rng_state_json")))
-    wall = float(d.pop("wall_s"))
-    rows = json.loads(str(d.pop("log_json")))
-    cem = CEM.from_state_dict(d, cfg)
-    ep_rng = np.random.Generator(getattr(np.random, ep_state["bit_generator"])())
-    ep_rng.bit_generator.state = ep_state
-    return cem, ep_rng, wall, rows
+def _load_checkpoint(path: Path, config: Config):
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+        key = str(d.pop("resume_key"))
+        wall = float(d.pop("wall_s"))
+        rows = json.loads(str(d.pop("log_json")))
+    except (OSError, KeyError, ValueError) as exc:
+        raise RunDirError(f"{path}: not a uuvpid training checkpoint ({exc})") from None
+    if key != _resume_key(config):
+        raise RunDirError(f"{path}: the checkpoint was made with a different configuration "
+                          "(only train.epochs may change on --resume)")
+    return CEM.from_state_dict(d, config.cem), wall, rows
 
 
 def prepare_run_dir(out: Path, overwrite: bool = False, resume: bool = False) -> None:
@@ -159,13 +175,15 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
     if out is not None:
         prepare_run_dir(out, overwrite=overwrite, resume=resume)
     if resume:
-        cem, ep_rng, wall0, rows = _load_checkpoint(out / "checkpoint.npz", config.cem)
+        if out is None:
+            raise RunDirError("resume needs the run directory (out_dir)")
+        cem, wall0, rows = _load_checkpoint(out / "checkpoint.npz", config)
         if cem.dim != N_WEIGHTS:
             raise RunDirError(f"{out}: checkpoint has dimension {cem.dim}, expected {N_WEIGHTS}")
     else:
         cem = CEM(N_WEIGHTS, config.cem, np.random.default_rng(cem_ss))
-        ep_rng = np.random.default_rng(ep_ss)
         wall0, rows = 0.0, []
+    key = _resume_key(config)
     if out is not None:
         (out / "config.toml").write_text(config.to_toml())
         _write_log(out / "train_log.csv", rows)
@@ -176,7 +194,8 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
                disable=not progress, unit="epoch", leave=False)
     for epoch in range(len(rows) + 1, epochs + 1):
         X = cem.ask()
-        ep = sample_episodes(scenario, N, config.train.steps, plant.n_thrusters, ep_rng, config.sim.dt)
+        ep = sample_episodes(scenario, N, config.train.steps, plant.n_thrusters,
+                             _episode_rng(ep_ss, epoch), config.sim.dt)
         res = rollout(plant, _lb(X, P, pc, variant).kernel(N, member), ep, model=model, log=0,
                       dt=config.sim.dt, substeps=config.sim.substeps)
         cost = np.where(np.isfinite(res.cost), res.cost, np.inf)
@@ -189,7 +208,7 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
         if out is not None:
             with open(out / "train_log.csv", "a", newline="") as f:
                 csv.DictWriter(f, fieldnames=LOG_COLUMNS).writerow(rows[-1])
-            _save_checkpoint(out / "checkpoint.npz", cem, ep_rng, rows[-1]["wall_s"], rows)
+            _save_checkpoint(out / "checkpoint.npz", cem, key, rows[-1]["wall_s"], rows)
         bar.update(1)
         bar.set_postfix(best=f"{rows[-1]['best_cost']:.3g}", elite=f"{rows[-1]['elite_mean_cost']:.3g}")
     bar.close()
