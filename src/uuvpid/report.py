@@ -120,8 +120,8 @@ def _why_rigorous(viol: np.ndarray) -> str:
         return "The rigorous failures are spread thinly over the constraints (each <= 1 % of steps)."
     txt = "The rigorous check fails mainly through " + ", ".join(f"c{i + 1}" for i in bad) + "."
     if any(i < 3 for i in bad):
-        txt += (" For c1-c3 the symmetric part of M_i = P diag(Lambda_i) P^-1 must be positive definite, "
-                "which positive Lambda_i alone does not guarantee since P is not orthogonal.")
+        txt += (" For c1-c3 the symmetric part of M_i = P diag(Lambda_i) P^-1 must be positive definite; "
+                "P is not orthogonal, so even positive Lambda_i do not guarantee it.")
     if 3 in bad:
         txt += " c4 couples alpha, kd and M_eta (the constraint the paper's alpha formula breaks)."
     if 4 in bad:
@@ -403,9 +403,11 @@ def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
             f"- **Vehicle**: plant `{cfg.vehicle.plant}`; the controller's internal model is {model}. "
             f"Control at {1 / cfg.sim.dt:g} Hz (dt {cfg.sim.dt:g} s), RK4 with {cfg.sim.substeps} "
             "substep(s) per control period, thrusters with rotor lag and saturation.",
-            "- **Controller**: the paper's nonlinear MIMO PID tau = g(eta) + J^T (kp e + ki ∫e - kd eta_dot), "
+            "- **Controller**: the paper's nonlinear MIMO PID "
+            "tau = g(eta) + J^T (kp e + ki ∫e - kd eta_dot), "
             "gains from the Lyapunov map kd = M_eta + M1, ki = M2, kp = kd + (2/alpha) ki + M3, "
-            f"M_i = P diag(Lambda_i) P^-1 (P seed {pc.P_seed}); alpha mode `{pc.alpha_mode}`. "
+            f"M_i = P diag(Lambda_i) P^-1 (P seed {pc.P_seed}); alpha mode `{pc.alpha_mode}` "
+            "(the `*_alpha_paper` controllers use the paper's elementwise formula). "
             "Naive PID: M1 = M2 = M3 = (0.5 - 1e-5) I + 1e-5 ones. LB PID: a policy network "
             "18 -> 32 -> 32 (sigmoid) -> 19 means + 19 standard deviations (2918 weights), actions "
             f"sampled every step (input scaling {'on' if pc.input_scaling else 'off'}, "
@@ -504,7 +506,7 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
 
     L = ["# uuvpid report: PID tuning by Cross-Entropy deep learning, a Lyapunov stability analysis", "",
          "Reproduction of Kohler, Clement, Chaffre and Le Chenadec, *PID Tuning using Cross-Entropy Deep "
-         "Learning: a Lyapunov Stability Analysis*, on the uuvpid batched simulator of the RexROV2. "
+         "Learning: a Lyapunov Stability Analysis*, on the fast batched simulator of uuvpid. "
          "Controllers: " + ", ".join(_c(c) for c in _order({c for p in metrics.values() for c in p}))
          + ". Scenarios: " + ", ".join(f"`{s}`" for s in metrics) + ".", ""]
     L += _setup(run, metrics, info)

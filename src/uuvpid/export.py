@@ -1,0 +1,133 @@
+"""Export a trained controller as a self-describing, versioned JSON bundle for `uuvpid.runtime`.
+
+The bundle holds everything the control law needs and nothing else: the policy (layer spec, flat
+weights, input scaling), P and the gain-map settings, the controller's vehicle model (its mass
+matrix, restoring data and thruster allocation), the control period, provenance (uuvpid version,
+the training config hash) and a SHA-256 of the content. ONNX export of the policy network is in
+`export_onnx` (optional extra ``export``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .control import LBPolicy, LyapunovPID
+from .lyapunov import EPS_MAX, EPS_MIN
+from .policy import DEFAULT_INPUT_SCALE, N_HIDDEN, N_IN, N_OUT, SIGMA_MIN
+from .runtime import BUNDLE_FORMAT, BUNDLE_VERSION, bundle_hash
+from .simulator import CONTROL_DT
+from .vehicle import load_vehicle
+
+__all__ = ["bundle_from_controller", "export_bundle", "export_onnx", "find_policy"]
+
+LAYERS = [{"name": "hidden1", "in": N_IN, "out": N_HIDDEN, "activation": "sigmoid"},
+          {"name": "hidden2", "in": N_HIDDEN, "out": N_HIDDEN, "activation": "sigmoid"},
+          {"name": "mu", "in": N_HIDDEN, "out": N_OUT, "activation": "identity"},
+          {"name": "sigma", "in": N_HIDDEN, "out": N_OUT, "activation": "softplus + sigma_min"}]
+
+
+def find_policy(run_dir: str | Path, variant: str = "lb") -> Path:
+    """The policy file of a run: RUN_DIR/policy.npz (a train run) or RUN_DIR/train/VARIANT/policy.npz."""
+    p = Path(run_dir)
+    for cand in (p if p.suffix == ".npz" else p / "policy.npz", p / "train" / variant / "policy.npz"):
+        if cand.is_file():
+            return cand
+    raise ValueError(f"no trained policy found in {p} (looked for policy.npz and train/{variant}/policy.npz)")
+
+
+def bundle_from_controller(controller, model="rexrov2", dt: float = CONTROL_DT,
+                           provenance: dict | None = None) -> dict:
+    """The bundle dict of an `LBPolicy` or `LyapunovPID` using the vehicle ``model``."""
+    v = load_vehicle(model)
+    b = {"format": BUNDLE_FORMAT, "version": BUNDLE_VERSION, "created_by": f"uuvpid {__version__}",
+         "control_period": dt,
+         "model": {"name": v.name, "M": v.M.tolist(), "weight": v.weight, "buoyancy": v.buoyancy,
+                   "cog": v.cog.tolist(), "cob": v.cob.tolist(),
+                   "allocation": v.allocation.tolist(), "allocation_pinv": v.allocation_pinv.tolist(),
+                   "max_thrust": [t.max_thrust for t in v.thrusters],
+                   "vehicle": v.to_dict()},
+         "provenance": provenance or {}}
+    if isinstance(controller, LBPolicy):
+        w = np.asarray(controller.weights, dtype=float)
+        if w.ndim != 1:
+            raise ValueError("export one policy (weights of shape (2918,)), not a population")
+        b["controller"] = {"kind": "policy", "name": controller.name}
+        b["policy"] = {"layers": LAYERS, "weights": w.tolist(),
+                       "input": "x = [p = J^-T M nu (6), eta (6), I = sum dt e (6)], times input_scale",
+                       "input_scale": (DEFAULT_INPUT_SCALE if controller.input_scaling
+                                       else np.ones(N_IN)).tolist(),
+                       "sigma_min": SIGMA_MIN,
+                       "action": "[Lambda1 (kd), Lambda2 (ki), Lambda3 (kp), eps] = mu + sigma xi"}
+        b["gain_map"] = {"P": np.asarray(controller.P).tolist(), "alpha_mode": controller.alpha_mode,
+                         "eps_clip": [EPS_MIN, EPS_MAX], "positive_actions": controller.positive_actions,
+                         "deterministic": controller.deterministic}
+    elif isinstance(controller, LyapunovPID):
+        b["controller"] = {"kind": "fixed", "name": controller.name,
+                           "M": np.asarray(controller.M).tolist(), "eps": controller.eps}
+        b["gain_map"] = {"alpha_mode": controller.alpha_mode, "eps_clip": [EPS_MIN, EPS_MAX],
+                         "positive_actions": False, "deterministic": True}
+    else:
+        raise ValueError(f"cannot export a {type(controller).__name__}; expected LBPolicy or LyapunovPID")
+    b["sha256"] = bundle_hash(b)
+    return b
+
+
+def export_bundle(source: str | Path, out: str | Path, variant: str = "lb",
+                  deterministic: bool = False, overwrite: bool = False) -> Path:
+    """Write the bundle of the policy in ``source`` (a run directory or policy.npz) to ``out``."""
+    from .train import load_policy
+
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise ValueError(f"{out} already exists (pass --overwrite to replace it)")
+    path = find_policy(source, variant)
+    pol = load_policy(path, deterministic=deterministic)
+    with np.load(path, allow_pickle=False) as z:
+        model = str(z["model"]) if "model" in z.files else "rexrov2"
+        prov = {"policy_file": str(path), "config_hash": str(z["config_hash"]),
+                "variant": str(z["variant"]), "selected": str(z["selected"])}
+    bundle = bundle_from_controller(pol, model=model, provenance=prov)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(bundle, indent=1) + "\n")
+    return out
+
+
+def export_onnx(policy: LBPolicy, out: str | Path) -> Path:
+    """Write the policy network (x (1, 18) -> mu (1, 19), sigma (1, 19)) as an ONNX model.
+
+    Needs the optional extra ``export`` (the ``onnx`` package). Input scaling is folded into the
+    first layer's weights, so the graph takes the raw x = [p, eta, I].
+    """
+    try:
+        import onnx
+        from onnx import TensorProto, helper, numpy_helper
+    except ImportError:
+        raise ValueError("ONNX export needs the optional extra: pip install 'uuvpid[export]'") from None
+    from .policy import unflatten
+
+    W1, b1, W2, b2, Wm, bm, Ws, bs = unflatten(np.asarray(policy.weights))
+    scale = DEFAULT_INPUT_SCALE if policy.input_scaling else np.ones(N_IN)
+    W1 = W1 * scale[None, :]
+    inits = [numpy_helper.from_array(a.T.astype(np.float64), n) for a, n in
+             ((W1, "W1"), (W2, "W2"), (Wm, "Wm"), (Ws, "Ws"))]
+    inits += [numpy_helper.from_array(a.astype(np.float64), n) for a, n in
+              ((b1, "b1"), (b2, "b2"), (bm, "bm"), (bs, "bs"), (np.array(SIGMA_MIN), "smin"))]
+    nodes = [helper.make_node("Gemm", ["x", "W1", "b1"], ["z1"]), helper.make_node("Sigmoid", ["z1"], ["h1"]),
+             helper.make_node("Gemm", ["h1", "W2", "b2"], ["z2"]), helper.make_node("Sigmoid", ["z2"], ["h2"]),
+             helper.make_node("Gemm", ["h2", "Wm", "bm"], ["mu"]),
+             helper.make_node("Gemm", ["h2", "Ws", "bs"], ["zs"]), helper.make_node("Softplus", ["zs"], ["sp"]),
+             helper.make_node("Add", ["sp", "smin"], ["sigma"])]
+    graph = helper.make_graph(nodes, "uuvpid_policy",
+                              [helper.make_tensor_value_info("x", TensorProto.DOUBLE, [None, N_IN])],
+                              [helper.make_tensor_value_info("mu", TensorProto.DOUBLE, [None, N_OUT]),
+                               helper.make_tensor_value_info("sigma", TensorProto.DOUBLE, [None, N_OUT])],
+                              inits)
+    model = helper.make_model(graph, producer_name="uuvpid", opset_imports=[helper.make_opsetid("", 17)])
+    onnx.checker.check_model(model)
+    out = Path(out)
+    onnx.save(model, str(out))
+    return out
