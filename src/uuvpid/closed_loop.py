@@ -282,3 +282,102 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
         extras = {k: v[0] for k, v in extras.items()}
         return Trajectory(t=r.t, eta=r.eta[0], nu=r.nu[0], extras=extras)
     return Trajectory(t=r.t, eta=r.eta, nu=r.nu, extras=extras)
+
+
+# ---------------------------------------------------------------------------------------------
+# Step-by-step loop with the action given from outside (gymnasium environments, RL agents)
+
+
+@njit(cache=True, parallel=True)
+def _loop_step(plant, model, ck, eta, nu, omega, integral, actions, sensor, sensor_nu, actuator,
+               current, dt, n_sub, tau_out, alpha_out):
+    """One control step of B vehicles whose controller action (B, 19) is given (kind ACTION).
+
+    For kinds that compute their own action (naive, policy) ``actions`` is the action noise xi.
+    The applied action is written back to ``actions``; state arrays are updated in place.
+    """
+    for b in prange(eta.shape[0]):
+        ws, J, R = _new_workspace()
+        gw = np.zeros((12, 6, 6))
+        dJi = np.empty((3, 6, 6))
+        cw = np.zeros((6, 32))
+        eta_m = np.empty(6)
+        nu_m = np.empty(6)
+        for i in range(6):
+            eta_m[i] = eta[b, i] + sensor[b, i]
+            nu_m[i] = nu[b, i] + sensor_nu[b, i]
+        xi = actions[b].copy()
+        tau = np.empty(6)
+        alpha_out[b], _ = _control(ck, model, b, eta_m, nu_m, integral[b], xi, dt, gw, dJi, cw,
+                                   actions[b], tau)
+        omega_cmd = np.empty(omega.shape[1])
+        for i in range(6):
+            tau_out[b, i] = tau[i]
+        _command(plant, tau, actuator[b], omega_cmd)
+        _thruster_period(plant, eta[b], nu[b], omega[b], omega_cmd, current[b], dt, n_sub, ws, J, R)
+
+
+class LoopStepper:
+    """B closed loops advanced one control step at a time, the controller's action given per step.
+
+    The state is the true (eta, nu), the rotor speeds and the controller's integral. The
+    observation at step k is the LB policy's input x_k = [p, eta, I] (B, 18) on the measured
+    state, with I already including dt e_k (as the policy sees it).
+
+    Parameters
+    ----------
+    plant, model : Vehicle
+    controller : object with ``kernel(B)`` (`uuvpid.control.ActionPID`, or ``NaivePID()`` whose
+        action is ignored)
+    batch : int
+    """
+
+    def __init__(self, plant, controller, batch: int, model=None, dt: float = CONTROL_DT,
+                 substeps: int = DEFAULT_SUBSTEPS):
+        self.plant, self.model = plant, plant if model is None else model
+        self.ck = controller.kernel(batch)
+        self.batch, self.dt, self.substeps = int(batch), float(dt), int(substeps)
+        self.episodes = None
+
+    def reset(self, episodes: Episodes) -> np.ndarray:
+        """Start the episodes; returns the first observation (B, 18)."""
+        if episodes.batch != self.batch:
+            raise ValueError(f"episodes: batch {episodes.batch} != {self.batch}")
+        self.episodes = episodes
+        self.eta, self.nu = episodes.eta0.copy(), episodes.nu0.copy()
+        self.omega = np.zeros((self.batch, self.plant.n_thrusters))
+        self.integral = np.zeros((self.batch, 6))
+        self.k = 0
+        return self.observe()
+
+    def measured(self) -> tuple[np.ndarray, np.ndarray]:
+        """Measured (eta, nu) at the current step."""
+        ep = self.episodes
+        return self.eta + ep.sensor[:, self.k], self.nu + ep.sensor_nu[:, self.k]
+
+    def observe(self) -> np.ndarray:
+        """x = [p, eta, I] (B, 18) on the measured state (p = J^-T M nu)."""
+        from .kinematics import jacobian_inv, wrap
+
+        eta_m, nu_m = self.measured()
+        e = -np.concatenate([eta_m[:, :3], wrap(eta_m[:, 3:])], axis=1)
+        p = np.einsum("bji,bj->bi", jacobian_inv(eta_m), nu_m @ self.model.M.T)
+        return np.concatenate([p, eta_m, self.integral + self.dt * e], axis=1)
+
+    def step(self, actions) -> dict:
+        """Apply actions (B, 19) for one control step; returns ``tau_cmd``, ``alpha``, ``action``."""
+        if self.episodes is None:
+            raise RuntimeError("call reset() first")
+        if self.k >= self.episodes.steps:
+            raise RuntimeError(f"episode horizon of {self.episodes.steps} steps reached; reset()")
+        a = np.array(actions, dtype=float, copy=True).reshape(self.batch, 19)
+        if not np.all(np.isfinite(a)):
+            raise ValueError("actions: contains NaN or inf")
+        ep, k = self.episodes, self.k
+        tau, alpha = np.empty((self.batch, 6)), np.empty(self.batch)
+        c = np.ascontiguousarray
+        _loop_step(self.plant.kernel(), self.model.kernel(), self.ck, self.eta, self.nu, self.omega,
+                   self.integral, a, c(ep.sensor[:, k]), c(ep.sensor_nu[:, k]), c(ep.actuator[:, k]),
+                   c(ep.current[:, k]), self.dt, self.substeps, tau, alpha)
+        self.k += 1
+        return {"tau_cmd": tau, "alpha": alpha, "action": a}

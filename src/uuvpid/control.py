@@ -25,9 +25,9 @@ from .kinematics import _jacobian, _jacobian_inv, _wrap
 from .lyapunov import (ALPHA_MODES, NAIVE_EPS, N_ACTION, _fill_from_lambda, _gains, naive_matrices)
 from .policy import DEFAULT_INPUT_SCALE, N_IN, N_WEIGHTS, _forward, _softplus
 
-__all__ = ["FixedWrench", "LBPolicy", "LyapunovPID", "PD", "ControllerKernel", "NaivePID"]
+__all__ = ["ActionPID", "FixedWrench", "LBPolicy", "LyapunovPID", "PD", "ControllerKernel", "NaivePID"]
 
-KIND_WRENCH, KIND_PD, KIND_FIXED_GAINS, KIND_POLICY = 0, 1, 2, 3
+KIND_WRENCH, KIND_PD, KIND_FIXED_GAINS, KIND_POLICY, KIND_ACTION = 0, 1, 2, 3, 4
 
 
 class ControllerKernel(NamedTuple):
@@ -163,6 +163,27 @@ class LBPolicy:
                             input_scale=DEFAULT_INPUT_SCALE if self.input_scaling else np.ones(N_IN))
 
 
+@dataclass(frozen=True)
+class ActionPID:
+    """The paper's PID with the 19 gain-map parameters given from outside at every step.
+
+    Used by the gymnasium environment: an agent's action a = [Lambda1, Lambda2, Lambda3, eps]
+    goes through the same gain map and control law as the LB PID's sampled action.
+    """
+
+    P: np.ndarray
+    alpha_mode: str = "corrected"
+    positive_actions: bool = False
+    name: str = "action"
+
+    def kernel(self, batch: int) -> ControllerKernel:
+        """Arrays for the compiled loop."""
+        P = np.asarray(self.P, dtype=float)
+        return _base_kernel(KIND_ACTION, batch, P=P, P_inv=np.linalg.inv(P),
+                            alpha_mode=ALPHA_MODES[self.alpha_mode],
+                            positive_actions=bool(self.positive_actions))
+
+
 # ---------------------------------------------------------------------------------------------
 # The compiled control law (one vehicle, one step)
 
@@ -217,21 +238,22 @@ def _control(ck, vm, b, eta, nu, integral, xi, dt, gw, dJi, cw, action, tau):
             for i in range(N_ACTION):
                 action[i] = np.nan
         else:
-            # policy input x = [p, eta, I], p = J^-T M nu (J^-1 from the gain map's first stage)
-            x, mu, sig = cw[1, :N_IN], cw[2, :N_ACTION], cw[3, :N_ACTION]
-            _jinv_T_M_nu(vm.M, eta, nu, gw, x)
-            for i in range(6):
-                x[6 + i] = eta[i]
-                x[12 + i] = integral[i]
-            for i in range(N_IN):
-                x[i] *= ck.input_scale[i]
-            w = ck.weights[ck.member[b]]
-            _forward(w, x, mu, sig, cw[4:6])
+            if ck.kind == KIND_POLICY:
+                # policy input x = [p, eta, I], p = J^-T M nu
+                x, mu, sig = cw[1, :N_IN], cw[2, :N_ACTION], cw[3, :N_ACTION]
+                _jinv_T_M_nu(vm.M, eta, nu, gw, x)
+                for i in range(6):
+                    x[6 + i] = eta[i]
+                    x[12 + i] = integral[i]
+                for i in range(N_IN):
+                    x[i] *= ck.input_scale[i]
+                _forward(ck.weights[ck.member[b]], x, mu, sig, cw[4:6])
+                for i in range(N_ACTION):
+                    action[i] = mu[i] if ck.deterministic else mu[i] + sig[i] * xi[i]
+            # KIND_ACTION: ``action`` holds the raw action given from outside (e.g. an RL agent)
             ok = True
             for i in range(N_ACTION):
-                a = mu[i] if ck.deterministic else mu[i] + sig[i] * xi[i]
-                if ck.positive_actions:
-                    a = _softplus(a)
+                a = _softplus(action[i]) if ck.positive_actions else action[i]
                 action[i] = a
                 ok = ok and a > 0.0
             for k in range(3):
