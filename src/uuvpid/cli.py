@@ -1,4 +1,4 @@
-"""Command line: ``uuvpid reproduce | train | evaluate | plot | simulate``.
+"""Command line: ``uuvpid reproduce | train | evaluate | plot | export | simulate``.
 
 Every error in the input (bad config, unknown scenario, missing policy, an existing output
 directory) prints one line to stderr and exits with code 2; nothing is overwritten unless
@@ -169,6 +169,32 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from .control import NaivePID
+    from .export import bundle_from_controller, export_bundle, export_onnx, find_policy
+    from .train import load_policy
+
+    out = Path(args.out)
+    if args.source == "naive":
+        if out.exists() and not args.overwrite:
+            raise UsageError(f"{out} already exists (pass --overwrite to replace it)")
+        out.write_text(json.dumps(bundle_from_controller(NaivePID(), model=args.model or "rexrov2"),
+                                  indent=1) + "\n")
+    else:
+        export_bundle(args.source, out, variant=args.variant, deterministic=args.deterministic,
+                      overwrite=args.overwrite)
+    _say(args, f"controller bundle: {out}")
+    if args.onnx:
+        if args.source == "naive":
+            raise UsageError("--onnx needs a trained policy (the naive PID has no network)")
+        onnx_path = Path(args.onnx)
+        if onnx_path.exists() and not args.overwrite:
+            raise UsageError(f"{onnx_path} already exists (pass --overwrite to replace it)")
+        export_onnx(load_policy(find_policy(args.source, args.variant)), onnx_path)
+        _say(args, f"ONNX policy network: {onnx_path}")
+    return 0
+
+
 def cmd_simulate(args) -> int:
     from .closed_loop import simulate_closed_loop
     from .metrics import squared_error
@@ -257,6 +283,18 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("run_dir", metavar="RUN_DIR")
     common(pl, config=False)
     pl.set_defaults(func=cmd_plot)
+
+    x = sub.add_parser("export", help="write a deployable controller bundle (JSON) for uuvpid.runtime")
+    x.add_argument("source", metavar="RUN_DIR|naive",
+                   help="a run directory (train or reproduce), a policy.npz, or 'naive'")
+    x.add_argument("--out", required=True, metavar="FILE.json", help="bundle to write")
+    x.add_argument("--variant", default="lb", help="which trained variant of a reproduce run (default lb)")
+    x.add_argument("--deterministic", action="store_true", help="use the policy mean, no sampling")
+    x.add_argument("--model", default=None, help="vehicle model for 'naive' (default rexrov2)")
+    x.add_argument("--onnx", metavar="FILE.onnx", help="also write the policy network as ONNX (extra 'export')")
+    x.add_argument("--overwrite", action="store_true", help="replace existing files")
+    common(x, config=False)
+    x.set_defaults(func=cmd_export)
 
     s = sub.add_parser("simulate", help="one closed-loop episode, summarised")
     s.add_argument("--vehicle", default="rexrov2", help="built-in name or TOML file (default rexrov2)")

@@ -115,11 +115,17 @@ def export_onnx(policy: LBPolicy, out: str | Path) -> Path:
     inits = [numpy_helper.from_array(a.T.astype(np.float64), n) for a, n in
              ((W1, "W1"), (W2, "W2"), (Wm, "Wm"), (Ws, "Ws"))]
     inits += [numpy_helper.from_array(a.astype(np.float64), n) for a, n in
-              ((b1, "b1"), (b2, "b2"), (bm, "bm"), (bs, "bs"), (np.array(SIGMA_MIN), "smin"))]
+              ((b1, "b1"), (b2, "b2"), (bm, "bm"), (bs, "bs"), (np.array(SIGMA_MIN), "smin"),
+               (np.array(1.0), "one"))]
     nodes = [helper.make_node("Gemm", ["x", "W1", "b1"], ["z1"]), helper.make_node("Sigmoid", ["z1"], ["h1"]),
              helper.make_node("Gemm", ["h1", "W2", "b2"], ["z2"]), helper.make_node("Sigmoid", ["z2"], ["h2"]),
              helper.make_node("Gemm", ["h2", "Wm", "bm"], ["mu"]),
-             helper.make_node("Gemm", ["h2", "Ws", "bs"], ["zs"]), helper.make_node("Softplus", ["zs"], ["sp"]),
+             helper.make_node("Gemm", ["h2", "Ws", "bs"], ["zs"]),
+             # softplus(z) = relu(z) + log(1 + exp(-|z|)): stable, and every op has a float64 kernel
+             helper.make_node("Relu", ["zs"], ["zr"]), helper.make_node("Abs", ["zs"], ["za"]),
+             helper.make_node("Neg", ["za"], ["zn"]), helper.make_node("Exp", ["zn"], ["ze"]),
+             helper.make_node("Add", ["ze", "one"], ["z1p"]), helper.make_node("Log", ["z1p"], ["zl"]),
+             helper.make_node("Add", ["zr", "zl"], ["sp"]),
              helper.make_node("Add", ["sp", "smin"], ["sigma"])]
     graph = helper.make_graph(nodes, "uuvpid_policy",
                               [helper.make_tensor_value_info("x", TensorProto.DOUBLE, [None, N_IN])],

@@ -1,0 +1,151 @@
+"""The deployable controller: JSON bundle export and the numpy-only runtime against the simulator."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from uuvpid import load_vehicle
+from uuvpid.cli import main
+from uuvpid.closed_loop import rollout
+from uuvpid.control import LBPolicy, NaivePID
+from uuvpid.export import bundle_from_controller, export_onnx
+from uuvpid.lyapunov import random_P
+from uuvpid.policy import forward
+from uuvpid.runtime import Controller
+from uuvpid.scenarios import sample_episodes
+
+PLANT = load_vehicle("rexrov2")
+P = random_P(np.random.default_rng(0))
+W = np.random.default_rng(1).standard_normal(2918) * 0.3
+
+CONTROLLERS = {
+    "naive": NaivePID(),
+    "naive_alpha_paper": NaivePID("paper"),
+    "lb": LBPolicy(W, P),
+    "lb_positive_scaled": LBPolicy(W, P, positive_actions=True, input_scaling=True),
+    "lb_alpha_paper": LBPolicy(W, P, alpha_mode="paper"),
+    "lb_deterministic": LBPolicy(W, P, deterministic=True),
+}
+
+
+def _replay(ctrl, scenario, model="rexrov2", steps=200, n=2):
+    """Record episodes in the compiled loop, replay their measurements through the runtime."""
+    ep = sample_episodes(scenario, n, steps, PLANT.n_thrusters, np.random.default_rng(5))
+    rec = rollout(PLANT, ctrl.kernel(n), ep, model=load_vehicle(model), log=1)
+    runtime = Controller(json.loads(json.dumps(bundle_from_controller(ctrl, model))))
+    worst = 0.0
+    for b in range(n):
+        runtime.reset()
+        for k in range(steps):
+            eta_m = rec.eta[b, k] + ep.sensor[b, k]
+            forces, info = runtime.step(eta_m, rec.nu[b, k], xi=ep.action_noise[b, k])
+            ref = rec.tau_cmd[b, k]
+            worst = max(worst, np.abs(info["tau"] - ref).max() / max(1.0, np.abs(ref).max()))
+            if info["action"] is not None:
+                np.testing.assert_allclose(info["action"], rec.action[b, k], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(info["alpha"], rec.alpha[b, k], rtol=1e-10)
+    return worst
+
+
+@pytest.mark.parametrize("name", sorted(CONTROLLERS))
+@pytest.mark.parametrize("scenario", ["nominal", "sensor_noise"])
+def test_runtime_reproduces_the_simulators_controller(name, scenario):
+    assert _replay(CONTROLLERS[name], scenario) < 1e-12
+
+
+def test_runtime_with_a_mismatched_model():
+    assert _replay(CONTROLLERS["lb"], "actuator_noise_current", model="rexrov2-simple") < 1e-12
+
+
+def test_forces_are_the_saturated_allocation():
+    rt = Controller(bundle_from_controller(NaivePID(), "rexrov2"))
+    f, info = rt.step(np.array([20.0, -20.0, 10.0, 0.2, -0.2, 2.0]), np.zeros(6))
+    expect = np.clip(PLANT.allocation_pinv @ info["tau"], -1540, 1540)
+    np.testing.assert_allclose(f, expect, rtol=1e-14)
+    assert np.abs(f).max() == 1540.0  # a 20 m error saturates
+
+
+def test_reset_clears_the_integral():
+    rt = Controller(bundle_from_controller(NaivePID(), "rexrov2"))
+    eta = np.array([1.0, 0, 0, 0, 0, 0])
+    f1, _ = rt.step(eta, np.zeros(6))
+    rt.step(eta, np.zeros(6))
+    rt.reset()
+    f3, _ = rt.step(eta, np.zeros(6))
+    np.testing.assert_array_equal(f1, f3)
+
+
+def test_deterministic_uses_the_mean_and_stochastic_uses_rng():
+    rt = Controller(bundle_from_controller(LBPolicy(W, P, deterministic=True), "rexrov2"))
+    _, info = rt.step(np.zeros(6), np.zeros(6), rng=np.random.default_rng(0))
+    mu, _ = forward(W, np.concatenate([np.zeros(12), np.zeros(6)]))
+    np.testing.assert_allclose(info["action"], mu, rtol=1e-13)
+    rs = Controller(bundle_from_controller(LBPolicy(W, P), "rexrov2"))
+    _, a1 = rs.step(np.zeros(6), np.zeros(6), rng=np.random.default_rng(0))
+    rs.reset()
+    _, a2 = rs.step(np.zeros(6), np.zeros(6), rng=np.random.default_rng(1))
+    assert not np.allclose(a1["action"], a2["action"])
+
+
+def test_bundle_is_self_describing_and_tamper_evident(tmp_path):
+    b = bundle_from_controller(LBPolicy(W, P), "rexrov2-simple")
+    assert b["format"] == "uuvpid-controller" and b["version"] == 1
+    assert len(b["policy"]["weights"]) == 2918
+    assert [layer["out"] for layer in b["policy"]["layers"]] == [32, 32, 19, 19]
+    assert b["model"]["name"] == "rexrov2-simple" and b["control_period"] == 0.05
+    assert np.asarray(b["gain_map"]["P"]).shape == (6, 6)
+    bad = json.loads(json.dumps(b))
+    bad["policy"]["weights"][0] += 1.0
+    with pytest.raises(ValueError, match="hash"):
+        Controller(bad)
+    newer = {**b, "version": 99}
+    with pytest.raises(ValueError, match="version"):
+        Controller(newer)
+    with pytest.raises(ValueError, match="format"):
+        Controller({**b, "format": "something-else"})
+    with pytest.raises(ValueError, match="shape"):
+        Controller(b).step(np.zeros(5), np.zeros(6))
+
+
+def test_runtime_imports_numpy_only():
+    code = ("import sys, uuvpid.runtime; "
+            "bad = [m for m in ('numba', 'scipy', 'matplotlib', 'tqdm') if m in sys.modules]; "
+            "print(','.join(bad))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "", f"uuvpid.runtime pulled in {out.stdout.strip()}"
+
+
+def test_export_cli(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--config", "quick", "--epochs", "2", "--out", str(run), "--quiet"]) == 0
+    out = tmp_path / "controller.json"
+    assert main(["export", str(run), "--out", str(out), "--quiet"]) == 0
+    rt = Controller.from_bundle(out)
+    assert rt.kind == "policy"
+    before = out.read_bytes()
+    capsys.readouterr()
+    assert main(["export", str(run), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "already exists" in err[0]
+    assert out.read_bytes() == before
+    assert main(["export", str(tmp_path / "nothing"), "--out", str(tmp_path / "x.json")]) == 2
+    assert main(["export", "naive", "--out", str(tmp_path / "naive.json"), "--quiet"]) == 0
+    assert Controller.from_bundle(tmp_path / "naive.json").kind == "fixed"
+
+
+def test_onnx_export_matches_the_policy(tmp_path):
+    pytest.importorskip("onnx")
+    ort = pytest.importorskip("onnxruntime")
+    pol = LBPolicy(W, P, input_scaling=True)
+    path = export_onnx(pol, tmp_path / "policy.onnx")
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    x = np.random.default_rng(3).standard_normal((7, 18)) * np.r_[[1e3] * 6, [1.0] * 6, [10.0] * 6]
+    mu, sigma = sess.run(["mu", "sigma"], {"x": x})
+    from uuvpid.policy import DEFAULT_INPUT_SCALE
+
+    mu_ref, sigma_ref = forward(W, x * DEFAULT_INPUT_SCALE)
+    np.testing.assert_allclose(mu, mu_ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(sigma, sigma_ref, rtol=1e-10, atol=1e-12)
