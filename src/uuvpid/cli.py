@@ -261,7 +261,9 @@ def _parser() -> argparse.ArgumentParser:
     common(t)
     t.add_argument("--out", metavar="DIR", help="run directory (default runs/<config>-<variant>-seed<N>)")
     t.add_argument("--epochs", type=int, help="override train.epochs")
-    t.add_argument("--variant", default="lb", choices=["lb", "lb_constrained", "lb_scaled", "lb_alpha_paper"],
+    from .config import VARIANTS
+
+    t.add_argument("--variant", default="lb", choices=list(VARIANTS),
                    help="which LB variant (default lb, the paper's)")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     t.add_argument("--overwrite", action="store_true", help="start again in an existing --out")

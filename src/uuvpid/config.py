@@ -23,9 +23,20 @@ from .scenarios import SCENARIOS, Scenario
 __all__ = ["Config", "EvalConfig", "PolicyConfig", "SimConfig", "TrainConfig", "VehicleConfig",
            "CONTROLLERS", "load_config", "presets"]
 
-# Controllers the evaluation knows: the naive baseline (and its alpha ablation), the LB PID and
-# its variants, each trained by the same pipeline when listed.
-CONTROLLERS = ("naive", "naive_alpha_paper", "lb", "lb_constrained", "lb_scaled", "lb_alpha_paper")
+# Trained LB-PID variants: the paper's (`lb`) and one switch each (config overrides), all trained
+# by the same pipeline with the same budget.
+VARIANTS = {
+    "lb": {},
+    "lb_constrained": {"policy": {"positive_actions": True}},
+    "lb_constrained_orth": {"policy": {"positive_actions": True, "P_kind": "orthogonal"}},
+    "lb_scaled": {"policy": {"input_scaling": True}},
+    "lb_alpha_paper": {"policy": {"alpha_mode": "paper"}},
+    "lb_crn": {"train": {"common_random_numbers": True}},
+    "lb_improved": {"policy": {"input_scaling": True, "positive_actions": True, "P_kind": "orthogonal"},
+                    "train": {"common_random_numbers": True}},
+}
+# Controllers the evaluation knows: the naive baseline, its alpha ablation, and the variants.
+CONTROLLERS = ("naive", "naive_alpha_paper") + tuple(VARIANTS)
 
 
 def _check(cond: bool, msg: str) -> None:
@@ -64,8 +75,11 @@ class PolicyConfig:
     deterministic: bool = False  # use the mean action at evaluation
     P_seed: int = 0
     P_max_cond: float = 1e3
+    P_kind: str = "uniform"  # "uniform" (the paper: U(0, 1) entries) or "orthogonal" (ablation)
 
     def __post_init__(self):
+        _check(self.P_kind in ("uniform", "orthogonal"),
+               f"policy.P_kind must be 'uniform' or 'orthogonal', got {self.P_kind!r}")
         _check(self.alpha_mode in ALPHA_MODES,
                f"policy.alpha_mode must be one of {sorted(ALPHA_MODES)}, got {self.alpha_mode!r}")
         for k in ("input_scaling", "positive_actions", "deterministic"):
@@ -81,6 +95,7 @@ class TrainConfig:
     steps: int = 200
     scenario: str = "nominal"
     validation_episodes: int = 25  # the final mean and the best candidate are compared on these
+    common_random_numbers: bool = False  # all candidates of an epoch share their episodes
 
     def __post_init__(self):
         _check(isinstance(self.epochs, int) and self.epochs >= 1, f"train.epochs must be >= 1, got {self.epochs!r}")
@@ -153,6 +168,13 @@ class Config:
 
     def replace(self, **kw) -> "Config":
         """A copy with top-level fields replaced."""
+        return replace(self, **kw)
+
+    def for_variant(self, variant: str) -> "Config":
+        """The config a trained variant uses: this one with the variant's switches applied."""
+        if variant not in VARIANTS:
+            raise ValueError(f"unknown variant {variant!r}; choose from {', '.join(VARIANTS)}")
+        kw = {k: replace(getattr(self, k), **v) for k, v in VARIANTS[variant].items()}
         return replace(self, **kw)
 
 

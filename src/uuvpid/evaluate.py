@@ -21,7 +21,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .closed_loop import rollout
-from .config import Config
+from .config import VARIANTS, Config
 from .control import LBPolicy, NaivePID
 from .metrics import episode_metrics, summarize
 from .scenarios import sample_episodes
@@ -29,7 +29,7 @@ from .vehicle import load_vehicle
 
 __all__ = ["EvalResult", "evaluate", "make_controller"]
 
-TRAINED = ("lb", "lb_constrained", "lb_scaled", "lb_alpha_paper")
+TRAINED = tuple(VARIANTS)
 
 
 def make_controller(name: str, policies: dict[str, LBPolicy], deterministic: bool = False):

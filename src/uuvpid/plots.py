@@ -45,6 +45,9 @@ CONTROLLER_COLORS = {
     "naive_alpha_paper": "#9467bd",  # purple
     "lb_scaled": "#d62728",          # red
     "lb_alpha_paper": "#8c564b",     # brown
+    "lb_constrained_orth": "#17becf",  # cyan
+    "lb_crn": "#e377c2",             # pink
+    "lb_improved": "#000000",        # black
 }
 _EXTRA_COLORS = ("#e377c2", "#17becf", "#bcbd22", "#7f7f7f", "#000000")
 _LINESTYLES = {
@@ -63,6 +66,9 @@ _LABELS = {
     "naive_alpha_paper": "naive PID, paper's alpha",
     "lb_scaled": "LB PID, scaled inputs",
     "lb_alpha_paper": "LB PID, paper's alpha",
+    "lb_constrained_orth": "LB PID, positive actions, orthogonal P",
+    "lb_crn": "LB PID, common random numbers in training",
+    "lb_improved": "LB PID, all improvements",
 }
 _SCENARIO_TITLES = {
     "nominal": "nominal (no disturbance)",

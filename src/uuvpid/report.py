@@ -113,13 +113,31 @@ def _violations(ts, scenario: str, controller: str) -> np.ndarray | None:
     return 100.0 * np.mean(~(m > 0), axis=0)
 
 
-def _why_rigorous(viol: np.ndarray) -> str:
+def _worst_margin(ts, scenarios, controller: str) -> float | None:
+    """The most negative constraint margin over all steps (None without time series)."""
+    vals = []
+    for s in scenarios:
+        d = ts.get(f"{s}__{controller}") if ts is not None else None
+        if d is not None and d.get("margins") is not None:
+            vals.append(float(np.min(np.asarray(d["margins"], dtype=float)[..., :4])))
+    return min(vals) if vals else None
+
+
+# margins above -this are rounding, not violations (eigenvalues of ~1e3 matrices carry ~1e-13 error)
+_NUMERICAL_ZERO = 1e-9
+
+
+def _why_rigorous(viol: np.ndarray, worst: float | None = None, orthogonal_P: bool = False) -> str:
     """Which constraints make the rigorous check fail, in words."""
     bad = [i for i, x in enumerate(viol) if x > 1.0]
+    if worst is not None and worst > -_NUMERICAL_ZERO:
+        return (f"Every failing margin is within {_NUMERICAL_ZERO:g} of zero (the most negative is "
+                f"{worst:.2g}): the policy drives some Lambda towards 0 through the softplus, so those "
+                "constraints hold only up to rounding, i.e. marginally.")
     if not bad:
         return "The rigorous failures are spread thinly over the constraints (each <= 1 % of steps)."
     txt = "The rigorous check fails mainly through " + ", ".join(f"c{i + 1}" for i in bad) + "."
-    if any(i < 3 for i in bad):
+    if any(i < 3 for i in bad) and not orthogonal_P:
         txt += (" For c1-c3 the symmetric part of M_i = P diag(Lambda_i) P^-1 must be positive definite; "
                 "P is not orthogonal, so even positive Lambda_i do not guarantee it.")
     if 3 in bad:
@@ -314,7 +332,7 @@ def _beyond(metrics: dict, ts: dict | None) -> list[str]:
         if v == "lb_constrained":
             txt += " Positive actions make the paper's check hold by construction."
         if viol is not None and avg(v, "param_stability_rigorous_pct", scen) < _FULL:
-            txt += " " + _why_rigorous(viol)
+            txt += " " + _why_rigorous(viol, _worst_margin(ts, scen, v), "orth" in v or v == "lb_improved")
         out.append(txt)
 
     scen = [s for s in metrics if "naive" in metrics[s] and "naive_alpha_paper" in metrics[s]]

@@ -41,12 +41,6 @@ from .vehicle import load_vehicle
 __all__ = ["LOG_COLUMNS", "TrainResult", "load_policy", "policy_config", "train"]
 
 LOG_COLUMNS = ("epoch", "best_cost", "elite_mean_cost", "population_mean_cost", "wall_s")
-VARIANTS = {
-    "lb": {},
-    "lb_constrained": {"positive_actions": True},
-    "lb_scaled": {"input_scaling": True},
-    "lb_alpha_paper": {"alpha_mode": "paper"},
-}
 
 
 class RunDirError(ValueError):
@@ -54,15 +48,19 @@ class RunDirError(ValueError):
 
 
 def policy_config(config: Config, variant: str = "lb") -> PolicyConfig:
-    """The policy options of a trained variant: the config's, with the variant's switch on."""
-    if variant not in VARIANTS:
-        raise ValueError(f"unknown variant {variant!r}; choose from {', '.join(VARIANTS)}")
-    return replace(config.policy, **VARIANTS[variant])
+    """The policy options of a trained variant: the config's, with the variant's switches on."""
+    return config.for_variant(variant).policy
 
 
 def make_P(pc: PolicyConfig) -> np.ndarray:
-    """The policy's fixed P from its seed."""
-    return random_P(np.random.default_rng(pc.P_seed), pc.P_max_cond)
+    """The policy's fixed P from its seed: U(0, 1) entries with cond <= P_max_cond (the paper's),
+    or, as an ablation, a random orthogonal matrix, for which P diag(Lambda) P^-1 is symmetric and
+    so the paper's check (Lambda > 0) and the rigorous one (sym(M_i) > 0) coincide."""
+    rng = np.random.default_rng(pc.P_seed)
+    if pc.P_kind == "orthogonal":
+        Q, Rq = np.linalg.qr(rng.standard_normal((6, 6)))
+        return Q * np.sign(np.diag(Rq))
+    return random_P(rng, pc.P_max_cond)
 
 
 @dataclass
@@ -155,8 +153,10 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
     ----------
     config : Config
     variant : str
-        ``lb`` (the paper's), ``lb_constrained`` (positive actions), ``lb_scaled`` (input scaling)
-        or ``lb_alpha_paper`` (the paper's alpha formula).
+        A key of `uuvpid.config.VARIANTS`: ``lb`` (the paper's), ``lb_constrained`` (positive
+        actions), ``lb_constrained_orth`` (positive actions, orthogonal P), ``lb_scaled`` (input
+        scaling), ``lb_alpha_paper`` (the paper's alpha), ``lb_crn`` (common random numbers in
+        training), ``lb_improved`` (all our improvements).
     out_dir : path, optional
         Run directory (checkpoint every epoch); None keeps everything in memory.
     resume : bool
@@ -164,7 +164,8 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
     stop_after : int, optional
         Stop after this many epochs in total (simulates an interruption; for tests).
     """
-    pc = policy_config(config, variant)
+    config = config.for_variant(variant)
+    pc = config.policy
     plant = load_vehicle(config.vehicle.plant)
     model = load_vehicle(config.vehicle.model)
     P = make_P(pc)
@@ -194,8 +195,12 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
                disable=not progress, unit="epoch", leave=False)
     for epoch in range(len(rows) + 1, epochs + 1):
         X = cem.ask()
-        ep = sample_episodes(scenario, N, config.train.steps, plant.n_thrusters,
-                             _episode_rng(ep_ss, epoch), config.sim.dt)
+        if config.train.common_random_numbers:  # one draw, shared by every candidate
+            ep = _stack_episodes(sample_episodes(scenario, 1, config.train.steps, plant.n_thrusters,
+                                                 _episode_rng(ep_ss, epoch), config.sim.dt), N)
+        else:
+            ep = sample_episodes(scenario, N, config.train.steps, plant.n_thrusters,
+                                 _episode_rng(ep_ss, epoch), config.sim.dt)
         res = rollout(plant, _lb(X, P, pc, variant).kernel(N, member), ep, model=model, log=0,
                       dt=config.sim.dt, substeps=config.sim.substeps)
         cost = np.where(np.isfinite(res.cost), res.cost, np.inf)
