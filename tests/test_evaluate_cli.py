@@ -245,7 +245,7 @@ def test_reproduce_honours_a_custom_config_and_seed(tmp_path):
         "training_curve.png", "mse_sensor_noise.png", "stability_sensor_noise.png",
         "errors_sensor_noise_naive.png", "errors_sensor_noise_lb.png"}
     text = (out / "report.md").read_text()
-    assert "`sensor_noise`" in text and "`nominal`" not in text
+    assert "### Scenario `sensor_noise`" in text and "### Scenario `nominal`" not in text
     # another seed, other initial states
     ts = load_timeseries(out / "timeseries.npz")
     ref = evaluate(load_config(cfg_file, {"evaluate": {"controllers": ["naive"]}}))  # seed 0

@@ -32,13 +32,51 @@ from .thrusters import _command, _wrench
 __all__ = ["RolloutLog", "rollout", "simulate_closed_loop"]
 
 
+@njit(cache=True)
+def _metrics_now(plant, model, gw, dJi, alpha, eta, nu, omega, integral, v_c, ws, R, v6, J6, z,
+                 nud, tau_thr, marg):
+    """V(x_k; g_k), the frozen-gain V_dot and the margins (into marg) on the true state.
+
+    The gains of this step must be in gw (from `_control`); nu_dot is the plant's, with the
+    thrust of the current rotor speeds and the current held over the step.
+    """
+    _margins(gw, alpha, marg)
+    for i in range(6):
+        z[i] = -integral[i]
+    _jacobian_inv(eta, gw[0])
+    V = _V(model.M, eta, nu, z, gw, alpha, v6)
+    _wrench(plant, omega, omega, 0.0, tau_thr)  # thrust now depends on the rotor state only
+    _nu_dot(plant, eta, nu, tau_thr, v_c, nud, ws[12:16], R)
+    return V, _V_dot(model.M, eta, nu, nud, z, gw, dJi, alpha, v6, J6)
+
+
+@njit(cache=True)
+def _V_next(model, eta, nu, integral, sensor_next, dt, gw, alpha, v6, z):
+    """V(x_{k+1}; g_k): z advances as the controller's integral would at step k + 1."""
+    for i in range(6):
+        em = eta[i] + sensor_next[i]
+        z[i] = -(integral[i] + dt * (-em if i < 3 else -_wrap(em)))
+    _jacobian_inv(eta, gw[0])
+    return _V(model.M, eta, nu, z, gw, alpha, v6)
+
+
+@njit(cache=True)
+def _sq_error(eta):
+    """1/6 sum_i e_i^2 of the true pose (angles wrapped)."""
+    e2 = 0.0
+    for i in range(6):
+        ei = eta[i] if i < 3 else _wrap(eta[i])
+        e2 += ei * ei
+    return e2 / 6.0
+
+
 @njit(cache=True, parallel=True)
 def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, action_noise,
              dt, n_sub, log, o_eta, o_nu, o_tau, o_action, o_alpha, o_V, o_Vdot, o_Vnext,
              o_margins, o_paper, cost):
     B, T = eta0.shape[0], current.shape[1]
     n_thr = actuator.shape[2]
-    lyap = ck.kind == KIND_FIXED_GAINS or ck.kind == KIND_POLICY
+    lyap = ck.kind >= KIND_FIXED_GAINS
     for b in prange(B):
         ws, J, R = _new_workspace()
         gw = np.zeros((12, 6, 6))
@@ -69,17 +107,12 @@ def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, 
                                  gw, dJi, cw, action, tau)
             if log >= 2:
                 if lyap:
-                    _margins(gw, alpha, marg)
+                    o_V[b, k], o_Vdot[b, k] = _metrics_now(
+                        plant, model, gw, dJi, alpha, eta, nu, omega, integral, current[b, k], ws,
+                        R, v6, J6, z, nud, tau_thr, marg)
+                    o_paper[b, k] = ok
                     for i in range(5):
                         o_margins[b, k, i] = marg[i]
-                    o_paper[b, k] = ok
-                    for i in range(6):
-                        z[i] = -integral[i]
-                    _jacobian_inv(eta, gw[0])
-                    o_V[b, k] = _V(model.M, eta, nu, z, gw, alpha, v6)
-                    _wrench(plant, omega, omega, 0.0, tau_thr)  # thrust now: rotor state only
-                    _nu_dot(plant, eta, nu, tau_thr, current[b, k], nud, ws[12:16], R)
-                    o_Vdot[b, k] = _V_dot(model.M, eta, nu, nud, z, gw, dJi, alpha, v6, J6)
                 else:
                     o_V[b, k] = np.nan
                     o_Vdot[b, k] = np.nan
@@ -89,11 +122,7 @@ def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, 
                         o_margins[b, k, i] = np.nan
             _command(plant, tau, actuator[b, k], omega_cmd)
             _thruster_period(plant, eta, nu, omega, omega_cmd, current[b, k], dt, n_sub, ws, J, R)
-            e2 = 0.0
-            for i in range(6):
-                ei = eta[i] if i < 3 else _wrap(eta[i])
-                e2 += ei * ei
-            c += e2 / 6.0
+            c += _sq_error(eta)
             if log >= 1:
                 o_eta[b, k + 1] = eta
                 o_nu[b, k + 1] = nu
@@ -103,12 +132,7 @@ def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, 
                 for i in range(19):
                     o_action[b, k, i] = action[i]
             if log >= 2 and lyap:
-                # V(x_{k+1}; gains_k): z advances as the controller's integral would at k + 1
-                for i in range(6):
-                    em = eta[i] + sensor[b, k + 1, i]
-                    z[i] = -(integral[i] + dt * (-em if i < 3 else -_wrap(em)))
-                _jacobian_inv(eta, gw[0])
-                o_Vnext[b, k] = _V(model.M, eta, nu, z, gw, alpha, v6)
+                o_Vnext[b, k] = _V_next(model, eta, nu, integral, sensor[b, k + 1], dt, gw, alpha, v6, z)
         cost[b] = c
 
 
@@ -289,18 +313,21 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
 
 
 @njit(cache=True, parallel=True)
-def _loop_step(plant, model, ck, eta, nu, omega, integral, actions, sensor, sensor_nu, actuator,
-               current, dt, n_sub, tau_out, alpha_out):
+def _loop_step(plant, model, ck, eta, nu, omega, integral, actions, sensor, sensor_nu, sensor_next,
+               actuator, current, dt, n_sub, metrics, tau_out, alpha_out, ok_out, V_out, Vdot_out,
+               Vnext_out, margins_out):
     """One control step of B vehicles whose controller action (B, 19) is given (kind ACTION).
 
     For kinds that compute their own action (naive, policy) ``actions`` is the action noise xi.
-    The applied action is written back to ``actions``; state arrays are updated in place.
+    The applied action is written back to ``actions``; state arrays are updated in place. With
+    ``metrics``, V, V_dot, V_next and the margins are computed as in `_rollout`.
     """
     for b in prange(eta.shape[0]):
         ws, J, R = _new_workspace()
         gw = np.zeros((12, 6, 6))
         dJi = np.empty((3, 6, 6))
         cw = np.zeros((6, 32))
+        v6 = np.empty((4, 6))
         eta_m = np.empty(6)
         nu_m = np.empty(6)
         for i in range(6):
@@ -308,13 +335,21 @@ def _loop_step(plant, model, ck, eta, nu, omega, integral, actions, sensor, sens
             nu_m[i] = nu[b, i] + sensor_nu[b, i]
         xi = actions[b].copy()
         tau = np.empty(6)
-        alpha_out[b], _ = _control(ck, model, b, eta_m, nu_m, integral[b], xi, dt, gw, dJi, cw,
-                                   actions[b], tau)
+        alpha, ok = _control(ck, model, b, eta_m, nu_m, integral[b], xi, dt, gw, dJi, cw,
+                             actions[b], tau)
+        alpha_out[b], ok_out[b] = alpha, ok
+        z = np.empty(6)
+        if metrics:
+            V_out[b], Vdot_out[b] = _metrics_now(plant, model, gw, dJi, alpha, eta[b], nu[b], omega[b],
+                                                 integral[b], current[b], ws, R, v6, np.empty((6, 6)),
+                                                 z, np.empty(6), np.empty(6), margins_out[b])
         omega_cmd = np.empty(omega.shape[1])
         for i in range(6):
             tau_out[b, i] = tau[i]
         _command(plant, tau, actuator[b], omega_cmd)
         _thruster_period(plant, eta[b], nu[b], omega[b], omega_cmd, current[b], dt, n_sub, ws, J, R)
+        if metrics:
+            Vnext_out[b] = _V_next(model, eta[b], nu[b], integral[b], sensor_next[b], dt, gw, alpha, v6, z)
 
 
 class LoopStepper:
@@ -364,8 +399,12 @@ class LoopStepper:
         p = np.einsum("bji,bj->bi", jacobian_inv(eta_m), nu_m @ self.model.M.T)
         return np.concatenate([p, eta_m, self.integral + self.dt * e], axis=1)
 
-    def step(self, actions) -> dict:
-        """Apply actions (B, 19) for one control step; returns ``tau_cmd``, ``alpha``, ``action``."""
+    def step(self, actions, metrics: bool = False) -> dict:
+        """Apply actions (B, 19) for one control step.
+
+        Returns ``tau_cmd`` (B, 6), ``alpha`` (B,), ``action`` (B, 19) applied, ``paper_ok`` (B,),
+        and with ``metrics`` also ``V``, ``V_dot``, ``V_next`` (B,) and ``margins`` (B, 5) of this step.
+        """
         if self.episodes is None:
             raise RuntimeError("call reset() first")
         if self.k >= self.episodes.steps:
@@ -373,11 +412,19 @@ class LoopStepper:
         a = np.array(actions, dtype=float, copy=True).reshape(self.batch, 19)
         if not np.all(np.isfinite(a)):
             raise ValueError("actions: contains NaN or inf")
-        ep, k = self.episodes, self.k
-        tau, alpha = np.empty((self.batch, 6)), np.empty(self.batch)
+        ep, k, B = self.episodes, self.k, self.batch
+        out = {"tau_cmd": np.empty((B, 6)), "alpha": np.empty(B), "paper_ok": np.zeros(B, np.bool_),
+               "V": np.full(B, np.nan), "V_dot": np.full(B, np.nan), "V_next": np.full(B, np.nan),
+               "margins": np.full((B, 5), np.nan)}
         c = np.ascontiguousarray
         _loop_step(self.plant.kernel(), self.model.kernel(), self.ck, self.eta, self.nu, self.omega,
-                   self.integral, a, c(ep.sensor[:, k]), c(ep.sensor_nu[:, k]), c(ep.actuator[:, k]),
-                   c(ep.current[:, k]), self.dt, self.substeps, tau, alpha)
+                   self.integral, a, c(ep.sensor[:, k]), c(ep.sensor_nu[:, k]), c(ep.sensor[:, k + 1]),
+                   c(ep.actuator[:, k]), c(ep.current[:, k]), self.dt, self.substeps, bool(metrics),
+                   out["tau_cmd"], out["alpha"], out["paper_ok"], out["V"], out["V_dot"], out["V_next"],
+                   out["margins"])
         self.k += 1
-        return {"tau_cmd": tau, "alpha": alpha, "action": a}
+        out["action"] = a
+        if not metrics:
+            for key in ("V", "V_dot", "V_next", "margins"):
+                del out[key]
+        return out

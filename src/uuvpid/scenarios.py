@@ -64,6 +64,8 @@ def gauss_markov(process: GaussMarkov, x0: np.ndarray, xi: np.ndarray, dt: float
         X_0 .. X_{T-1} (X_0 = clip(x0)).
     """
     B, T = xi.shape
+    if process.sigma == 0 and process.mu == 0:  # a constant: no loop needed
+        return np.repeat(np.clip(np.asarray(x0, dtype=float), process.lo, process.hi)[:, None], T, axis=1)
     a = math.exp(-process.mu * dt)
     s = process.sigma * (math.sqrt((1 - a * a) / (2 * process.mu)) if process.mu > 0 else math.sqrt(dt))
     out = np.empty((B, T))

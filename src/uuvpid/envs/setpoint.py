@@ -27,8 +27,7 @@ Step k (0-based) of an episode:
 - reward r_k = -(1/6) sum_i e_i^2 on the TRUE state after the step (angles wrapped): the per-step
   term of the CEM cost, so the return is minus the paper's episode cost J;
 - ``terminated`` only when the true state becomes non-finite (the loop diverged numerically); the
-  reward of that step is then `NONFINITE_REWARD` and the observation has NaN replaced by 0 and
-  inf by the largest float32; ``truncated`` when the episode reaches ``episode_steps`` (the
+  reward of that step is then `NONFINITE_REWARD` and its observation is all zeros; ``truncated`` when the episode reaches ``episode_steps`` (the
   environment sets it itself: no `TimeLimit` wrapper is needed or registered);
 - info: ``eta``, ``nu`` (true state, (6,) float64), and after a step ``tau_cmd`` (the body wrench
   command, (6,)) and, in gains mode, ``alpha`` (the Lyapunov alpha of the step's gains).
@@ -214,6 +213,20 @@ class _RowStepper(LoopStepper):
         self.omega[rows], self.integral[rows], self.k[rows] = 0.0, 0.0, 0
         self.started[rows] = True
 
+    def observe(self) -> np.ndarray:
+        """`LoopStepper.observe` (B, 18); NaN on the rows whose state is not finite."""
+        bad = ~(np.all(np.isfinite(self.eta), axis=1) & np.all(np.isfinite(self.nu), axis=1))
+        if not bad.any():
+            return super().observe()
+        eta, nu = self.eta, self.nu
+        self.eta, self.nu = np.where(bad[:, None], 0.0, eta), np.where(bad[:, None], 0.0, nu)
+        try:
+            x = super().observe()
+        finally:
+            self.eta, self.nu = eta, nu
+        x[bad] = np.nan
+        return x
+
     def measured(self) -> tuple[np.ndarray, np.ndarray]:
         """Measured (eta, nu) of every row at its own step."""
         r, ep = np.arange(self.batch), self.episodes
@@ -288,7 +301,9 @@ def _observations(s: _Settings, loop: _RowStepper) -> np.ndarray:
     x = loop.observe()
     if s.scaled_observations:
         x = x * DEFAULT_INPUT_SCALE
-    return np.nan_to_num(x.astype(np.float32), nan=0.0)
+    # a diverged row (NaN from `observe`, terminated) reads zeros; huge values saturate in float32
+    big = float(np.finfo(np.float32).max)
+    return np.clip(np.nan_to_num(x, nan=0.0), -big, big).astype(np.float32)
 
 
 def _clip_actions(s: _Settings, actions, n: int) -> np.ndarray:

@@ -1,0 +1,336 @@
+"""The gymnasium environments: API conformance, reward and episode semantics, the native VectorEnv."""
+
+from __future__ import annotations
+
+import functools
+import warnings
+
+import numpy as np
+import pytest
+
+gym = pytest.importorskip("gymnasium")
+
+from gymnasium.utils import seeding  # noqa: E402
+from gymnasium.utils.env_checker import check_env, data_equivalence  # noqa: E402
+from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
+
+import uuvpid.envs as E  # noqa: E402
+from uuvpid.closed_loop import LoopStepper  # noqa: E402
+from uuvpid.control import ActionPID  # noqa: E402
+from uuvpid.kinematics import wrap  # noqa: E402
+from uuvpid.policy import DEFAULT_INPUT_SCALE  # noqa: E402
+from uuvpid.scenarios import sample_episodes  # noqa: E402
+from uuvpid.simulator import BatchSimulator  # noqa: E402
+
+# check_env's advice on unbounded observation boxes and a non-[-1, 1] gains box: by design
+EXPECTED_WARNINGS = ("Box observation space minimum value is -infinity",
+                     "Box observation space maximum value is infinity",
+                     "we recommend using a symmetric and normalized space")
+
+
+def _true_cost(eta):
+    e = np.concatenate([eta[:3], wrap(eta[3:])])
+    return float(np.sum(e * e) / 6.0)
+
+
+@pytest.mark.parametrize("action_mode,scenario", [("gains", "nominal"), ("wrench", "nominal"),
+                                                  ("gains", "actuator_noise_current"),
+                                                  ("wrench", "sensor_noise")])
+def test_check_env_passes(action_mode, scenario):
+    env = gym.make(E.ENV_ID, action_mode=action_mode, scenario=scenario, render_mode="rgb_array")
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)  # with a spec: also re-makes the env for each render mode
+    unexpected = [str(w.message) for w in rec if not any(s in str(w.message) for s in EXPECTED_WARNINGS)]
+    assert not unexpected, unexpected
+    env.close()
+
+
+def test_spaces_and_dtypes():
+    env = E.RexROV2SetpointEnv()
+    assert env.observation_space.shape == (18,) and env.observation_space.dtype == np.float32
+    assert env.action_space.shape == (19,) and np.all(env.action_space.high == 10.0)
+    w = E.RexROV2SetpointEnv(action_mode="wrench")
+    assert w.action_space.shape == (6,) and np.all(w.action_space.low == -1) and np.all(w.action_space.high == 1)
+    obs, info = env.reset(seed=0)
+    assert obs.dtype == np.float32 and obs.shape == (18,)
+    assert set(info) == {"eta", "nu"}
+    np.testing.assert_array_equal(info["nu"], 0.0)
+    # initial pose of the scenario: |x, y, z| <= 1 m, |phi, theta| <= 0.1, |psi| <= 0.5 rad
+    assert np.all(np.abs(info["eta"]) <= [1, 1, 1, 0.1, 0.1, 0.5])
+    # nominal scenario: the observation's eta is the true eta
+    np.testing.assert_allclose(obs[6:12], info["eta"], rtol=1e-6)
+
+
+def test_reset_seed_determinism():
+    env = E.RexROV2SetpointEnv(scenario="sensor_noise")
+    a = np.full(19, 0.5, np.float32)
+
+    def episode(seed=None, n=5):
+        obs, info = env.reset(seed=seed)
+        out = [obs]
+        for _ in range(n):
+            out.append(env.step(a)[0])
+        return np.array(out), info["eta"]
+
+    o1, e1 = episode(seed=7)
+    o1b, e1b = episode()  # the next episode of the same stream
+    o2, e2 = episode(seed=7)
+    o2b, e2b = episode()
+    o3, e3 = episode(seed=8)
+    np.testing.assert_array_equal(o1, o2)
+    np.testing.assert_array_equal(o1b, o2b)
+    np.testing.assert_array_equal(e1, e2)
+    assert not np.array_equal(e1, e1b)
+    assert not np.array_equal(e1, e3)
+    # the episode draw is the scenario sampler on the env's np_random
+    _, info = env.reset(seed=3)
+    ref = sample_episodes("sensor_noise", 1, 200, env.plant.n_thrusters, seeding.np_random(3)[0])
+    np.testing.assert_array_equal(info["eta"], ref.eta0[0])
+
+
+@pytest.mark.parametrize("action_mode", ["gains", "wrench"])
+def test_reward_is_minus_true_squared_error(action_mode):
+    env = E.RexROV2SetpointEnv(scenario="sensor_noise", action_mode=action_mode)
+    env.action_space.seed(0)
+    obs, info = env.reset(seed=1)
+    for _ in range(20):
+        a = env.action_space.sample() if action_mode == "wrench" else np.full(19, 0.5, np.float32)
+        obs, r, term, trunc, info = env.step(a)
+        assert isinstance(r, float) and not term and not trunc
+        assert r == pytest.approx(-_true_cost(info["eta"]), rel=1e-12, abs=1e-300)
+        assert set(info) >= {"eta", "nu", "tau_cmd"}
+        assert ("alpha" in info) == (action_mode == "gains")
+    # the observation is the measured pose (noisy), the reward the true one
+    assert np.max(np.abs(obs[6:12] - info["eta"])) > 1e-3
+
+
+def test_truncation_at_episode_steps():
+    env = E.RexROV2SetpointEnv(episode_steps=5, action_mode="wrench")
+    env.reset(seed=0)
+    flags = [env.step(np.zeros(6, np.float32))[2:4] for _ in range(5)]
+    assert flags == [(False, False)] * 4 + [(False, True)]
+    assert env.step_count == 5
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(6, np.float32))
+    env.reset()
+    assert env.step_count == 0 and env.step(np.zeros(6, np.float32))[3] is False
+
+
+@pytest.mark.parametrize("action_mode", ["gains", "wrench"])
+def test_terminated_only_on_nonfinite_state(action_mode):
+    env = E.RexROV2SetpointEnv(action_mode=action_mode)
+    env.action_space.seed(0)
+    env.reset(seed=0)
+    env._loop.nu[0] = 1e150  # a velocity the RK4 step overflows on
+    obs, r, term, trunc, info = env.step(env.action_space.sample())
+    assert term and not trunc and r == E.NONFINITE_REWARD
+    assert not np.all(np.isfinite(info["eta"]))
+    assert obs in env.observation_space and np.all(obs == 0)
+    with pytest.raises(RuntimeError, match="not finite"):
+        env.step(env.action_space.sample())
+    obs, _ = env.reset()
+    assert np.all(np.isfinite(obs))
+
+
+def test_gains_mode_equals_loop_stepper():
+    """The env's gains mode is the library's LoopStepper with ActionPID on the same episode."""
+    env = E.RexROV2SetpointEnv(scenario="actuator_noise_current", episode_steps=30)
+    obs, _ = env.reset(seed=5)
+    ep = sample_episodes("actuator_noise_current", 1, 30, env.plant.n_thrusters, seeding.np_random(5)[0])
+    ls = LoopStepper(env.plant, ActionPID(env.P), 1)
+    x = ls.reset(ep)
+    np.testing.assert_array_equal(obs, x[0].astype(np.float32))
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        a = rng.uniform(0.1, 2.0, 19).astype(np.float32)
+        obs, r, *_rest, info = env.step(a)
+        out = ls.step(a[None].astype(float))
+        np.testing.assert_array_equal(info["eta"], ls.eta[0])
+        np.testing.assert_array_equal(info["tau_cmd"], out["tau_cmd"][0])
+        assert info["alpha"] == out["alpha"][0]
+        np.testing.assert_array_equal(obs, ls.observe()[0].astype(np.float32))
+
+
+def test_wrench_mode_equals_batch_simulator():
+    """Wrench mode: the same thrusters + RK4 step as BatchSimulator, the wrench scaled per axis."""
+    env = E.RexROV2SetpointEnv(scenario="actuator_noise_current", episode_steps=30, action_mode="wrench")
+    _, info = env.reset(seed=2)
+    ep = sample_episodes("actuator_noise_current", 1, 30, env.plant.n_thrusters, seeding.np_random(2)[0])
+    sim = BatchSimulator(env.plant, 1)
+    sim.reset(episodes=ep)
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        a = rng.uniform(-0.3, 0.3, 6).astype(np.float32)
+        _, _, _, _, info = env.step(a)
+        sim.step((a * env.wrench_scale)[None])
+        np.testing.assert_array_equal(info["eta"], sim.eta[0])
+        np.testing.assert_array_equal(info["tau_cmd"], a * env.wrench_scale)
+
+
+def test_wrench_limits_saturate_exactly_one_axis_at_a_time():
+    env = E.RexROV2SetpointEnv(action_mode="wrench")
+    lim = E.wrench_limits("rexrov2")
+    np.testing.assert_array_equal(env.wrench_scale, lim)
+    fmax = np.array([t.max_thrust for t in env.plant.thrusters])
+    for j in range(6):
+        f = env.plant.allocation_pinv @ (lim[j] * np.eye(6)[j])
+        assert np.max(np.abs(f) / fmax) == pytest.approx(1.0)
+    assert np.all((lim > 1000) & (lim < 5000))
+
+
+def test_scaled_observations_and_positive_actions():
+    raw = E.RexROV2SetpointEnv()
+    sc = E.RexROV2SetpointEnv(scaled_observations=True)
+    pos = E.RexROV2SetpointEnv(positive_actions=True)
+    o_raw, _ = raw.reset(seed=4)
+    o_sc, _ = sc.reset(seed=4)
+    pos.reset(seed=4)
+    np.testing.assert_allclose(o_sc, o_raw * DEFAULT_INPUT_SCALE.astype(np.float32), rtol=1e-6)
+    a = np.linspace(-3, 3, 19).astype(np.float32)
+    for _ in range(10):
+        o_raw, *_, i_raw = raw.step(np.logaddexp(0.0, a.astype(float)))  # softplus given directly
+        o_pos, *_, i_pos = pos.step(a)
+        np.testing.assert_allclose(i_pos["eta"], i_raw["eta"], rtol=1e-9, atol=1e-12)
+    # actions outside the box are clipped to it
+    big = E.RexROV2SetpointEnv(episode_steps=3)
+    clip = E.RexROV2SetpointEnv(episode_steps=3)
+    big.reset(seed=0)
+    clip.reset(seed=0)
+    np.testing.assert_array_equal(big.step(np.full(19, 50.0))[4]["eta"],
+                                  clip.step(np.full(19, 10.0))[4]["eta"])
+
+
+def test_render_rgb_array(tmp_path):
+    env = E.RexROV2SetpointEnv(render_mode="rgb_array", scenario="sensor_noise")
+    env.reset(seed=0)
+    for _ in range(10):
+        env.step(np.full(19, 0.5, np.float32))
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert frame.shape[:2] == (320, 640)
+    assert frame.std() > 10  # not a blank image
+    env.step(np.full(19, 0.5, np.float32))
+    assert not np.array_equal(env.render(), frame)
+    env.close()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert E.RexROV2SetpointEnv().render() is None
+
+
+def _sync(n, **kw):
+    return SyncVectorEnv([functools.partial(E.RexROV2SetpointEnv, **kw) for _ in range(n)],
+                         autoreset_mode=AutoresetMode.NEXT_STEP)
+
+
+@pytest.mark.parametrize("action_mode,scenario", [("gains", "sensor_noise"),
+                                                  ("wrench", "actuator_noise_current")])
+def test_vector_env_equals_scalar_envs(action_mode, scenario):
+    """N copies on the batched loop == N scalar envs (SyncVectorEnv, seeds s + i), step for step,
+    over several episodes (autoreset), with one sub-env diverging mid-episode (rows desynchronise)."""
+    n, T, kw = 3, 7, dict(action_mode=action_mode, scenario=scenario, episode_steps=7)
+    venv = E.RexROV2SetpointVectorEnv(num_envs=n, **kw)
+    senv = _sync(n, **kw)
+    assert venv.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    assert venv.single_action_space == senv.single_action_space
+    assert venv.single_observation_space == senv.single_observation_space
+    o_v, i_v = venv.reset(seed=11)
+    o_s, i_s = senv.reset(seed=11)
+    np.testing.assert_array_equal(o_v, o_s)
+    assert data_equivalence(i_v, i_s, exact=True)
+    venv.action_space.seed(3)
+    n_resets = 0
+    for t in range(3 * T + 4):
+        if t == 9:  # sub-env 1 diverges on this step: terminated, then autoreset out of phase
+            venv._loop.nu[1] = 1e150
+            senv.envs[1].unwrapped._loop.nu[0] = 1e150
+        a = venv.action_space.sample()
+        if action_mode == "gains":
+            a = np.abs(a) / 5 + 0.05
+        out_v, out_s = venv.step(a), senv.step(a)
+        for x, y in zip(out_v[:4], out_s[:4]):
+            np.testing.assert_array_equal(x, y)
+            assert x.dtype == y.dtype and x.shape == y.shape
+        assert data_equivalence(out_v[4], out_s[4], exact=True)
+        n_resets += int(np.sum(~out_v[4]["_tau_cmd"]))
+        if t == 9:
+            assert out_v[2].tolist() == [False, True, False]
+    assert n_resets >= 3 * n  # every sub-env went through the autoreset path
+    np.testing.assert_array_equal(venv.step_count, [e.unwrapped.step_count for e in senv.envs])
+    assert len(set(venv.step_count.tolist())) > 1  # rows out of phase after the termination
+    # partial reset and a list of seeds, as SyncVectorEnv
+    mask = np.array([True, False, True])
+    o_v, i_v = venv.reset(seed=[1, 2, 3], options={"reset_mask": mask})
+    o_s, i_s = senv.reset(seed=[1, 2, 3], options={"reset_mask": mask.copy()})
+    np.testing.assert_array_equal(o_v, o_s)
+    assert data_equivalence(i_v, i_s, exact=True)
+
+
+def test_vector_env_next_step_autoreset_semantics():
+    venv = E.RexROV2SetpointVectorEnv(num_envs=2, episode_steps=3, action_mode="wrench")
+    obs0, _ = venv.reset(seed=0)
+    a = np.zeros((2, 6), np.float32)
+    for _ in range(2):
+        assert not venv.step(a)[3].any()
+    obs, rew, term, trunc, info = venv.step(a)
+    assert trunc.all() and not term.any() and np.all(rew < 0)
+    obs, rew, term, trunc, info = venv.step(a)  # the reset step: action ignored
+    assert np.all(rew == 0) and not term.any() and not trunc.any()
+    assert "tau_cmd" not in info and info["_eta"].all()
+    assert np.all(venv.step_count == 0)
+    assert not np.array_equal(obs, obs0)  # the next episodes of each stream
+    frames = E.RexROV2SetpointVectorEnv(num_envs=2, render_mode="rgb_array")
+    frames.reset(seed=0)
+    f = frames.render()
+    assert isinstance(f, tuple) and len(f) == 2 and f[0].shape == (320, 640, 3)
+
+
+def test_make_and_make_vec():
+    env = gym.make(E.ENV_ID, episode_steps=4, scenario="sensor_noise")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (18,) and isinstance(env.unwrapped, E.RexROV2SetpointEnv)
+    assert env.unwrapped.episode_steps == 4
+    for mode in ("vector_entry_point", gym.VectorizeMode.VECTOR_ENTRY_POINT, None):
+        venv = gym.make_vec(E.ENV_ID, num_envs=3, vectorization_mode=mode, action_mode="wrench")
+        assert isinstance(venv.unwrapped, E.RexROV2SetpointVectorEnv)
+        obs, info = venv.reset(seed=0)
+        assert obs.shape == (3, 18) and venv.action_space.shape == (3, 6)
+        obs, rew, term, trunc, info = venv.step(venv.action_space.sample())
+        assert rew.shape == (3,) and term.dtype == np.bool_ and info["eta"].shape == (3, 6)
+        venv.close()
+    sync = gym.make_vec(E.ENV_ID, num_envs=2, vectorization_mode="sync")
+    assert isinstance(sync.unwrapped, SyncVectorEnv)
+    # registering again is a no-op (no "overriding" warning)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        E.register_envs()
+
+
+@pytest.mark.parametrize("kw,name", [({"scenario": "calm_sea"}, "scenario"),
+                                     ({"action_mode": "torque"}, "action_mode"),
+                                     ({"episode_steps": 0}, "episode_steps"),
+                                     ({"alpha_mode": "fast"}, "alpha_mode"),
+                                     ({"render_mode": "human"}, "render_mode"),
+                                     ({"action_bound": -1.0}, "action_bound"),
+                                     ({"vehicle": "no-such-vehicle"}, "vehicle"),
+                                     ({"model": "no-such-vehicle"}, "vehicle")])
+def test_bad_kwargs_raise_value_error(kw, name):
+    with pytest.raises(ValueError, match=name):
+        E.RexROV2SetpointEnv(**kw)
+    with pytest.raises(ValueError, match=name):
+        E.RexROV2SetpointVectorEnv(num_envs=2, **kw)
+
+
+def test_bad_actions_and_num_envs():
+    env = E.RexROV2SetpointEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(np.zeros(6))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.full(19, np.nan))
+    with pytest.raises(ValueError, match="num_envs"):
+        E.RexROV2SetpointVectorEnv(num_envs=0)
+    with pytest.raises(ValueError, match="eta0"):
+        env.reset(options={"eta0": [1.0, 2.0]})
+    obs, info = env.reset(options={"eta0": [0.5, 0, 0, 0, 0, 0.2]})
+    np.testing.assert_array_equal(info["eta"], [0.5, 0, 0, 0, 0, 0.2])
