@@ -11,7 +11,7 @@ import pytest
 gym = pytest.importorskip("gymnasium")
 
 from gymnasium.utils import seeding  # noqa: E402
-from gymnasium.utils.env_checker import check_env, data_equivalence  # noqa: E402
+from gymnasium.utils.env_checker import check_env  # noqa: E402
 from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
 
 import uuvpid.envs as E  # noqa: E402
@@ -218,6 +218,14 @@ def test_render_rgb_array(tmp_path):
         assert E.RexROV2SetpointEnv().render() is None
 
 
+def _assert_infos_equal(a, b):
+    """Same keys, dtypes, shapes and values (NaN == NaN: the diverged sub-env's eta)."""
+    assert set(a) == set(b)
+    for k in a:
+        assert a[k].dtype == b[k].dtype and a[k].shape == b[k].shape, k
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
 def _sync(n, **kw):
     return SyncVectorEnv([functools.partial(E.RexROV2SetpointEnv, **kw) for _ in range(n)],
                          autoreset_mode=AutoresetMode.NEXT_STEP)
@@ -237,7 +245,7 @@ def test_vector_env_equals_scalar_envs(action_mode, scenario):
     o_v, i_v = venv.reset(seed=11)
     o_s, i_s = senv.reset(seed=11)
     np.testing.assert_array_equal(o_v, o_s)
-    assert data_equivalence(i_v, i_s, exact=True)
+    _assert_infos_equal(i_v, i_s)
     venv.action_space.seed(3)
     n_resets = 0
     for t in range(3 * T + 4):
@@ -251,8 +259,8 @@ def test_vector_env_equals_scalar_envs(action_mode, scenario):
         for x, y in zip(out_v[:4], out_s[:4]):
             np.testing.assert_array_equal(x, y)
             assert x.dtype == y.dtype and x.shape == y.shape
-        assert data_equivalence(out_v[4], out_s[4], exact=True)
-        n_resets += int(np.sum(~out_v[4]["_tau_cmd"]))
+        _assert_infos_equal(out_v[4], out_s[4])
+        n_resets += n - int(np.sum(out_v[4].get("_tau_cmd", np.zeros(n, bool))))
         if t == 9:
             assert out_v[2].tolist() == [False, True, False]
     assert n_resets >= 3 * n  # every sub-env went through the autoreset path
@@ -263,7 +271,7 @@ def test_vector_env_equals_scalar_envs(action_mode, scenario):
     o_v, i_v = venv.reset(seed=[1, 2, 3], options={"reset_mask": mask})
     o_s, i_s = senv.reset(seed=[1, 2, 3], options={"reset_mask": mask.copy()})
     np.testing.assert_array_equal(o_v, o_s)
-    assert data_equivalence(i_v, i_s, exact=True)
+    _assert_infos_equal(i_v, i_s)
 
 
 def test_vector_env_next_step_autoreset_semantics():

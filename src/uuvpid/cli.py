@@ -90,7 +90,12 @@ def _policies(specs: list[str]) -> dict:
 def cmd_evaluate(args) -> int:
     from .evaluate import evaluate
 
+    from .config import CONTROLLERS
+
     cfg = _config(args)
+    for c in args.controllers or []:
+        if c not in CONTROLLERS:
+            raise UsageError(f"unknown controller {c!r}; choose from {', '.join(CONTROLLERS)}")
     pols = _policies(args.policy)
     controllers = args.controllers or [c for c in cfg.evaluate.controllers
                                        if c.startswith("naive") or c in pols]
@@ -131,14 +136,14 @@ def cmd_reproduce(args) -> int:
     from .train import train
 
     t0 = time.perf_counter()
-    base = "quick" if args.quick and args.config == "paper" else args.config
-    args.config = base
-    cfg = _config(args)
-    if args.quick and base != "quick":
+    quick = {}
+    if args.quick:  # the quick preset's budget on top of the chosen config, nothing else
         q = load_config("quick")
-        cfg = cfg.replace(train=q.train, evaluate=q.evaluate.__class__(
-            episodes=q.evaluate.episodes, steps=q.evaluate.steps,
-            scenarios=cfg.evaluate.scenarios, controllers=cfg.evaluate.controllers))
+        quick = {"train": {"epochs": q.train.epochs, "validation_episodes": q.train.validation_episodes},
+                 "evaluate": {"episodes": q.evaluate.episodes, "steps": q.evaluate.steps}}
+    cfg = _config(args, quick)
+    if args.quick and args.config == "paper":
+        cfg = cfg.replace(name="quick")
     out = Path(args.out or f"runs/{cfg.name}")
     _fresh_dir(out, args.overwrite)
     (out / "config.toml").write_text(cfg.to_toml())
@@ -199,9 +204,24 @@ def cmd_simulate(args) -> int:
     from .closed_loop import simulate_closed_loop
     from .metrics import squared_error
 
-    eta0 = np.array([float(x) for x in args.eta0.split(",")]) if args.eta0 else None
-    if eta0 is not None and eta0.shape != (6,):
-        raise UsageError(f"--eta0: expected 6 comma-separated numbers, got {args.eta0!r}")
+    eta0 = None
+    if args.eta0:
+        try:
+            eta0 = np.array([float(x) for x in args.eta0.split(",")])
+        except ValueError:
+            eta0 = np.zeros(0)
+        if eta0.shape != (6,):
+            raise UsageError(f"--eta0: expected 6 comma-separated numbers, got {args.eta0!r}")
+    if args.out:
+        out = Path(args.out)
+        if not out.parent.is_dir():
+            raise UsageError(f"--out: cannot write {out}: directory {out.parent} does not exist")
+        if out.exists() and not args.overwrite:
+            raise UsageError(f"--out: {out} already exists (pass --overwrite to replace it)")
+    ctrl = args.controller
+    if ctrl not in ("naive", "naive_alpha_paper") and not Path(ctrl).exists():
+        raise UsageError(f"--controller: {ctrl!r} is neither naive, naive_alpha_paper nor a policy "
+                         "file or run directory")
     if eta0 is None:
         rng = np.random.default_rng(args.seed)
         eta0 = rng.uniform(-1, 1, 6) * np.array([1, 1, 1, 0.1, 0.1, 0.5])
@@ -307,19 +327,24 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--eta0", metavar="x,y,z,phi,theta,psi", help="initial pose (default: random)")
     s.add_argument("--out", metavar="FILE.npz", help="save the trajectory")
+    s.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     common(s, config=False)
     s.set_defaults(func=cmd_simulate)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit code (2 for a usage or input error)."""
+    """Entry point; returns the exit code (2 for an input error; argparse exits with 2 itself)."""
     parser = _parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
     except ValueError as exc:  # includes UsageError, RunDirError and config/vehicle validation
         print(f"uuvpid {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # unreadable or unwritable files
+        print(f"uuvpid {args.command}: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "),
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"uuvpid {args.command}: interrupted", file=sys.stderr)

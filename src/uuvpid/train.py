@@ -266,5 +266,6 @@ def load_policy(path: str | Path, deterministic: bool = False) -> LBPolicy:
                             input_scaling=bool(z["input_scaling"]),
                             positive_actions=bool(z["positive_actions"]),
                             deterministic=deterministic, name=str(z["variant"]))
-    except (KeyError, OSError, ValueError) as exc:
-        raise ValueError(f"{p}: not a uuvpid policy file ({exc})") from None
+    except (KeyError, OSError, ValueError, EOFError) as exc:
+        what = f"missing field {exc}" if isinstance(exc, KeyError) else "unreadable as a policy .npz"
+        raise ValueError(f"{p}: not a uuvpid policy file ({what})") from None

@@ -54,14 +54,14 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ..closed_loop import LoopStepper, _loop_step
+from ..closed_loop import LoopStepper
 from ..control import ActionPID, FixedWrench
 from ..kinematics import wrap
 from ..lyapunov import ALPHA_MODES, N_ACTION
 from ..metrics import squared_error
 from ..policy import DEFAULT_INPUT_SCALE, N_IN
 from ..scenarios import Episodes, get_scenario, sample_episodes
-from ..simulator import CONTROL_DT, DEFAULT_SUBSTEPS, _step_batch
+from ..simulator import CONTROL_DT, DEFAULT_SUBSTEPS, BatchSimulator
 from ..vehicle import Vehicle, load_vehicle
 
 __all__ = ["ACTION_MODES", "NONFINITE_REWARD", "RexROV2SetpointEnv", "RexROV2SetpointVectorEnv",
@@ -173,20 +173,23 @@ def _settings(scenario="nominal", vehicle="rexrov2", model=None, episode_steps=2
 # B loops with a step counter per row (rows start and end their episodes independently)
 
 
-class _RowStepper(LoopStepper):
-    """`LoopStepper` whose rows have their own step counters and can be reset one by one.
+class _RowStepper:
+    """B loops whose rows keep their own step counter and are reset one by one.
 
-    Gains mode steps the rows with the compiled `_loop_step` (kind ACTION); wrench mode sends the
-    wrench straight to the compiled thruster + RK4 step of the simulator (`_step_batch`), after
-    advancing the integral of the observation as the PID would. The observation is `observe` of
-    `LoopStepper` (the policy input on the measured state).
+    Each control step goes through the library's steppers, so the physics and the control law
+    are the compiled kernels of training and evaluation: gains mode through
+    `uuvpid.closed_loop.LoopStepper` with `ActionPID`, wrench mode through
+    `uuvpid.simulator.BatchSimulator` (thrusters + RK4, the wrench command given). The rows to
+    step are loaded into a stepper of their batch size with a one-step window of their own
+    episodes (their step k, and k + 1 for the next measurement), stepped, and written back.
+    The observation is `LoopStepper.observe` (the LB policy's input on the measured state).
+    In wrench mode the integral of the observation advances as the PID's would (I += dt e_k).
     """
 
     def __init__(self, s: _Settings, batch: int):
-        ctrl = (ActionPID(s.P, s.alpha_mode, s.positive_actions) if s.action_mode == "gains"
-                else FixedWrench())
-        super().__init__(s.plant, ctrl, batch, model=s.model, dt=s.dt, substeps=s.substeps)
-        self.mode = s.action_mode
+        self.s, self.batch, self.mode = s, int(batch), s.action_mode
+        self.ctrl = (ActionPID(s.P, s.alpha_mode, s.positive_actions) if s.action_mode == "gains"
+                     else FixedWrench())
         self.wrench_scale = wrench_limits(s.plant) if s.action_mode == "wrench" else None
         B, T, n = self.batch, s.episode_steps, s.plant.n_thrusters
         self.episodes = Episodes(eta0=np.zeros((B, 6)), nu0=np.zeros((B, 6)),
@@ -197,11 +200,30 @@ class _RowStepper(LoopStepper):
         self.omega, self.integral = np.zeros((B, n)), np.zeros((B, 6))
         self.k = np.zeros(B, np.int64)
         self.started = np.zeros(B, bool)
+        self._steppers: dict = {}
 
-    def reset(self, episodes: Episodes) -> np.ndarray:
-        """Start new episodes on every row; returns the observations (B, 18)."""
-        self.reset_rows(np.arange(self.batch), episodes)
-        return self.observe()
+    def _stepper(self, n: int, kind: str):
+        key = (kind, n)
+        if key not in self._steppers:
+            s = self.s
+            if kind == "sim":
+                st = BatchSimulator(s.plant, n, s.scenario, dt=s.dt, substeps=s.substeps)
+            else:
+                st = LoopStepper(s.plant, self.ctrl if kind == "loop" else FixedWrench(), n,
+                                 model=s.model, dt=s.dt, substeps=s.substeps)
+            self._steppers[key] = st
+        return self._steppers[key]
+
+    def _window(self, rows: np.ndarray, eta: np.ndarray, nu: np.ndarray) -> Episodes:
+        """One-step episodes of those rows at their current step, starting from (eta, nu)."""
+        ep, k = self.episodes, self.k[rows]
+        kk = np.minimum(k[:, None] + np.arange(2), ep.steps)  # k, k + 1 (sensor has T + 1 rows)
+        kt = np.minimum(k, ep.steps - 1)[:, None]
+        r = rows[:, None]
+        # the action is given from outside: the action-noise draws are not used
+        return Episodes(eta0=eta, nu0=nu, sensor=ep.sensor[r, kk], sensor_nu=ep.sensor_nu[r, kk],
+                        actuator=ep.actuator[r, kt], current=ep.current[r, kt],
+                        action_noise=np.broadcast_to(0.0, (len(rows), 1, N_ACTION)))
 
     def reset_rows(self, rows: np.ndarray, episodes: Episodes) -> None:
         """Start the episodes (batch len(rows)) on those rows."""
@@ -214,27 +236,15 @@ class _RowStepper(LoopStepper):
         self.started[rows] = True
 
     def observe(self) -> np.ndarray:
-        """`LoopStepper.observe` (B, 18); NaN on the rows whose state is not finite."""
+        """`LoopStepper.observe` of every row at its own step (B, 18); NaN on non-finite rows."""
         bad = ~(np.all(np.isfinite(self.eta), axis=1) & np.all(np.isfinite(self.nu), axis=1))
-        if not bad.any():
-            return super().observe()
-        eta, nu = self.eta, self.nu
-        self.eta, self.nu = np.where(bad[:, None], 0.0, eta), np.where(bad[:, None], 0.0, nu)
-        try:
-            x = super().observe()
-        finally:
-            self.eta, self.nu = eta, nu
+        ok = lambda x: np.where(bad[:, None], 0.0, x)  # noqa: E731
+        ls = self._stepper(self.batch, "obs")
+        _load(ls, self._window(np.arange(self.batch), ok(self.eta), ok(self.nu)), self.omega,
+              self.integral)
+        x = ls.observe()
         x[bad] = np.nan
         return x
-
-    def measured(self) -> tuple[np.ndarray, np.ndarray]:
-        """Measured (eta, nu) of every row at its own step."""
-        r, ep = np.arange(self.batch), self.episodes
-        return self.eta + ep.sensor[r, self.k], self.nu + ep.sensor_nu[r, self.k]
-
-    def step(self, actions) -> dict:
-        """Step every row; see `step_rows`."""
-        return self.step_rows(np.arange(self.batch), actions)
 
     def step_rows(self, rows: np.ndarray, actions) -> dict:
         """Advance those rows by one control step with actions (len(rows), 19 or 6).
@@ -243,35 +253,45 @@ class _RowStepper(LoopStepper):
         one, after softplus if positive_actions).
         """
         rows = np.asarray(rows, np.int64)
-        n, ep = len(rows), self.episodes
+        n = len(rows)
         if not np.all(self.started[rows]):
             raise RuntimeError("call reset() first")
-        k = self.k[rows]
-        if np.any(k >= ep.steps):
-            raise RuntimeError(f"episode horizon of {ep.steps} steps reached; reset()")
-        full = n == self.batch
-        sel = (lambda x: x) if full else (lambda x: x[rows])
-        eta, nu, omega, integral = (sel(x) for x in (self.eta, self.nu, self.omega, self.integral))
+        if np.any(self.k[rows] >= self.episodes.steps):
+            raise RuntimeError(f"episode horizon of {self.episodes.steps} steps reached; reset()")
+        eta, nu = self.eta[rows], self.nu[rows]
         if not (np.all(np.isfinite(eta)) and np.all(np.isfinite(nu))):
             raise RuntimeError("the state is not finite (the episode terminated); reset()")
-        sensor, sensor_nu = ep.sensor[rows, k], ep.sensor_nu[rows, k]
-        actuator, current = ep.actuator[rows, k], ep.current[rows, k]
-        tau, alpha = np.empty((n, 6)), np.full(n, np.nan)
+        win = self._window(rows, eta, nu)
         if self.mode == "gains":
-            a = np.array(actions, dtype=float, copy=True).reshape(n, N_ACTION)
-            _loop_step(self.plant.kernel(), self.model.kernel(), self.ck, eta, nu, omega, integral,
-                       a, sensor, sensor_nu, actuator, current, self.dt, self.substeps, tau, alpha)
+            a = np.array(actions, dtype=float).reshape(n, N_ACTION)
+            ls = self._stepper(n, "loop")
+            _load(ls, win, self.omega[rows], self.integral[rows])
+            out = ls.step(a)
+            self.eta[rows], self.nu[rows] = ls.eta, ls.nu
+            self.omega[rows], self.integral[rows] = ls.omega, ls.integral
+            tau, alpha, a = out["tau_cmd"], out["alpha"], out["action"]
         else:
-            a = np.array(actions, dtype=float, copy=True).reshape(n, 6)
-            eta_m = eta + sensor
-            integral += self.dt * -np.concatenate([eta_m[:, :3], wrap(eta_m[:, 3:])], axis=1)
-            tau[:] = a * self.wrench_scale
-            _step_batch(self.plant.kernel(), eta, nu, omega, tau.copy(), actuator, current, self.dt,
-                        self.substeps)
-        if not full:
-            self.eta[rows], self.nu[rows], self.omega[rows], self.integral[rows] = eta, nu, omega, integral
+            a = np.array(actions, dtype=float).reshape(n, 6)
+            sim = self._stepper(n, "sim")
+            eta_m, _ = sim.reset(episodes=win)
+            sim.omega = self.omega[rows]
+            tau = a * self.wrench_scale
+            sim.step(tau)
+            self.eta[rows], self.nu[rows], self.omega[rows] = sim.eta, sim.nu, sim.omega
+            self.integral[rows] += self.s.dt * -np.concatenate([eta_m[:, :3], wrap(eta_m[:, 3:])], axis=1)
+            alpha = np.full(n, np.nan)
         self.k[rows] += 1
         return {"tau_cmd": tau, "alpha": alpha, "action": a}
+
+
+def _load(ls: LoopStepper, window: Episodes, omega: np.ndarray, integral: np.ndarray) -> None:
+    """Put a LoopStepper in the state (window.eta0, window.nu0, omega, integral) at step 0 of
+    ``window``: what `LoopStepper.reset` does, without the rotor and integral reset and without
+    computing the observation."""
+    ls.episodes = window
+    ls.eta, ls.nu = window.eta0.copy(), window.nu0.copy()
+    ls.omega, ls.integral = np.array(omega, dtype=float), np.array(integral, dtype=float)
+    ls.k = 0
 
 
 def _stack(episodes: list[Episodes]) -> Episodes:
