@@ -41,7 +41,8 @@ def test_check_env_passes(action_mode, scenario):
     with warnings.catch_warnings(record=True) as rec:
         warnings.simplefilter("always")
         check_env(env.unwrapped)  # with a spec: also re-makes the env for each render mode
-    unexpected = [str(w.message) for w in rec if not any(s in str(w.message) for s in EXPECTED_WARNINGS)]
+    unexpected = [str(w.message) for w in rec
+                  if not any(s in str(w.message) for s in EXPECTED_WARNINGS)]
     assert not unexpected, unexpected
     env.close()
 
@@ -51,7 +52,8 @@ def test_spaces_and_dtypes():
     assert env.observation_space.shape == (18,) and env.observation_space.dtype == np.float32
     assert env.action_space.shape == (19,) and np.all(env.action_space.high == 10.0)
     w = E.RexROV2SetpointEnv(action_mode="wrench")
-    assert w.action_space.shape == (6,) and np.all(w.action_space.low == -1) and np.all(w.action_space.high == 1)
+    assert w.action_space.shape == (6,)
+    assert np.all(w.action_space.low == -1) and np.all(w.action_space.high == 1)
     obs, info = env.reset(seed=0)
     assert obs.dtype == np.float32 and obs.shape == (18,)
     assert set(info) == {"eta", "nu"}

@@ -1,4 +1,4 @@
-"""Command line: ``uuvpid reproduce | train | evaluate | plot | export | simulate``.
+"""Command line: ``uuvpid reproduce | train | evaluate | plot | baseline | export | simulate``.
 
 Every error in the input (bad config, unknown scenario, missing policy, an existing output
 directory) prints one line to stderr and exits with code 2; nothing is overwritten unless
@@ -160,9 +160,18 @@ def cmd_reproduce(args) -> int:
                f"{len(cfg.evaluate.scenarios)} scenarios x {cfg.evaluate.episodes} episodes x "
                f"{cfg.evaluate.steps} steps")
     res = evaluate(cfg, pols, out, progress=_progress(args))
-    _print_table(args, res.metrics)
     info = {"config": cfg.name, "config_hash": cfg.hash(), "seed": cfg.seed,
             "train_wall_s": train_wall, "eval_wall_s": round(res.wall_s, 2)}
+    if args.baseline:
+        from .baseline import train_baseline
+        from .evaluate import merge_results, write_results
+
+        _say(args, f"[baseline] {args.baseline.upper()} for {args.baseline_steps} environment steps")
+        b = train_baseline(args.baseline, cfg, args.baseline_steps, out / "baseline")
+        res = merge_results(res, b["metrics"], b["series"])
+        write_results(out, res.metrics, res.timeseries)
+        info["baseline"] = {k: b[k] for k in ("algorithm", "steps", "train_wall_s", "eval_wall_s")}
+    _print_table(args, res.metrics)
     t_plot = time.perf_counter()
     paths = plot_run(out)
     info["plot_wall_s"] = round(time.perf_counter() - t_plot, 2)
@@ -171,6 +180,25 @@ def cmd_reproduce(args) -> int:
     report = write_report(out, info)
     _say(args, f"[report] {len(paths)} figures; total {info['total_wall_s']:.1f} s")
     _say(args, f"report: {report}")
+    return 0
+
+
+def cmd_baseline(args) -> int:
+    from .baseline import train_baseline
+    from .evaluate import write_results
+
+    cfg = _config(args)
+    out = Path(args.out)
+    _fresh_dir(out, args.overwrite)
+    (out / "config.toml").write_text(cfg.to_toml())
+    _say(args, f"[baseline] {args.algo.upper()} for {args.steps} environment steps on "
+               f"{cfg.train.scenario}, then {cfg.evaluate.episodes} x {cfg.evaluate.steps}-step "
+               "episodes per scenario")
+    res = train_baseline(args.algo, cfg, args.steps, out / "agent")
+    write_results(out, res["metrics"], res["series"])
+    _print_table(args, res["metrics"])
+    _say(args, f"trained in {res['train_wall_s']:.1f} s, evaluated in {res['eval_wall_s']:.1f} s; "
+               f"metrics: {out / 'metrics.json'} (uuvpid plot {out} draws the figures)")
     return 0
 
 
@@ -275,6 +303,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", metavar="DIR", help="run directory (default runs/<config name>)")
     r.add_argument("--quick", action="store_true", help="a small budget for a smoke run")
     r.add_argument("--overwrite", action="store_true", help="reuse an existing run directory")
+    r.add_argument("--baseline", choices=["sac", "ppo"], help="add a DRL-tuned PID (extra 'rl')")
+    r.add_argument("--baseline-steps", type=int, default=20000, metavar="N",
+                   help="environment steps for --baseline (default 20000)")
     r.set_defaults(func=cmd_reproduce)
 
     t = sub.add_parser("train", help="train one LB-PID variant with CEM")
@@ -305,6 +336,15 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("run_dir", metavar="RUN_DIR")
     common(pl, config=False)
     pl.set_defaults(func=cmd_plot)
+
+    bl = sub.add_parser("baseline", help="DRL baseline: SAC or PPO tunes the same PID (extra 'rl')")
+    bl.add_argument("algo", choices=["sac", "ppo"])
+    common(bl)
+    bl.add_argument("--steps", type=int, default=20000, help="environment steps of training (default 20000)")
+    bl.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    bl.add_argument("--episodes", type=int, help="override evaluate.episodes")
+    bl.add_argument("--overwrite", action="store_true", help="reuse an existing output directory")
+    bl.set_defaults(func=cmd_baseline)
 
     x = sub.add_parser("export", help="write a deployable controller bundle (JSON) for uuvpid.runtime")
     x.add_argument("source", metavar="RUN_DIR|naive",

@@ -98,12 +98,23 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
     bar.close()
     wall = time.perf_counter() - t0
     if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-        np.savez_compressed(out / "timeseries.npz", **{f"{k}__{f}": v for k, d in series.items()
-                                                       for f, v in d.items()})
+        write_results(out_dir, metrics, series)
     return EvalResult(metrics=metrics, timeseries=series, wall_s=wall)
+
+
+def write_results(out_dir: str | Path, metrics: dict, series: dict) -> None:
+    """Write ``metrics.json`` and ``timeseries.npz`` (the layout `uuvpid plot` reads)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    np.savez_compressed(out / "timeseries.npz", **{f"{k}__{f}": v for k, d in series.items()
+                                                   for f, v in d.items()})
+
+
+def merge_results(a: EvalResult, metrics: dict, series: dict) -> EvalResult:
+    """Add another controller's metrics and time series (same scenarios) to an evaluation."""
+    m = {s: {**a.metrics.get(s, {}), **metrics.get(s, {})} for s in {**a.metrics, **metrics}}
+    return EvalResult(metrics=m, timeseries={**a.timeseries, **series}, wall_s=a.wall_s)
 
 
 def load_timeseries(path: str | Path) -> dict[str, dict[str, np.ndarray]]:

@@ -48,6 +48,8 @@ CONTROLLER_COLORS = {
     "lb_constrained_orth": "#17becf",  # cyan
     "lb_crn": "#e377c2",             # pink
     "lb_improved": "#000000",        # black
+    "drl_sac": "#bcbd22",            # olive
+    "drl_ppo": "#7f7f7f",            # grey
 }
 _EXTRA_COLORS = ("#e377c2", "#17becf", "#bcbd22", "#7f7f7f", "#000000")
 _LINESTYLES = {
@@ -69,6 +71,8 @@ _LABELS = {
     "lb_constrained_orth": "LB PID, positive actions, orthogonal P",
     "lb_crn": "LB PID, common random numbers in training",
     "lb_improved": "LB PID, all improvements",
+    "drl_sac": "PID tuned by SAC (DRL baseline)",
+    "drl_ppo": "PID tuned by PPO (DRL baseline)",
 }
 _SCENARIO_TITLES = {
     "nominal": "nominal (no disturbance)",

@@ -27,8 +27,9 @@ Step k (0-based) of an episode:
 - reward r_k = -(1/6) sum_i e_i^2 on the TRUE state after the step (angles wrapped): the per-step
   term of the CEM cost, so the return is minus the paper's episode cost J;
 - ``terminated`` only when the true state becomes non-finite (the loop diverged numerically); the
-  reward of that step is then `NONFINITE_REWARD` and its observation is all zeros; ``truncated`` when the episode reaches ``episode_steps`` (the
-  environment sets it itself: no `TimeLimit` wrapper is needed or registered);
+  reward of that step is then `NONFINITE_REWARD` and its observation is all zeros;
+  ``truncated`` when the episode reaches ``episode_steps`` (the environment sets it itself: no
+  `TimeLimit` wrapper is needed or registered);
 - info: ``eta``, ``nu`` (true state, (6,) float64), and after a step ``tau_cmd`` (the body wrench
   command, (6,)) and, in gains mode, ``alpha`` (the Lyapunov alpha of the step's gains).
 
@@ -278,7 +279,8 @@ class _RowStepper:
             tau = a * self.wrench_scale
             sim.step(tau)
             self.eta[rows], self.nu[rows], self.omega[rows] = sim.eta, sim.nu, sim.omega
-            self.integral[rows] += self.s.dt * -np.concatenate([eta_m[:, :3], wrap(eta_m[:, 3:])], axis=1)
+            e = -np.concatenate([eta_m[:, :3], wrap(eta_m[:, 3:])], axis=1)
+            self.integral[rows] += self.s.dt * e
             alpha = np.full(n, np.nan)
         self.k[rows] += 1
         return {"tau_cmd": tau, "alpha": alpha, "action": a}
@@ -329,8 +331,8 @@ def _observations(s: _Settings, loop: _RowStepper) -> np.ndarray:
 def _clip_actions(s: _Settings, actions, n: int) -> np.ndarray:
     a = np.asarray(actions, dtype=float)
     if a.size != n * s.action_dim:
-        raise ValueError(f"action: expected {n * s.action_dim} values "
-                         f"({'(' + str(n) + ', ' if n > 1 else '('}{s.action_dim})), got shape {a.shape}")
+        want = (s.action_dim,) if n == 1 else (n, s.action_dim)
+        raise ValueError(f"action: expected shape {want} ({s.action_mode} mode), got {a.shape}")
     a = a.reshape(n, s.action_dim)
     if not np.all(np.isfinite(a)):
         raise ValueError("action: contains NaN or inf")
@@ -484,7 +486,8 @@ class RexROV2SetpointEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode drawn from ``self.np_random``; ``options={"eta0": (6,)}`` fixes the pose."""
         super().reset(seed=seed)
-        ep = _draw(self._s, self.np_random, None if (e0 := _options_eta0(options, 1)) is None else e0[0])
+        e0 = _options_eta0(options, 1)
+        ep = _draw(self._s, self.np_random, None if e0 is None else e0[0])
         self._loop.reset_rows(np.arange(1), ep)
         eta, nu = self._loop.eta[0].copy(), self._loop.nu[0].copy()
         self._last_reward = np.nan
