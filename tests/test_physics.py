@@ -15,7 +15,6 @@ import pytest
 from scipy.integrate import simpson, solve_ivp
 
 import reference_scalar as ref
-import uuvpid
 from uuvpid import BatchSimulator, load_vehicle, simulate_open_loop
 from uuvpid.dynamics import coriolis_matrix, damping_matrix, restoring_forces, state_derivative
 from uuvpid.kinematics import (euler_rate_matrix, euler_rate_matrix_inv, jacobian, jacobian_inv,

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import io
 import tomllib
 from dataclasses import replace
 from pathlib import Path

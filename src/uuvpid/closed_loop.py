@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from .control import KIND_FIXED_GAINS, KIND_POLICY, _control
+from .control import KIND_FIXED_GAINS, _control
 from .dynamics import _nu_dot
 from .kinematics import _jacobian_inv, _wrap
 from .lyapunov import _V, _V_dot, _margins

@@ -439,7 +439,7 @@ def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
             "true state.",
         ]
         if total < 10 ** 6 or ev.steps < 2000 or ev.episodes < 20:
-            L += [f"- **Budget**: reduced (the paper trains for 10^6 control steps and evaluates 2000-step "
+            L += ["- **Budget**: reduced (the paper trains for 10^6 control steps and evaluates 2000-step "
                   "episodes); the numbers below are a smoke test, not the reproduction.", ""]
         else:
             L += [""]
