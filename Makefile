@@ -23,8 +23,10 @@ test: $(VENV)/.installed-test
 test-all: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -q -m ''
 
+# runs/paper the first time; later runs get a time-stamped directory (nothing is overwritten)
 reproduce: $(VENV)/.installed
-	$(BIN)/uuvpid reproduce --out runs/paper
+	@out=runs/paper; [ ! -e $$out ] || out=runs/paper-$$(date +%Y%m%d-%H%M%S); \
+	$(BIN)/uuvpid reproduce --out $$out
 
 bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/throughput.py --json runs/bench/throughput.json

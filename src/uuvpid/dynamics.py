@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .kinematics import _jacobian, _rotation, _safe_cos, as_batch
+from .kinematics import _jacobian, _rotation, _rotation_trig, _safe_cos, as_batch
 
 __all__ = ["coriolis_matrix", "damping_matrix", "restoring_forces", "state_derivative"]
 
@@ -147,16 +147,7 @@ def _rhs(vk, eta, nu, tau, v_c, deta, dnu, work, R):
     """Both halves of the state derivative, sharing R: deta = J(eta) nu, dnu = nu_dot."""
     cf, sf = math.cos(eta[3]), math.sin(eta[3])
     ct, st = math.cos(eta[4]), math.sin(eta[4])
-    cp, sp = math.cos(eta[5]), math.sin(eta[5])
-    R[0, 0] = cp * ct
-    R[0, 1] = -sp * cf + cp * st * sf
-    R[0, 2] = sp * sf + cp * cf * st
-    R[1, 0] = sp * ct
-    R[1, 1] = cp * cf + sf * st * sp
-    R[1, 2] = -cp * sf + st * sp * cf
-    R[2, 0] = -st
-    R[2, 1] = ct * sf
-    R[2, 2] = ct * cf
+    _rotation_trig(cf, sf, ct, st, math.cos(eta[5]), math.sin(eta[5]), R)
     for i in range(3):
         deta[i] = R[i, 0] * nu[0] + R[i, 1] * nu[1] + R[i, 2] * nu[2]
     # Theta_dot = T(phi, theta) w  (Fossen eq. 2.28)

@@ -33,9 +33,13 @@ def _wrap(a):
 @njit(cache=True)
 def _rotation(phi, theta, psi, R):
     """R(phi, theta, psi) body -> NED into R (3, 3)."""
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
+    _rotation_trig(math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
+                   math.cos(psi), math.sin(psi), R)
+
+
+@njit(cache=True)
+def _rotation_trig(cf, sf, ct, st, cp, sp, R):
+    """R from the cosines and sines of phi, theta, psi (shared with callers that need them too)."""
     R[0, 0] = cp * ct
     R[0, 1] = -sp * cf + cp * st * sf
     R[0, 2] = sp * sf + cp * cf * st
