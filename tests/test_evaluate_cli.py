@@ -36,7 +36,8 @@ from uuvpid.train import LOG_COLUMNS, load_policy
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 ALL_KEYS = {*METRIC_KEYS, *(f"{k}_std" for k in METRIC_KEYS), "episodes", "steps"}
-TS_FIELDS = {"eta", "V", "V_dot", "alpha", "margins", "paper_ok", "rigorous_ok", "state_ok"}
+TS_FIELDS = {"eta", "V", "V_dot", "V_next", "lmin_PQ", "alpha", "margins", "paper_ok", "rigorous_ok",
+             "state_ok"}
 N_THRUSTERS = uuvpid.load_vehicle("rexrov2").n_thrusters
 
 
@@ -102,6 +103,9 @@ def test_reproduce_quick_exits_0_quietly_and_writes_every_file(quick_run):
     assert 0 < info["total_wall_s"] <= quick_run["wall"] + 1
 
 
+DIAG_KEYS = {"P_posdef_pct", "Q_posdef_pct", "fd_sign_agreement_pct"}
+
+
 def test_reproduce_metrics_json_has_every_key(quick_run):
     out, cfg = quick_run["out"], quick_run["cfg"]
     m = json.loads((out / "metrics.json").read_text())
@@ -109,7 +113,11 @@ def test_reproduce_metrics_json_has_every_key(quick_run):
     for s, per in m.items():
         assert list(per) == list(cfg.evaluate.controllers), s
         for c, d in per.items():
-            assert set(d) == ALL_KEYS, (s, c, set(d) ^ ALL_KEYS)
+            # the DESIGN §9 keys, plus the Lyapunov diagnostics of evaluate and nothing else
+            assert set(d) - DIAG_KEYS == ALL_KEYS, (s, c, (set(d) - DIAG_KEYS) ^ ALL_KEYS)
+            assert set(d) >= DIAG_KEYS, (s, c)
+            for k in DIAG_KEYS:
+                assert 0 <= d[k] <= 100, (s, c, k)
             assert d["episodes"] == cfg.evaluate.episodes and d["steps"] == cfg.evaluate.steps
             assert isinstance(d["episodes"], int) and isinstance(d["steps"], int)
             for k in ALL_KEYS - {"episodes", "steps"}:
@@ -132,6 +140,7 @@ def test_reproduce_timeseries_match_metrics(quick_run):
     for key, d in ts.items():
         assert set(d) == TS_FIELDS, key
         assert d["eta"].shape == (E, T + 1, 6)
+        assert d["V_next"].shape == (E, T) and d["lmin_PQ"].shape == (E, T, 2)
         for f in ("V", "V_dot", "alpha", "paper_ok", "rigorous_ok", "state_ok"):
             assert d[f].shape == (E, T), (key, f)
         assert d["margins"].shape == (E, T, 5)
@@ -622,7 +631,7 @@ def test_cli_evaluate_with_a_trained_policy(trained_policy, tmp_path):
     for s, per in m.items():
         assert list(per) == ["naive", "lb", "naive_alpha_paper"], per.keys()
         for d in per.values():
-            assert set(d) == ALL_KEYS and d["episodes"] == 3 and d["steps"] == 300
+            assert set(d) - DIAG_KEYS == ALL_KEYS and d["episodes"] == 3 and d["steps"] == 300
     assert (out / "timeseries.npz").is_file() and (out / "config.toml").is_file()
     assert load_config(out / "config.toml").hash() == cfg.hash()
     # the table printed without --quiet names each scenario and controller

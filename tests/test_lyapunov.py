@@ -429,10 +429,10 @@ def test_random_P_properties():
     # the redraw loop: a tight bound forces several draws but is still met
     P = random_P(np.random.default_rng(0), max_cond=30.0)
     assert np.linalg.cond(P) <= 30.0
-    # the first draw of default_rng(0) (lyapunov_math §6) when it passes the bound
+    # the first draw of default_rng(0) (lyapunov_math §6) passes the bound and is P itself
     first = np.random.default_rng(0).uniform(0, 1, (6, 6))
-    if np.linalg.cond(first) <= 1e3:
-        np.testing.assert_array_equal(random_P(np.random.default_rng(0)), first)
+    assert np.linalg.cond(first) <= 1e3
+    np.testing.assert_array_equal(random_P(np.random.default_rng(0)), first)
 
 
 # ---------------------------------------------------------------------------------------------

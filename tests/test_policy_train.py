@@ -270,9 +270,7 @@ def test_training_same_seed_same_log(tmp_path):
 
 
 def test_resume_equals_uninterrupted(tmp_path):
-    # NOTE: fails with the current src (train._load_checkpoint restores only the episode
-    # generator's bit_generator.state, but sample_episodes draws with rng.spawn(), which uses the
-    # generator's SeedSequence; the restored generator gets a fresh OS-entropy SeedSequence).
+    # guards the bug where a resumed run drew its episodes from a fresh OS-entropy stream
     full = train(quick(6, 5), out_dir=tmp_path / "full")
     part = train(quick(6, 5), out_dir=tmp_path / "part", stop_after=3)
     assert len(part.log) == 3
@@ -293,8 +291,7 @@ def test_resume_equals_uninterrupted(tmp_path):
 
 
 def test_resume_is_deterministic(tmp_path):
-    """Two resumes of the same checkpoint give the same run (fails with the current src: the
-    resumed episode generator spawns children from a fresh OS-entropy SeedSequence)."""
+    """Two resumes of the same checkpoint give the same run (no OS entropy leaks in)."""
     import shutil
 
     train(quick(5, 8), out_dir=tmp_path / "p1", stop_after=2)
@@ -360,7 +357,6 @@ def test_cli_train_writes_run_and_refuses_rerun(tmp_path, capsys):
 
 
 def test_cli_resume(tmp_path):
-    # fails with the current src for the same reason as test_resume_equals_uninterrupted
     a, b = tmp_path / "a", tmp_path / "b"
     assert main(["train", "--config", "quick", "--epochs", "2", "--out", str(a), "--quiet"]) == 0
     first = read_log(a / "train_log.csv")

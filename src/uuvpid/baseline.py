@@ -63,7 +63,8 @@ def evaluate_agent(agent, config: Config, name: str, *, scaled_observations: boo
         obs = loop.reset(ep)
         eta = np.empty((E, T + 1, 6))
         eta[:, 0] = loop.eta
-        logs = {k: np.empty((E, T)) for k in ("V", "V_dot", "alpha")}
+        logs = {k: np.empty((E, T)) for k in ("V", "V_dot", "V_next", "alpha")}
+        lmin_PQ = np.empty((E, T, 2))
         margins, paper = np.empty((E, T, 5)), np.empty((E, T), bool)
         for k in range(T):
             a, _ = agent.predict((obs * scale).astype(np.float32), deterministic=True)
@@ -73,10 +74,16 @@ def evaluate_agent(agent, config: Config, name: str, *, scaled_observations: boo
             for key in logs:
                 logs[key][:, k] = info[key]
             margins[:, k], paper[:, k] = info["margins"], info["paper_ok"]
+            lmin_PQ[:, k] = info["lmin_PQ"]
         per = episode_metrics(eta, logs["V"], logs["V_dot"], paper, margins)
         metrics[sname] = {name: summarize(per, T)}
+        fd = (logs["V_next"] - logs["V"]) / config.sim.dt
+        metrics[sname][name].update({"P_posdef_pct": float(100 * np.mean(lmin_PQ[..., 0] > 0)),
+                                     "Q_posdef_pct": float(100 * np.mean(lmin_PQ[..., 1] > 0)),
+                                     "fd_sign_agreement_pct": float(100 * np.mean(np.sign(fd) == np.sign(logs["V_dot"])))})
         f32 = lambda x: np.asarray(x, dtype=np.float32)  # noqa: E731
         series[f"{sname}__{name}"] = {"eta": f32(eta), "V": f32(logs["V"]), "V_dot": f32(logs["V_dot"]),
+                                      "V_next": f32(logs["V_next"]), "lmin_PQ": f32(lmin_PQ),
                                       "alpha": f32(logs["alpha"]), "margins": f32(margins),
                                       "paper_ok": paper, "rigorous_ok": np.all(margins > 0, axis=-1),
                                       "state_ok": (logs["V"] > 0) & (logs["V_dot"] < 0)}
@@ -105,7 +112,7 @@ def train_baseline(algo: str, config: Config, steps: int, out_dir: str | Path, *
                              vehicle=config.vehicle.plant, model=config.vehicle.model,
                              episode_steps=config.train.steps, scaled_observations=scaled_observations,
                              positive_actions=pc.positive_actions, alpha_mode=pc.alpha_mode,
-                             P_seed=pc.P_seed)
+                             P_seed=pc.P_seed, P_kind=pc.P_kind)
     cls = {"sac": sb3.SAC, "ppo": sb3.PPO}[algo]
     kw = {"learning_starts": min(1000, max(1, steps // 10))} if algo == "sac" else {
         "n_steps": min(2048, max(64, steps // 4)), "batch_size": 64}

@@ -33,18 +33,61 @@ __all__ = ["RolloutLog", "rollout", "simulate_closed_loop"]
 
 
 @njit(cache=True)
-def _metrics_now(plant, model, gw, dJi, alpha, eta, nu, omega, integral, v_c, ws, R, v6, J6, z,
-                 nud, tau_thr, marg):
-    """V(x_k; g_k), the frozen-gain V_dot and the margins (into marg) on the true state.
+def _lmin_P_Q(model, nu, gw, alpha, diag):
+    """lmin sym(P) (18x18, the V matrix) and lmin(Q) (12x12, the local V_dot form) into diag (2,).
 
-    The gains of this step must be in gw (from `_control`); nu_dot is the plant's, with the
-    thrust of the current rotor speeds and the current held over the step.
+    Q = [[sym(kd + D_eta) - alpha M_eta, alpha/2 (kd + D_eta)^T + skw(kp)/2], [., alpha sym(kp) - sym(ki)]]
+    with D_eta = J^-T D(nu) J^-1 of the controller's model (lyapunov_math.md §2.3); needs J^-1 of
+    the pose in gw[0] and the gains of the step in gw.
+    """
+    Ji, Me, kd, ki, kp = gw[0], gw[1], gw[3], gw[4], gw[5]
+    Minv_eta = np.linalg.inv(Me)
+    P = np.zeros((18, 18))
+    for i in range(6):
+        for j in range(6):
+            P[i, j] = 0.5 * (Minv_eta[i, j] + Minv_eta[j, i])
+            P[6 + i, 6 + j] = 0.5 * (kp[i, j] + kp[j, i])
+            P[6 + i, 12 + j] = P[12 + j, 6 + i] = 0.5 * (ki[i, j] + ki[j, i])
+            P[12 + i, 12 + j] = alpha * 0.5 * (ki[i, j] + ki[j, i])
+        P[i, 6 + i] = P[6 + i, i] = alpha
+    diag[0] = np.linalg.eigvalsh(P)[0]
+    # D_eta = Ji^T D(nu) Ji, D(nu) = D_lin + diag(D_quad |nu|)
+    D = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            D[i, j] = model.D_lin[i, j]
+        D[i, i] += model.D_quad[i] * abs(nu[i])
+    DJ = D @ Ji
+    De = Ji.T @ DJ
+    Q = np.empty((12, 12))
+    for i in range(6):
+        for j in range(6):
+            A = kd[i, j] + De[i, j]
+            At = kd[j, i] + De[j, i]
+            Q[i, j] = 0.5 * (A + At) - alpha * 0.5 * (Me[i, j] + Me[j, i])
+            Q[6 + i, 6 + j] = alpha * 0.5 * (kp[i, j] + kp[j, i]) - 0.5 * (ki[i, j] + ki[j, i])
+            c = 0.5 * alpha * At + 0.25 * (kp[i, j] - kp[j, i])  # (alpha/2)(kd + D)^T + skw(kp)/2
+            Q[i, 6 + j] = c
+            Q[6 + j, i] = c
+    diag[1] = np.linalg.eigvalsh(Q)[0]
+
+
+@njit(cache=True)
+def _metrics_now(plant, model, gw, dJi, alpha, eta, nu, omega, integral, v_c, ws, R, v6, J6, z,
+                 nud, tau_thr, marg, diag):
+    """V(x_k; g_k), the frozen-gain V_dot, the margins (into marg) and lmin(P), lmin(Q) (into
+    diag) on the true state.
+
+    The gains of this step must be in gw (from `_control`). nu_dot is the plant's at t_k: the
+    thrust of the rotor speeds at t_k (continuous through the lag, so command k acts from t_k on)
+    and the current of the step: V_dot is the Lie derivative at the sampling instant.
     """
     _margins(gw, alpha, marg)
     for i in range(6):
         z[i] = -integral[i]
     _jacobian_inv(eta, gw[0])
     V = _V(model.M, eta, nu, z, gw, alpha, v6)
+    _lmin_P_Q(model, nu, gw, alpha, diag)
     _wrench(plant, omega, omega, 0.0, tau_thr)  # thrust now depends on the rotor state only
     _nu_dot(plant, eta, nu, tau_thr, v_c, nud, ws[12:16], R)
     return V, _V_dot(model.M, eta, nu, nud, z, gw, dJi, alpha, v6, J6)
@@ -73,7 +116,7 @@ def _sq_error(eta):
 @njit(cache=True, parallel=True)
 def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, action_noise,
              dt, n_sub, log, o_eta, o_nu, o_tau, o_action, o_alpha, o_V, o_Vdot, o_Vnext,
-             o_margins, o_paper, cost):
+             o_margins, o_diag, o_paper, cost):
     B, T = eta0.shape[0], current.shape[1]
     n_thr = actuator.shape[2]
     lyap = ck.kind >= KIND_FIXED_GAINS
@@ -109,7 +152,7 @@ def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, 
                 if lyap:
                     o_V[b, k], o_Vdot[b, k] = _metrics_now(
                         plant, model, gw, dJi, alpha, eta, nu, omega, integral, current[b, k], ws,
-                        R, v6, J6, z, nud, tau_thr, marg)
+                        R, v6, J6, z, nud, tau_thr, marg, o_diag[b, k])
                     o_paper[b, k] = ok
                     for i in range(5):
                         o_margins[b, k, i] = marg[i]
@@ -120,6 +163,8 @@ def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, 
                     o_paper[b, k] = False
                     for i in range(5):
                         o_margins[b, k, i] = np.nan
+                    o_diag[b, k, 0] = np.nan
+                    o_diag[b, k, 1] = np.nan
             _command(plant, tau, actuator[b, k], omega_cmd)
             _thruster_period(plant, eta, nu, omega, omega_cmd, current[b, k], dt, n_sub, ws, J, R)
             c += _sq_error(eta)
@@ -149,6 +194,7 @@ class RolloutLog:
     alpha : (B, T)                                              (log >= 1)
     V, V_dot, V_next : (B, T)  V(x_k; g_k), frozen V_dot, V(x_{k+1}; g_k)  (log >= 2)
     margins : (B, T, 5)  c1..c5                                 (log >= 2)
+    lmin_PQ : (B, T, 2)  lmin sym(P) of V and lmin(Q) of the local V_dot form (diagnostics)
     paper_ok : (B, T) bool  all 19 parameters > 0               (log >= 2)
     """
 
@@ -163,6 +209,7 @@ class RolloutLog:
     V_dot: np.ndarray | None = None
     V_next: np.ndarray | None = None
     margins: np.ndarray | None = None
+    lmin_PQ: np.ndarray | None = None
     paper_ok: np.ndarray | None = None
 
     @property
@@ -184,6 +231,11 @@ class RolloutLog:
     def state_stable(self) -> np.ndarray:
         """V > 0 and V_dot < 0 per step, (B, T) bool."""
         return (self.V > 0) & (self.V_dot < 0)
+
+    @property
+    def fd_sign_agreement(self) -> float:
+        """Fraction of steps where the analytic V_dot and FD_frozen have the same sign."""
+        return float(np.mean(np.sign(self.V_dot) == np.sign(self.V_dot_fd_frozen)))
 
     @property
     def rigorous_ok(self) -> np.ndarray:
@@ -211,6 +263,9 @@ def rollout(plant, controller_kernel, episodes: Episodes, *, model=None, log: in
     if log not in (0, 1, 2):
         raise ValueError(f"log must be 0, 1 or 2, got {log}")
     model = plant if model is None else model
+    if plant.n_thrusters == 0:
+        raise ValueError(f"vehicle {plant.name!r} has no thrusters: the closed loop needs them "
+                         "(use simulate_open_loop to apply a body wrench directly)")
     B, T = episodes.batch, episodes.steps
     if episodes.actuator.shape[2] != plant.n_thrusters:
         raise ValueError(f"episodes: drawn for {episodes.actuator.shape[2]} thrusters, the plant has "
@@ -224,7 +279,7 @@ def rollout(plant, controller_kernel, episodes: Episodes, *, model=None, log: in
 
     out = dict(eta=arr(B, T + 1, 6), nu=arr(B, T + 1, 6), tau_cmd=arr(B, T, 6),
                action=arr(B, T, 19), alpha=arr(B, T), V=arr(B, T, on=2), V_dot=arr(B, T, on=2),
-               V_next=arr(B, T, on=2), margins=arr(B, T, 5, on=2),
+               V_next=arr(B, T, on=2), margins=arr(B, T, 5, on=2), lmin_PQ=arr(B, T, 2, on=2),
                paper_ok=arr(B, T, on=2, dtype=np.bool_))
     cost = np.empty(B)
     c = np.ascontiguousarray
@@ -232,7 +287,7 @@ def rollout(plant, controller_kernel, episodes: Episodes, *, model=None, log: in
              c(episodes.sensor), c(episodes.sensor_nu), c(episodes.actuator), c(episodes.current),
              c(episodes.action_noise), float(dt), int(substeps), int(log), out["eta"], out["nu"],
              out["tau_cmd"], out["action"], out["alpha"], out["V"], out["V_dot"], out["V_next"],
-             out["margins"], out["paper_ok"], cost)
+             out["margins"], out["lmin_PQ"], out["paper_ok"], cost)
     return RolloutLog(cost=cost, dt=dt, **{k: v for k, v in out.items() if v.size})
 
 
@@ -285,6 +340,8 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
         raise ValueError(f"eta0: expected finite values of shape (6,) or (B, 6), got {np.shape(eta0)}")
     if not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
+    if np.any(np.abs(np.cos(e0[:, 4])) < 1e-3):
+        raise ValueError("eta0: pitch within 0.06 deg of +-90 deg, where the Euler angles are singular")
     B = e0.shape[0]
     if isinstance(controller, str) and controller in ("naive", "naive_alpha_paper"):
         ctrl = NaivePID("paper" if controller == "naive_alpha_paper" else "corrected")
@@ -300,7 +357,7 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
         ep = Episodes(**{**ep.__dict__, "nu0": np.broadcast_to(np.asarray(nu0, float), (B, 6)).copy()})
     r = rollout(plant, ctrl.kernel(B), ep, model=mdl, log=2, substeps=substeps)
     extras = {k: getattr(r, k) for k in ("tau_cmd", "action", "alpha", "V", "V_dot", "V_next",
-                                         "margins", "paper_ok")}
+                                         "margins", "lmin_PQ", "paper_ok")}
     extras["cost"] = r.cost
     if single:
         extras = {k: v[0] for k, v in extras.items()}
@@ -315,7 +372,7 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
 @njit(cache=True, parallel=True)
 def _loop_step(plant, model, ck, eta, nu, omega, integral, actions, sensor, sensor_nu, sensor_next,
                actuator, current, dt, n_sub, metrics, tau_out, alpha_out, ok_out, V_out, Vdot_out,
-               Vnext_out, margins_out):
+               Vnext_out, margins_out, diag_out):
     """One control step of B vehicles whose controller action (B, 19) is given (kind ACTION).
 
     For kinds that compute their own action (naive, policy) ``actions`` is the action noise xi.
@@ -342,7 +399,8 @@ def _loop_step(plant, model, ck, eta, nu, omega, integral, actions, sensor, sens
         if metrics:
             V_out[b], Vdot_out[b] = _metrics_now(plant, model, gw, dJi, alpha, eta[b], nu[b], omega[b],
                                                  integral[b], current[b], ws, R, v6, np.empty((6, 6)),
-                                                 z, np.empty(6), np.empty(6), margins_out[b])
+                                                 z, np.empty(6), np.empty(6), margins_out[b],
+                                                 diag_out[b])
         omega_cmd = np.empty(omega.shape[1])
         for i in range(6):
             tau_out[b, i] = tau[i]
@@ -415,16 +473,16 @@ class LoopStepper:
         ep, k, B = self.episodes, self.k, self.batch
         out = {"tau_cmd": np.empty((B, 6)), "alpha": np.empty(B), "paper_ok": np.zeros(B, np.bool_),
                "V": np.full(B, np.nan), "V_dot": np.full(B, np.nan), "V_next": np.full(B, np.nan),
-               "margins": np.full((B, 5), np.nan)}
+               "margins": np.full((B, 5), np.nan), "lmin_PQ": np.full((B, 2), np.nan)}
         c = np.ascontiguousarray
         _loop_step(self.plant.kernel(), self.model.kernel(), self.ck, self.eta, self.nu, self.omega,
                    self.integral, a, c(ep.sensor[:, k]), c(ep.sensor_nu[:, k]), c(ep.sensor[:, k + 1]),
                    c(ep.actuator[:, k]), c(ep.current[:, k]), self.dt, self.substeps, bool(metrics),
                    out["tau_cmd"], out["alpha"], out["paper_ok"], out["V"], out["V_dot"], out["V_next"],
-                   out["margins"])
+                   out["margins"], out["lmin_PQ"])
         self.k += 1
         out["action"] = a
         if not metrics:
-            for key in ("V", "V_dot", "V_next", "margins"):
+            for key in ("V", "V_dot", "V_next", "margins", "lmin_PQ"):
                 del out[key]
         return out

@@ -71,16 +71,21 @@ def _coriolis_times(A, nu, out):
 @njit(cache=True)
 def _restoring(W, B, r_g, r_b, phi, theta, g):
     """Restoring forces g(eta) (Fossen 2011, eq. 4.6) into g (6,)."""
-    sf, cf = math.sin(phi), math.cos(phi)
-    st, ct = math.sin(theta), math.cos(theta)
+    ct = math.cos(theta)
+    _restoring_trig(W, B, r_g, r_b, math.sin(theta), ct * math.sin(phi), ct * math.cos(phi), g)
+
+
+@njit(cache=True)
+def _restoring_trig(W, B, r_g, r_b, st, ctsf, ctcf, g):
+    """g(eta) from sin(theta), cos(theta) sin(phi), cos(theta) cos(phi) (R's last row gives them)."""
     WB = W - B
     gx, gy, gz = r_g[0] * W - r_b[0] * B, r_g[1] * W - r_b[1] * B, r_g[2] * W - r_b[2] * B
     g[0] = WB * st
-    g[1] = -WB * ct * sf
-    g[2] = -WB * ct * cf
-    g[3] = -gy * ct * cf + gz * ct * sf
-    g[4] = gz * st + gx * ct * cf
-    g[5] = -gx * ct * sf - gy * st
+    g[1] = -WB * ctsf
+    g[2] = -WB * ctcf
+    g[3] = -gy * ctcf + gz * ctsf
+    g[4] = gz * st + gx * ctcf
+    g[5] = -gx * ctsf - gy * st
 
 
 @njit(cache=True)
@@ -117,17 +122,9 @@ def _nu_dot_R(vk, R, eta, nu, tau, v_c, out, work):
                     d += vk.D_lin[i, j] * nu_r[j]
         rhs[i] -= tmp[i] + d
     # restoring forces g(eta), eq. 4.6, from R's last row: -s_th = R20, c_th s_phi = R21, c_th c_phi = R22
-    st, ctsf, ctcf = -R[2, 0], R[2, 1], R[2, 2]
-    WB = vk.W - vk.B
-    gx = vk.r_g[0] * vk.W - vk.r_b[0] * vk.B
-    gy = vk.r_g[1] * vk.W - vk.r_b[1] * vk.B
-    gz = vk.r_g[2] * vk.W - vk.r_b[2] * vk.B
-    rhs[0] -= WB * st
-    rhs[1] -= -WB * ctsf
-    rhs[2] -= -WB * ctcf
-    rhs[3] -= -gy * ctcf + gz * ctsf
-    rhs[4] -= gz * st + gx * ctcf
-    rhs[5] -= -gx * ctsf - gy * st
+    _restoring_trig(vk.W, vk.B, vk.r_g, vk.r_b, -R[2, 0], R[2, 1], R[2, 2], tmp)
+    for i in range(6):
+        rhs[i] -= tmp[i]
     # + M_A nu_c_dot, nu_c_dot = [-w x (R^T v_c); 0]
     p, q, r = nu[3], nu[4], nu[5]
     c0 = -(q * vcb[2] - r * vcb[1])

@@ -6,8 +6,11 @@ same draws. Metrics are computed on the true state (`uuvpid.metrics`).
 
 Files written to the run directory: ``metrics.json`` (``{scenario: {controller: {mse, mse_std,
 final_mse, ..., episodes, steps}}}``) and ``timeseries.npz`` with, for each ``{scenario}__{controller}``:
-``eta`` (E, T+1, 6), ``V``, ``V_dot`` (E, T), ``paper_ok``, ``rigorous_ok``, ``state_ok`` (E, T) bool,
-``margins`` (E, T, 5), ``alpha`` (E, T), all float32 except the flags.
+``eta`` (E, T+1, 6), ``V``, ``V_dot``, ``V_next`` (E, T), ``paper_ok``, ``rigorous_ok``, ``state_ok``
+(E, T) bool, ``margins`` (E, T, 5), ``lmin_PQ`` (E, T, 2), ``alpha`` (E, T), all float32 except the
+flags. Besides the keys of DESIGN §9, ``metrics.json`` carries diagnostics: ``P_posdef_pct`` and
+``Q_posdef_pct`` (% of steps with sym(P) of V, and the local V_dot form Q, positive definite) and
+``fd_sign_agreement_pct`` (analytic V_dot vs the frozen-gain finite difference).
 """
 
 from __future__ import annotations
@@ -89,9 +92,11 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
                         substeps=config.sim.substeps)
             per = episode_metrics(r.eta, r.V, r.V_dot, r.paper_ok, r.margins)
             metrics[sname][cname] = summarize(per, T)
+            metrics[sname][cname].update(_diagnostics(r))
             f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
             series[f"{sname}__{cname}"] = {
-                "eta": f32(r.eta), "V": f32(r.V), "V_dot": f32(r.V_dot), "alpha": f32(r.alpha),
+                "eta": f32(r.eta), "V": f32(r.V), "V_dot": f32(r.V_dot), "V_next": f32(r.V_next),
+                "lmin_PQ": f32(r.lmin_PQ), "alpha": f32(r.alpha),
                 "margins": f32(r.margins), "paper_ok": r.paper_ok, "rigorous_ok": r.rigorous_ok,
                 "state_ok": r.state_stable}
             bar.update(1)
@@ -100,6 +105,15 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
     if out_dir is not None:
         write_results(out_dir, metrics, series)
     return EvalResult(metrics=metrics, timeseries=series, wall_s=wall)
+
+
+def _diagnostics(r) -> dict:
+    """Lyapunov diagnostics beside the paper's metrics (lyapunov_math.md §9), in %, NaN-free."""
+    if not np.all(np.isfinite(r.V)):
+        return {}
+    return {"P_posdef_pct": float(100 * np.mean(r.lmin_PQ[..., 0] > 0)),
+            "Q_posdef_pct": float(100 * np.mean(r.lmin_PQ[..., 1] > 0)),
+            "fd_sign_agreement_pct": float(100 * r.fd_sign_agreement)}
 
 
 def write_results(out_dir: str | Path, metrics: dict, series: dict) -> None:

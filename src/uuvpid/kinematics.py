@@ -123,42 +123,31 @@ def _jacobian_inv_derivatives(eta, dJi):
     ct, st = math.cos(theta), math.sin(theta)
     cp, sp = math.cos(psi), math.sin(psi)
     dJi[:, :, :] = 0.0
-    # d R / d angle, written out from R = Rz Ry Rx; the block of J^-1 is its transpose.
+    # d R / d angle from R = Rz Ry Rx, written transposed straight into the R^T block of J^-1
     # d/dphi
-    dR = np.empty((3, 3, 3))
-    dR[0, 0, 0] = 0.0
-    dR[0, 0, 1] = sp * sf + cp * st * cf
-    dR[0, 0, 2] = sp * cf - cp * sf * st
-    dR[0, 1, 0] = 0.0
-    dR[0, 1, 1] = -cp * sf + cf * st * sp
-    dR[0, 1, 2] = -cp * cf - st * sp * sf
-    dR[0, 2, 0] = 0.0
-    dR[0, 2, 1] = ct * cf
-    dR[0, 2, 2] = -ct * sf
+    dJi[0, 1, 0] = sp * sf + cp * st * cf
+    dJi[0, 2, 0] = sp * cf - cp * sf * st
+    dJi[0, 1, 1] = -cp * sf + cf * st * sp
+    dJi[0, 2, 1] = -cp * cf - st * sp * sf
+    dJi[0, 1, 2] = ct * cf
+    dJi[0, 2, 2] = -ct * sf
     # d/dtheta
-    dR[1, 0, 0] = -cp * st
-    dR[1, 0, 1] = cp * ct * sf
-    dR[1, 0, 2] = cp * cf * ct
-    dR[1, 1, 0] = -sp * st
-    dR[1, 1, 1] = sf * ct * sp
-    dR[1, 1, 2] = ct * sp * cf
-    dR[1, 2, 0] = -ct
-    dR[1, 2, 1] = -st * sf
-    dR[1, 2, 2] = -st * cf
+    dJi[1, 0, 0] = -cp * st
+    dJi[1, 1, 0] = cp * ct * sf
+    dJi[1, 2, 0] = cp * cf * ct
+    dJi[1, 0, 1] = -sp * st
+    dJi[1, 1, 1] = sf * ct * sp
+    dJi[1, 2, 1] = ct * sp * cf
+    dJi[1, 0, 2] = -ct
+    dJi[1, 1, 2] = -st * sf
+    dJi[1, 2, 2] = -st * cf
     # d/dpsi
-    dR[2, 0, 0] = -sp * ct
-    dR[2, 0, 1] = -cp * cf - sp * st * sf
-    dR[2, 0, 2] = cp * sf - sp * cf * st
-    dR[2, 1, 0] = cp * ct
-    dR[2, 1, 1] = -sp * cf + sf * st * cp
-    dR[2, 1, 2] = sp * sf + st * cp * cf
-    dR[2, 2, 0] = 0.0
-    dR[2, 2, 1] = 0.0
-    dR[2, 2, 2] = 0.0
-    for k in range(3):
-        for i in range(3):
-            for j in range(3):
-                dJi[k, i, j] = dR[k, j, i]
+    dJi[2, 0, 0] = -sp * ct
+    dJi[2, 1, 0] = -cp * cf - sp * st * sf
+    dJi[2, 2, 0] = cp * sf - sp * cf * st
+    dJi[2, 0, 1] = cp * ct
+    dJi[2, 1, 1] = -sp * cf + sf * st * cp
+    dJi[2, 2, 1] = sp * sf + st * cp * cf
     # d T^-1 / dphi
     dJi[0, 4, 4] = -sf
     dJi[0, 4, 5] = ct * cf

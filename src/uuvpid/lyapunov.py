@@ -51,12 +51,14 @@ def naive_matrices() -> np.ndarray:
     return np.stack([m, m, m])
 
 
-def random_P(rng: np.random.Generator, max_cond: float = 1e3) -> np.ndarray:
+def random_P(rng: np.random.Generator, max_cond: float = 1e3, max_draws: int = 10_000) -> np.ndarray:
     """The fixed positive invertible P (6, 6): U(0, 1) entries, redrawn while cond(P) > max_cond."""
-    while True:
+    for _ in range(max_draws):
         P = rng.uniform(0.0, 1.0, (6, 6))
         if np.linalg.cond(P) <= max_cond:
             return P
+    raise ValueError(f"P_max_cond = {max_cond:g}: no U(0, 1) matrix with a condition number that "
+                     f"small in {max_draws} draws (their median is ~40; use >= 100)")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -134,11 +136,6 @@ def _lmin_sym(A, tmp):
         for j in range(n):
             tmp[i, j] = 0.5 * (A[i, j] + A[j, i])
     return np.linalg.eigvalsh(tmp)[0]
-
-
-@njit(cache=True)
-def _softplus(x):
-    return math.log1p(math.exp(-abs(x))) + max(x, 0.0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -354,8 +351,8 @@ def _gain_batch(vehicle, eta, Ms, eps, alpha_mode) -> Gains:
     v = load_vehicle(vehicle)
     e, lead = as_batch(eta, 6, "eta")
     n = e.shape[0]
-    Ms = np.ascontiguousarray(np.broadcast_to(Ms, (n, 3, 6, 6)), dtype=float)
-    eps = np.ascontiguousarray(np.broadcast_to(eps, (n,)), dtype=float)
+    Ms = np.ascontiguousarray(np.broadcast_to(Ms, lead + (3, 6, 6)).reshape(n, 3, 6, 6), dtype=float)
+    eps = np.ascontiguousarray(np.broadcast_to(eps, lead).reshape(n), dtype=float)
     out = np.empty((n, 8, 6, 6))
     alpha = np.empty(n)
     _gains_many(v.M, e, Ms, eps, ALPHA_MODES[alpha_mode], out, alpha)
@@ -375,7 +372,13 @@ def gains_from_action(vehicle, eta, action, P, alpha_mode: str = "corrected",
 
     M_i = P diag(Lambda_i) P^-1 with P (6, 6); ``positive_actions`` applies softplus to a first.
     """
-    a, lead = as_batch(action, N_ACTION, "action")
+    act, eta = np.asarray(action, dtype=float), np.asarray(eta, dtype=float)
+    if act.ndim == 0 or act.shape[-1] != N_ACTION:
+        raise ValueError(f"action: expected shape (..., {N_ACTION}), got {act.shape}")
+    if eta.ndim == 0 or eta.shape[-1] != 6:
+        raise ValueError(f"eta: expected shape (..., 6), got {eta.shape}")
+    lead = np.broadcast_shapes(act.shape[:-1], eta.shape[:-1])
+    a, _ = as_batch(np.broadcast_to(act, lead + (N_ACTION,)), N_ACTION, "action")
     P = np.asarray(P, dtype=float)
     if P.shape != (6, 6):
         raise ValueError(f"P: expected shape (6, 6), got {P.shape}")
@@ -384,7 +387,7 @@ def gains_from_action(vehicle, eta, action, P, alpha_mode: str = "corrected",
     Pinv = np.linalg.inv(P)
     lam = a[:, :18].reshape(-1, 3, 6)
     Ms = np.einsum("ik,nak,kj->naij", P, lam, Pinv)
-    e = np.broadcast_to(np.asarray(eta, dtype=float), lead + (6,))
+    e = np.broadcast_to(eta, lead + (6,))
     return _gain_batch(vehicle, e, Ms.reshape(lead + (3, 6, 6)), a[:, 18].reshape(lead), alpha_mode)
 
 

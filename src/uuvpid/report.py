@@ -481,6 +481,13 @@ def _table(per: dict) -> list[str]:
         L.append(f"| {_c(c)} | {_pm(m, 'mse', '.3g')} | {_pm(m, 'final_mse', '.3g')} | "
                  f"{_pm(m, 'state_stability_pct', '.1f')} | {_pm(m, 'param_stability_paper_pct', '.1f')} | "
                  f"{_pm(m, 'param_stability_rigorous_pct', '.1f')} |")
+    diag = [c for c in _order(list(per)) if "P_posdef_pct" in per[c]]
+    if diag:
+        L += ["", "Lyapunov diagnostics (% of steps): sym(P) of V positive definite / the local "
+              "V_dot form Q positive definite / analytic V_dot and the frozen-gain finite difference "
+              "of the same sign: " + "; ".join(
+                  f"{c} {per[c]['P_posdef_pct']:.1f} / {per[c]['Q_posdef_pct']:.1f} / "
+                  f"{per[c]['fd_sign_agreement_pct']:.1f}" for c in diag) + "."]
     return L
 
 

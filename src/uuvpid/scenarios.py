@@ -36,6 +36,11 @@ class GaussMarkov:
     init_range: tuple[float, float] | None = None
 
     def __post_init__(self):
+        for k in ("mean", "mu", "sigma", "lo", "hi"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
+                raise ValueError(f"{k} must be a number, got {v!r}")
+            object.__setattr__(self, k, float(v))
         if self.mu < 0 or self.sigma < 0:
             raise ValueError(f"mu and sigma must be >= 0, got mu={self.mu}, sigma={self.sigma}")
         if self.lo > self.hi:
@@ -99,8 +104,16 @@ class Scenario:
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, float) and not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"scenario {self.name!r}: {f.name} must be finite and >= 0, got {v}")
+            if f.name == "name":
+                if not isinstance(v, str):
+                    raise ValueError(f"scenario name must be a string, got {v!r}")
+            elif f.name.startswith("current_"):
+                if not isinstance(v, GaussMarkov):
+                    raise ValueError(f"scenario {self.name!r}: {f.name} must be a table")
+            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"scenario {self.name!r}: {f.name} must be a finite number >= 0, got {v!r}")
+            else:
+                object.__setattr__(self, f.name, float(v))
 
     @property
     def has_current(self) -> bool:

@@ -196,6 +196,9 @@ class BatchSimulator:
         if substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {substeps}")
         self.vehicle = load_vehicle(vehicle)
+        if self.vehicle.n_thrusters == 0:
+            raise ValueError(f"vehicle {self.vehicle.name!r} has no thrusters: BatchSimulator sends "
+                             "wrenches through them (use simulate_open_loop for a direct wrench)")
         self.batch_size, self.dt, self.substeps = int(batch_size), float(dt), int(substeps)
         self.scenario = get_scenario(scenario)
         self.episodes = None

@@ -179,6 +179,9 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
         if out is None:
             raise RunDirError("resume needs the run directory (out_dir)")
         cem, wall0, rows = _load_checkpoint(out / "checkpoint.npz", config)
+        if len(rows) > config.train.epochs:
+            raise RunDirError(f"{out}: the checkpoint already has {len(rows)} epochs, more than "
+                              f"train.epochs = {config.train.epochs}; resume with --epochs >= {len(rows)}")
         if cem.dim != N_WEIGHTS:
             raise RunDirError(f"{out}: checkpoint has dimension {cem.dim}, expected {N_WEIGHTS}")
     else:
@@ -253,13 +256,15 @@ def save_policy(path: Path, policy: LBPolicy, config: Config, variant: str, sele
              plant=np.array(config.vehicle.plant), model=np.array(config.vehicle.model))
 
 
-def load_policy(path: str | Path, deterministic: bool = False) -> LBPolicy:
-    """Read a policy written by `train` (a ``policy.npz`` file or a run directory holding one)."""
+def load_policy(path: str | Path, deterministic: bool = False, variant: str = "lb") -> LBPolicy:
+    """Read a policy written by `train`: a ``policy.npz``, a train run directory, or a reproduce
+    run directory (its ``train/<variant>/policy.npz``)."""
+    from .export import find_policy
+
     p = Path(path)
-    if p.is_dir():
-        p = p / "policy.npz"
-    if not p.is_file():
+    if not p.exists():
         raise ValueError(f"policy file {p} not found")
+    p = find_policy(p, variant)
     try:
         with np.load(p, allow_pickle=False) as z:
             return LBPolicy(weights=z["weights"], P=z["P"], alpha_mode=str(z["alpha_mode"]),

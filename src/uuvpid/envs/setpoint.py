@@ -128,7 +128,7 @@ class _Settings:
 def _settings(scenario="nominal", vehicle="rexrov2", model=None, episode_steps=200,
               action_mode="gains", scaled_observations=False, positive_actions=False,
               alpha_mode="corrected", P_seed=0, action_bound=10.0, render_mode=None,
-              dt=CONTROL_DT, substeps=DEFAULT_SUBSTEPS) -> _Settings:
+              dt=CONTROL_DT, substeps=DEFAULT_SUBSTEPS, P_kind="uniform") -> _Settings:
     from ..config import PolicyConfig
     from ..train import make_P
 
@@ -166,7 +166,7 @@ def _settings(scenario="nominal", vehicle="rexrov2", model=None, episode_steps=2
     return _Settings(scenario=sc, plant=plant, model=mdl, episode_steps=int(episode_steps),
                      action_mode=action_mode, scaled_observations=bool(scaled_observations),
                      positive_actions=bool(positive_actions), alpha_mode=alpha_mode,
-                     P=make_P(PolicyConfig(P_seed=int(P_seed))), action_bound=bound,
+                     P=make_P(PolicyConfig(P_seed=int(P_seed), P_kind=P_kind)), action_bound=bound,
                      render_mode=render_mode, dt=float(dt), substeps=int(substeps))
 
 
@@ -439,6 +439,8 @@ _KWARGS_DOC = """
         The alpha formula of the gain map.
     P_seed : int
         Seed of the gain map's fixed P (`uuvpid.train.make_P`; 0 as in the ``paper`` preset).
+    P_kind : str
+        ``"uniform"`` (the paper's P) or ``"orthogonal"`` (see `uuvpid.config.PolicyConfig`).
     action_bound : float
         Gains mode: the action box is [-action_bound, action_bound]^19 (inf allowed).
     render_mode : None or ``"rgb_array"``
@@ -457,10 +459,10 @@ class RexROV2SetpointEnv(gym.Env):
                  action_mode: str = "gains", scaled_observations: bool = False,
                  positive_actions: bool = False, alpha_mode: str = "corrected", P_seed: int = 0,
                  action_bound: float = 10.0, render_mode: str | None = None,
-                 dt: float = CONTROL_DT, substeps: int = DEFAULT_SUBSTEPS):
+                 dt: float = CONTROL_DT, substeps: int = DEFAULT_SUBSTEPS, P_kind: str = "uniform"):
         self._s = s = _settings(scenario, vehicle, model, episode_steps, action_mode,
                                 scaled_observations, positive_actions, alpha_mode, P_seed,
-                                action_bound, render_mode, dt, substeps)
+                                action_bound, render_mode, dt, substeps, P_kind=P_kind)
         self.observation_space, self.action_space = s.spaces()
         self.render_mode = render_mode
         self._loop = _RowStepper(s, 1)
@@ -544,12 +546,12 @@ class RexROV2SetpointVectorEnv(VectorEnv):
                  scaled_observations: bool = False, positive_actions: bool = False,
                  alpha_mode: str = "corrected", P_seed: int = 0, action_bound: float = 10.0,
                  render_mode: str | None = None, dt: float = CONTROL_DT,
-                 substeps: int = DEFAULT_SUBSTEPS):
+                 substeps: int = DEFAULT_SUBSTEPS, P_kind: str = "uniform"):
         if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         self._s = s = _settings(scenario, vehicle, model, episode_steps, action_mode,
                                 scaled_observations, positive_actions, alpha_mode, P_seed,
-                                action_bound, render_mode, dt, substeps)
+                                action_bound, render_mode, dt, substeps, P_kind=P_kind)
         self.num_envs = int(num_envs)
         self.single_observation_space, self.single_action_space = s.spaces()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
