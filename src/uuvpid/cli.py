@@ -100,8 +100,9 @@ def cmd_evaluate(args) -> int:
     controllers = args.controllers or [c for c in cfg.evaluate.controllers
                                        if c.startswith("naive") or c in pols]
     for c in controllers:
-        if c.startswith("lb") and c not in pols:
-            raise UsageError(f"controller {c!r} needs a trained policy: --policy {c}=PATH/policy.npz")
+        need = "lb" if c == "lb_deterministic" else c
+        if c.startswith("lb") and need not in pols:
+            raise UsageError(f"controller {c!r} needs a trained policy: --policy {need}=PATH/policy.npz")
     for s in args.scenario or []:
         cfg.scenario(s)
     out = Path(args.out)
@@ -148,6 +149,8 @@ def cmd_reproduce(args) -> int:
     _fresh_dir(out, args.overwrite)
     (out / "config.toml").write_text(cfg.to_toml())
     variants = [c for c in cfg.evaluate.controllers if c in TRAINED]
+    if "lb_deterministic" in cfg.evaluate.controllers and "lb" not in variants:
+        variants.insert(0, "lb")
     pols, train_wall = {}, {}
     for v in variants:
         _say(args, f"[train] {v}: {cfg.train.epochs} epochs x {cfg.cem.popsize} candidates x "

@@ -35,8 +35,10 @@ VARIANTS = {
     "lb_improved": {"policy": {"input_scaling": True, "positive_actions": True, "P_kind": "orthogonal"},
                     "train": {"common_random_numbers": True}},
 }
-# Controllers the evaluation knows: the naive baseline, its alpha ablation, and the variants.
-CONTROLLERS = ("naive", "naive_alpha_paper") + tuple(VARIANTS)
+# Controllers the evaluation knows: the naive baseline, its alpha ablation, the variants, and
+# `lb_deterministic` (the trained `lb` policy evaluated with its mean action: is the paper's
+# explanation, the stochastic adaptation, behind the LB PID's lower stability?).
+CONTROLLERS = ("naive", "naive_alpha_paper") + tuple(VARIANTS) + ("lb_deterministic",)
 
 
 def _check(cond: bool, msg: str) -> None:
@@ -110,7 +112,7 @@ class EvalConfig:
     episodes: int = 20
     steps: int = 2000
     scenarios: tuple = ("nominal", "sensor_noise", "actuator_noise_current")
-    controllers: tuple = ("naive", "lb", "lb_constrained", "naive_alpha_paper")
+    controllers: tuple = ("naive", "lb", "lb_constrained", "naive_alpha_paper", "lb_deterministic")
 
     def __post_init__(self):
         object.__setattr__(self, "scenarios", tuple(self.scenarios))

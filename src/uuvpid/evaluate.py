@@ -41,6 +41,10 @@ def make_controller(name: str, policies: dict[str, LBPolicy], deterministic: boo
         return NaivePID()
     if name == "naive_alpha_paper":
         return NaivePID(alpha_mode="paper")
+    if name == "lb_deterministic":  # the trained lb policy, its mean action instead of samples
+        if "lb" not in policies:
+            raise ValueError("controller 'lb_deterministic' needs the trained 'lb' policy")
+        return replace(policies["lb"], deterministic=True, name=name)
     if name in policies:
         return replace(policies[name], deterministic=deterministic, name=name)
     raise ValueError(f"controller {name!r}: no trained policy given (have: {', '.join(policies) or 'none'})")

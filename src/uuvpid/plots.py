@@ -48,6 +48,7 @@ CONTROLLER_COLORS = {
     "lb_constrained_orth": "#17becf",  # cyan
     "lb_crn": "#e377c2",             # pink
     "lb_improved": "#000000",        # black
+    "lb_deterministic": "#ff7f0e",   # lb's orange, drawn dashed
     "drl_sac": "#bcbd22",            # olive
     "drl_ppo": "#7f7f7f",            # grey
 }
@@ -59,6 +60,7 @@ _LINESTYLES = {
     "naive_alpha_paper": (0, (1.5, 1.5)),
     "lb_scaled": "-.",
     "lb_alpha_paper": (0, (6, 2, 1.5, 2)),
+    "lb_deterministic": (0, (4, 2)),
 }
 _LINEWIDTHS = {"naive": 2.6, "lb": 2.0}
 _LABELS = {
@@ -71,6 +73,7 @@ _LABELS = {
     "lb_constrained_orth": "LB PID, positive actions, orthogonal P",
     "lb_crn": "LB PID, common random numbers in training",
     "lb_improved": "LB PID, all improvements",
+    "lb_deterministic": "LB PID, mean action (no sampling)",
     "drl_sac": "PID tuned by SAC (DRL baseline)",
     "drl_ppo": "PID tuned by PPO (DRL baseline)",
 }

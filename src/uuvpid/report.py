@@ -325,12 +325,20 @@ def _beyond(metrics: dict, ts: dict | None) -> list[str]:
         txt += "."
         if has_lb:
             verdicts = []
-            verdicts.append("tracks better than the LB PID" if r_l < 1 else "tracks worse than the LB PID")
+            verdicts.append("tracks about as well as the LB PID" if abs(r_l - 1) < 0.02 else
+                            "tracks better than the LB PID" if r_l < 1 else "tracks worse than the LB PID")
             dss = avg(v, "state_stability_pct", scen) - avg("lb", "state_stability_pct", scen)
-            verdicts.append(f"is {'more' if dss > 0 else 'less'} state-stable ({_f(dss, '+.1f')} points)")
+            if abs(dss) < 1.0:
+                verdicts.append(f"is about as state-stable ({_f(dss, '+.1f')} points)")
+            else:
+                verdicts.append(f"is {'more' if dss > 0 else 'less'} state-stable ({_f(dss, '+.1f')} points)")
             txt += " So it " + " and ".join(verdicts) + "."
         if v == "lb_constrained":
             txt += " Positive actions make the paper's check hold by construction."
+        if v == "lb_deterministic" and has_lb:
+            txt += (" Sampling is therefore not what costs the LB PID its stability (the paper's "
+                    "explanation)" if abs(dss) < 5.0 else " Sampling changes the LB PID's stability")
+            txt += f": without it, state stability moves by {_f(dss, '+.1f')} points."
         if viol is not None and avg(v, "param_stability_rigorous_pct", scen) < _FULL:
             txt += " " + _why_rigorous(viol, _worst_margin(ts, scen, v), "orth" in v or v == "lb_improved")
         out.append(txt)
