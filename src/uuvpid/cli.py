@@ -1,4 +1,4 @@
-"""Command line: ``uuvpid reproduce | train | evaluate | plot | baseline | export | simulate``.
+"""Command line: ``uuvpid reproduce | train | evaluate | plot | seeds | baseline | export | simulate``.
 
 Every error in the input (bad config, unknown scenario, missing policy, an existing output
 directory) prints one line to stderr and exits with code 2; nothing is overwritten unless
@@ -186,6 +186,32 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+def cmd_seeds(args) -> int:
+    from .seeds import seed_study
+
+    cfg = _config(args)
+    try:
+        seeds = [int(s) for s in args.seeds.split(",")]
+    except ValueError:
+        raise UsageError(f"--seeds: expected comma-separated integers, got {args.seeds!r}") from None
+    if len(seeds) < 2 or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise UsageError(f"--seeds: need at least two distinct seeds >= 0, got {args.seeds!r}")
+    out = Path(args.out or f"runs/{cfg.name}-seeds")
+    _fresh_dir(out, args.overwrite)
+    (out / "config.toml").write_text(cfg.to_toml())
+    _say(args, f"[seeds] {len(seeds)} training seeds x the LB variants of {cfg.name}; "
+               f"evaluation on the episodes of seed {cfg.seed}")
+    res = seed_study(cfg, seeds, out, progress=_progress(args))
+    if not args.quiet:
+        for sc, per in res["summary"].items():
+            print(f"  {sc}")
+            for c, m in per.items():
+                print(f"    {c:<18} MSE {m['mse']['mean']:.4g} ± {m['mse']['std']:.2g}   state "
+                      f"{m['state_stability_pct']['mean']:.1f} ± {m['state_stability_pct']['std']:.1f} %")
+    _say(args, f"{res['wall_s']:.0f} s; summary: {out / 'seeds.md'}")
+    return 0
+
+
 def cmd_baseline(args) -> int:
     from .baseline import train_baseline
     from .evaluate import write_results
@@ -339,6 +365,14 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("run_dir", metavar="RUN_DIR")
     common(pl, config=False)
     pl.set_defaults(func=cmd_plot)
+
+    sd = sub.add_parser("seeds", help="train the LB variants with many seeds; spread across seeds")
+    common(sd)
+    sd.add_argument("--seeds", default="0,1,2,3,4", metavar="S,S,...", help="training seeds (default 0,1,2,3,4)")
+    sd.add_argument("--out", metavar="DIR", help="output directory (default runs/<config>-seeds)")
+    sd.add_argument("--episodes", type=int, help="override evaluate.episodes")
+    sd.add_argument("--overwrite", action="store_true", help="reuse an existing output directory")
+    sd.set_defaults(func=cmd_seeds)
 
     bl = sub.add_parser("baseline", help="DRL baseline: SAC or PPO tunes the same PID (extra 'rl')")
     bl.add_argument("algo", choices=["sac", "ppo"])
