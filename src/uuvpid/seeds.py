@@ -46,7 +46,9 @@ def summarize_seeds(per_seed: dict) -> dict:
     return out
 
 
-def _plot(summary: dict, scenario: str, path: Path) -> None:
+def _plot(summary: dict, per_seed: dict, scenario: str, path: Path) -> None:
+    """MSE of every seed (dots, log scale: a diverged seed does not hide the rest) and bars of the
+    stability percentages (mean, whiskers min..max)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -54,24 +56,31 @@ def _plot(summary: dict, scenario: str, path: Path) -> None:
 
     per = summary[scenario]
     names = _order(list(per))
+    x = np.arange(len(names))
     fig = Figure(figsize=(10, 4.2), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, 3)
-    for ax, key, label, log in ((axes[0], "mse", "MSE [m², rad²]", False),  # bars start at 0: linear
-                                (axes[1], "state_stability_pct", "state stability [%]", False),
-                                (axes[2], "param_stability_rigorous_pct", "parameter stability, rigorous [%]", False)):
-        x = np.arange(len(names))
+    ax = axes[0]
+    for i, n in enumerate(names):
+        vals = [m[scenario][n]["mse"] for m in per_seed.values()]
+        ax.scatter(np.full(len(vals), i) + np.linspace(-0.15, 0.15, len(vals)), vals, s=18,
+                   color=controller_color(n), alpha=0.8)
+        ax.scatter([i], [per[n]["mse"]["mean"]], marker="_", s=400, color="k")
+    ax.set_yscale("log")
+    ax.set_ylabel("MSE [m², rad²]  (dots: seeds, bar: mean)")
+    for ax, key, label in ((axes[1], "state_stability_pct", "state stability [%]"),
+                           (axes[2], "param_stability_rigorous_pct", "parameter stability, rigorous [%]")):
         mean = [per[n][key]["mean"] for n in names]
         lo = [per[n][key]["mean"] - per[n][key]["min"] for n in names]
         hi = [per[n][key]["max"] - per[n][key]["mean"] for n in names]
         ax.bar(x, mean, color=[controller_color(n) for n in names], yerr=[lo, hi], capsize=4)
-        ax.set_xticks(x, [controller_label(n) for n in names], rotation=35, ha="right", fontsize=8)
         ax.set_ylabel(label)
-        if log:
-            ax.set_yscale("log")
+    for ax in axes:
+        ax.set_xticks(x, [controller_label(n) for n in names], rotation=35, ha="right", fontsize=8)
         ax.grid(axis="y", alpha=0.3)
     n = max(per[c]["mse"]["n"] for c in per)
-    fig.suptitle(f"{scenario_title(scenario)}: mean over {n} training seeds, bars = min..max")
+    fig.suptitle(f"{scenario_title(scenario)}: {n} training seeds, common evaluation episodes "
+                 "(whiskers: min..max)")
     fig.savefig(path, dpi=110)
 
 
@@ -97,7 +106,7 @@ def seed_study(config: Config, seeds, out_dir: str | Path, progress: bool = Fals
     summary = summarize_seeds(per_seed)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     for sc in summary:
-        _plot(summary, sc, out / "figures" / f"seeds_{sc}.png")
+        _plot(summary, per_seed, sc, out / "figures" / f"seeds_{sc}.png")
     result = {"seeds": seeds, "evaluation_seed": config.seed, "config_hash": config.hash(),
               "wall_s": round(time.perf_counter() - t0, 2), "summary": summary, "per_seed": per_seed}
     (out / "seeds.json").write_text(json.dumps(result, indent=2) + "\n")
