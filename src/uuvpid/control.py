@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
+from . import _numba_cache  # noqa: F401  (before any kernel is compiled)
 from numba import njit
 
 from .dynamics import _restoring

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from . import _numba_cache  # noqa: F401  (before any kernel is compiled)
 from numba import njit
 
 __all__ = ["euler_rate_matrix", "euler_rate_matrix_inv", "jacobian", "jacobian_inv", "rotation", "wrap"]

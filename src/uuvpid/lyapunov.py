@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from . import _numba_cache  # noqa: F401  (before any kernel is compiled)
 from numba import njit
 
 from .kinematics import _jacobian, _jacobian_inv, _jacobian_inv_derivatives, _wrap, as_batch

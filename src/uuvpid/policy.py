@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from . import _numba_cache  # noqa: F401  (before any kernel is compiled)
 from numba import njit
 
 from .kinematics import as_batch

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from . import _numba_cache  # noqa: F401  (before any kernel is compiled)
 from numba import njit, prange
 
 from .dynamics import _rhs
