@@ -449,7 +449,20 @@ _KWARGS_DOC = """
 """
 
 
-class RexROV2SetpointEnv(gym.Env):
+class _SettingsViews:
+    """Read-only views of the settings, shared by the scalar and the vector environment."""
+
+    scenario = property(lambda self: self._s.scenario, doc="The `Scenario`.")
+    plant = property(lambda self: self._s.plant, doc="The simulated vehicle.")
+    model = property(lambda self: self._s.model, doc="The controller's model.")
+    P = property(lambda self: self._s.P, doc="The gain map's fixed P (6, 6).")
+    episode_steps = property(lambda self: self._s.episode_steps)
+    action_mode = property(lambda self: self._s.action_mode)
+    wrench_scale = property(lambda self: self._loop.wrench_scale,
+                            doc="Wrench mode: tau_cmd = action * wrench_scale (6,) [N, N m].")
+
+
+class RexROV2SetpointEnv(_SettingsViews, gym.Env):
     __doc__ = ("Set-point regulation of one vehicle through the paper's 20 Hz loop (see the module "
                "docstring for the observation, action, reward and episode).\n" + _KWARGS_DOC)
 
@@ -469,16 +482,6 @@ class RexROV2SetpointEnv(gym.Env):
         self._renderer = None
         self._trail: list[np.ndarray] = []
         self._last_reward = np.nan
-
-    # read-only views of the settings
-    scenario = property(lambda self: self._s.scenario, doc="The `Scenario`.")
-    plant = property(lambda self: self._s.plant, doc="The simulated vehicle.")
-    model = property(lambda self: self._s.model, doc="The controller's model.")
-    P = property(lambda self: self._s.P, doc="The gain map's fixed P (6, 6).")
-    episode_steps = property(lambda self: self._s.episode_steps)
-    action_mode = property(lambda self: self._s.action_mode)
-    wrench_scale = property(lambda self: self._loop.wrench_scale,
-                            doc="Wrench mode: tau_cmd = action * wrench_scale (6,) [N, N m].")
 
     @property
     def step_count(self) -> int:
@@ -532,7 +535,7 @@ class RexROV2SetpointEnv(gym.Env):
         super().close()
 
 
-class RexROV2SetpointVectorEnv(VectorEnv):
+class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
     __doc__ = ("``num_envs`` copies of `RexROV2SetpointEnv` stepped together by the compiled batched "
                "loop, autoreset NEXT_STEP (see the module docstring).\n" + _KWARGS_DOC.replace(
                    "    Parameters\n    ----------\n",
@@ -564,13 +567,6 @@ class RexROV2SetpointVectorEnv(VectorEnv):
         self._trails: list[list[np.ndarray]] = [[] for _ in range(self.num_envs)]
         self._renderer = None
 
-    scenario = property(lambda self: self._s.scenario, doc="The `Scenario`.")
-    plant = property(lambda self: self._s.plant, doc="The simulated vehicle.")
-    model = property(lambda self: self._s.model, doc="The controller's model.")
-    P = property(lambda self: self._s.P, doc="The gain map's fixed P (6, 6).")
-    episode_steps = property(lambda self: self._s.episode_steps)
-    action_mode = property(lambda self: self._s.action_mode)
-    wrench_scale = property(lambda self: self._loop.wrench_scale)
 
     @property
     def step_count(self) -> np.ndarray:
