@@ -567,7 +567,6 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
         self._trails: list[list[np.ndarray]] = [[] for _ in range(self.num_envs)]
         self._renderer = None
 
-
     @property
     def step_count(self) -> np.ndarray:
         """Control steps taken in each sub-environment's current episode, (num_envs,)."""
