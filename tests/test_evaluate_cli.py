@@ -28,14 +28,14 @@ import uuvpid
 from uuvpid.cli import main
 from uuvpid.config import load_config
 from uuvpid.evaluate import evaluate, load_timeseries
-from uuvpid.metrics import METRIC_KEYS, episode_metrics, running_pct, squared_error, summarize
+from uuvpid.metrics import METRIC_KEYS, episode_metrics, running_pct, squared_error, summarize, controllers_of
 from uuvpid.plots import figure_names
 from uuvpid.report import NOT_REPRODUCED, NOT_TESTABLE, REPRODUCED
 from uuvpid.scenarios import SCENARIOS, sample_episodes
 from uuvpid.train import LOG_COLUMNS, load_policy
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-ALL_KEYS = {*METRIC_KEYS, *(f"{k}_std" for k in METRIC_KEYS), "episodes", "steps"}
+ALL_KEYS = {*METRIC_KEYS, *(f"{k}_std" for k in METRIC_KEYS), "episodes", "steps", "mse_per_episode"}
 TS_FIELDS = {"eta", "V", "V_dot", "V_next", "lmin_PQ", "alpha", "margins", "paper_ok", "rigorous_ok",
              "state_ok"}
 N_THRUSTERS = uuvpid.load_vehicle("rexrov2").n_thrusters
@@ -104,6 +104,9 @@ def test_reproduce_quick_exits_0_quietly_and_writes_every_file(quick_run):
 
 
 DIAG_KEYS = {"P_posdef_pct", "Q_posdef_pct", "fd_sign_agreement_pct"}
+# per-controller keys beside the summary: per-DOF final errors, the smallest margin, the ratio to
+# the floor, and the paired comparison (every controller but the naive PID itself)
+EXTRA_KEYS = {"final_abs_error_per_dof", "min_margin", "mse_over_floor"}
 
 
 def test_reproduce_metrics_json_has_every_key(quick_run):
@@ -111,21 +114,26 @@ def test_reproduce_metrics_json_has_every_key(quick_run):
     m = json.loads((out / "metrics.json").read_text())
     assert list(m) == list(cfg.evaluate.scenarios)
     for s, per in m.items():
-        assert list(per) == list(cfg.evaluate.controllers), s
-        for c, d in per.items():
-            # the DESIGN §9 keys, plus the Lyapunov diagnostics of evaluate and nothing else
-            assert set(d) - DIAG_KEYS == ALL_KEYS, (s, c, (set(d) - DIAG_KEYS) ^ ALL_KEYS)
+        assert controllers_of(per) == list(cfg.evaluate.controllers), s
+        assert per["floor"]["mse"] > 0 and len(per["floor"]["mse_per_episode"]) == cfg.evaluate.episodes
+        for c in controllers_of(per):
+            d = per[c]
+            # the documented keys, plus the Lyapunov diagnostics of evaluate and nothing else
+            extra = EXTRA_KEYS | ({"paired_vs_naive"} if c != "naive" else set())
+            assert set(d) - DIAG_KEYS - extra == ALL_KEYS, (s, c, (set(d) - DIAG_KEYS - extra) ^ ALL_KEYS)
+            assert set(d) >= extra, (s, c)
             assert set(d) >= DIAG_KEYS, (s, c)
             for k in DIAG_KEYS:
                 assert 0 <= d[k] <= 100, (s, c, k)
             assert d["episodes"] == cfg.evaluate.episodes and d["steps"] == cfg.evaluate.steps
             assert isinstance(d["episodes"], int) and isinstance(d["steps"], int)
-            for k in ALL_KEYS - {"episodes", "steps"}:
+            for k in ALL_KEYS - {"episodes", "steps", "mse_per_episode"}:
                 assert math.isfinite(d[k]) and d[k] >= 0, (s, c, k, d[k])
+            assert np.all(np.isfinite(d["mse_per_episode"])) and len(d["mse_per_episode"]) == d["episodes"]
             for k in ("state_stability_pct", "param_stability_paper_pct", "param_stability_rigorous_pct"):
                 assert 0 <= d[k] <= 100, (s, c, k)
             assert d["mse"] > 0
-    # the baseline satisfies the constraints everywhere (DESIGN: naive gains are stable by design)
+    # the baseline satisfies the constraints everywhere (naive gains are stable by design, docs/lyapunov.md §8)
     for s in m:
         assert m[s]["naive"]["param_stability_paper_pct"] == 100.0
         assert m[s]["naive"]["param_stability_rigorous_pct"] == 100.0
@@ -245,7 +253,7 @@ def test_reproduce_honours_a_custom_config_and_seed(tmp_path):
     assert (cfg.name, cfg.seed, cfg.train.epochs, cfg.evaluate.episodes, cfg.evaluate.steps) == ("small", 7, 2, 2, 20)
     assert json.loads((out / "run.json").read_text())["seed"] == 7
     m = json.loads((out / "metrics.json").read_text())
-    assert list(m) == ["sensor_noise"] and list(m["sensor_noise"]) == ["naive", "lb"]
+    assert list(m) == ["sensor_noise"] and controllers_of(m["sensor_noise"]) == ["naive", "lb"]
     assert m["sensor_noise"]["lb"]["episodes"] == 2 and m["sensor_noise"]["lb"]["steps"] == 20
     assert sorted(p.name for p in (out / "train").iterdir()) == ["lb"]
     with open(out / "train" / "lb" / "train_log.csv") as f:
@@ -492,7 +500,8 @@ def test_summarize_mean_std_and_counts():
     assert s["state_stability_pct_std"] == pytest.approx(math.sqrt(125.0))
     assert s["param_stability_paper_pct_std"] == 0.0
     assert s["param_stability_rigorous_pct"] == pytest.approx(25.0)
-    assert all(isinstance(s[k], float) for k in ALL_KEYS - {"episodes", "steps"})
+    assert all(isinstance(s[k], float) for k in ALL_KEYS - {"episodes", "steps", "mse_per_episode"})
+    assert s["mse_per_episode"] == [1.0, 2.0, 3.0, 4.0]
     json.dumps(s)  # JSON-able
 
 
@@ -629,9 +638,11 @@ def test_cli_evaluate_with_a_trained_policy(trained_policy, tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert list(m) == list(cfg.evaluate.scenarios)
     for s, per in m.items():
-        assert list(per) == ["naive", "lb", "naive_alpha_paper"], per.keys()
-        for d in per.values():
-            assert set(d) - DIAG_KEYS == ALL_KEYS and d["episodes"] == 3 and d["steps"] == 300
+        assert controllers_of(per) == ["naive", "lb", "naive_alpha_paper"], per.keys()
+        for c in controllers_of(per):
+            d = per[c]
+            assert set(d) - DIAG_KEYS - EXTRA_KEYS - {"paired_vs_naive"} == ALL_KEYS
+            assert d["episodes"] == 3 and d["steps"] == 300
     assert (out / "timeseries.npz").is_file() and (out / "config.toml").is_file()
     assert load_config(out / "config.toml").hash() == cfg.hash()
     # the table printed without --quiet names each scenario and controller
@@ -650,7 +661,7 @@ def test_cli_evaluate_with_a_trained_policy(trained_policy, tmp_path):
     rc, _, stderr = _run(["evaluate", "--config", "quick", "--out", out2, "--quiet", "--scenario", "nominal",
                           "--episodes", "2", "--steps", "20", "--controllers", "naive", "--overwrite"])
     assert rc == 0, stderr
-    assert list(json.loads((out2 / "metrics.json").read_text())["nominal"]) == ["naive"]
+    assert controllers_of(json.loads((out2 / "metrics.json").read_text())["nominal"]) == ["naive"]
     rc, _, stderr = _run(["plot", out2, "--quiet"])
     assert rc == 0, stderr
     assert {p.name for p in (out2 / "figures").glob("*.png")} == {

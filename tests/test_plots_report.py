@@ -189,7 +189,18 @@ def test_synthetic_claims_are_judged_from_the_numbers():
     v = _verdicts(synthetic_metrics())
     # naive better everywhere; LB/naive 2.0 nominal, 1.5 and 1.33 disturbed; state 95 vs 90;
     # naive 100/100 vs LB 30/10; LB state 90 vs paper 30
-    assert v == {k: REPRODUCED for k in "abcde"}
+    assert v == {**{k: REPRODUCED for k in "abcde"}, "f": NOT_TESTABLE}  # no per-DOF errors given
+
+
+def test_claim_f_depth_and_yaw():
+    met = synthetic_metrics()
+    for s in met:
+        met[s]["naive"]["final_abs_error_per_dof"] = [0.01, 0.01, 0.1, 0.03, 0.01, 0.2]
+        met[s]["lb"]["final_abs_error_per_dof"] = [0.01, 0.01, 0.1, 0.01, 0.01, 0.2]
+    assert _verdicts(met)["f"] == REPRODUCED  # z, psi unregulated by both; LB regulates phi too
+    for s in met:
+        met[s]["lb"]["final_abs_error_per_dof"][2] = 0.001  # LB regulates depth
+    assert _verdicts(met)["f"] == NOT_REPRODUCED
 
 
 def test_claim_a_flips_in_the_written_report(tmp_path):

@@ -30,7 +30,7 @@ from uuvpid.simulator import CONTROL_DT
 from uuvpid.train import LOG_COLUMNS, RunDirError, load_policy, train
 
 SHAPES = [(32, 18), (32,), (32, 32), (32,), (19, 32), (19,), (19, 32), (19,)]
-HEADER = "epoch,best_cost,elite_mean_cost,population_mean_cost,wall_s"
+HEADER = "epoch,best_cost,elite_mean_cost,population_mean_cost,validation_cost,wall_s"
 
 
 @pytest.fixture(scope="module")
@@ -315,7 +315,7 @@ def test_existing_run_dir_refused_then_overwrite(tmp_path):
     again = train(quick(2, 6), out_dir=out, overwrite=True)
     np.testing.assert_array_equal(first.policy.weights, again.policy.weights)
     assert without_wall(read_log(out / "train_log.csv")) == without_wall(
-        [{k: str(v) for k, v in r.items()} for r in first.log])
+        [{k: "" if v is None else str(v) for k, v in r.items()} for r in first.log])
 
 
 def test_policy_file_round_trip(tmp_path):

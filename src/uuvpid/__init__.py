@@ -19,7 +19,8 @@ _EXPORTS = {
 }
 _SUBMODULES = {"dynamics", "kinematics", "lyapunov", "thrusters", "scenarios", "control", "policy",
                "closed_loop", "simulator", "vehicle", "config", "train", "evaluate", "metrics",
-               "plots", "report", "runtime", "export", "optim", "cli", "baseline", "envs"}
+               "plots", "report", "runtime", "export", "optim", "cli", "baseline", "envs",
+               "artifacts", "floor", "study", "seeds"}
 
 __all__ = sorted(_EXPORTS) + ["dynamics", "kinematics", "lyapunov", "__version__"]
 

@@ -23,7 +23,7 @@ from .control import ActionPID
 from .metrics import episode_metrics, summarize
 from .policy import DEFAULT_INPUT_SCALE
 from .scenarios import sample_episodes
-from .train import make_P
+from .lyapunov import make_P
 from .vehicle import load_vehicle
 
 __all__ = ["ALGORITHMS", "evaluate_agent", "train_baseline"]
@@ -50,7 +50,7 @@ def evaluate_agent(agent, config: Config, name: str, *, scaled_observations: boo
     """
     plant, model = load_vehicle(config.vehicle.plant), load_vehicle(config.vehicle.model)
     pc = config.policy
-    ctrl = ActionPID(make_P(pc), alpha_mode=pc.alpha_mode, positive_actions=pc.positive_actions)
+    ctrl = ActionPID(make_P(pc.P_kind, pc.P_seed, pc.P_max_cond), alpha_mode=pc.alpha_mode, positive_actions=pc.positive_actions)
     E, T = config.evaluate.episodes, config.evaluate.steps
     scenarios = config.evaluate.scenarios
     streams = np.random.SeedSequence([config.seed, 1]).spawn(len(scenarios))  # as evaluate()

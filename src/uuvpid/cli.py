@@ -67,7 +67,7 @@ def cmd_train(args) -> int:
     out = Path(args.out or f"runs/{cfg.name}-{args.variant}-seed{cfg.seed}")
     t0 = time.perf_counter()
     res = train(cfg, args.variant, out, resume=args.resume, overwrite=args.overwrite,
-                progress=_progress(args))
+                progress=_progress(args), base=args.base)
     last = res.log[-1]
     _say(args, f"trained {args.variant}: {len(res.log)} epochs, best cost {last['best_cost']:.4g}, "
                f"elite mean {last['elite_mean_cost']:.4g}; kept the {res.selected} "
@@ -82,7 +82,7 @@ def _policies(specs: list[str]) -> dict:
     pols = {}
     for spec in specs or []:
         name, _, path = spec.rpartition("=")
-        pol = load_policy(path)
+        pol = load_policy(path, variant=name or "lb")  # in a reproduce run: train/<name>/
         pols[name or pol.name] = pol
     return pols
 
@@ -97,11 +97,12 @@ def cmd_evaluate(args) -> int:
         if c not in CONTROLLERS:
             raise UsageError(f"unknown controller {c!r}; choose from {', '.join(CONTROLLERS)}")
     pols = _policies(args.policy)
-    controllers = args.controllers or [c for c in cfg.evaluate.controllers
-                                       if c.startswith("naive") or c in pols]
+    controllers = args.controllers or ([c for c in cfg.evaluate.controllers
+                                        if c.startswith("naive") or c in pols]
+                                       + [c for c in pols if c not in cfg.evaluate.controllers])
     for c in controllers:
         need = "lb" if c == "lb_deterministic" else c
-        if c.startswith("lb") and need not in pols:
+        if not c.startswith("naive") and need not in pols:
             raise UsageError(f"controller {c!r} needs a trained policy: --policy {need}=PATH/policy.npz")
     for s in args.scenario or []:
         cfg.scenario(s)
@@ -131,59 +132,40 @@ def cmd_plot(args) -> int:
 
 def cmd_reproduce(args) -> int:
     from .config import load_config
-    from .evaluate import TRAINED, evaluate
-    from .plots import plot_run
-    from .report import write_report
-    from .train import train
+    from .study import reproduce
 
-    t0 = time.perf_counter()
     quick = {}
     if args.quick:  # the quick preset's budget on top of the chosen config, nothing else
         q = load_config("quick")
         quick = {"train": {"epochs": q.train.epochs, "validation_episodes": q.train.validation_episodes},
                  "evaluate": {"episodes": q.evaluate.episodes, "steps": q.evaluate.steps}}
     cfg = _config(args, quick)
-    if args.quick and args.config == "paper":
-        cfg = cfg.replace(name="quick")
+    if args.quick:
+        cfg = _quick_variants(cfg, q)
+        if args.config == "paper":
+            cfg = cfg.replace(name="quick")
     out = Path(args.out or f"runs/{cfg.name}")
-    _fresh_dir(out, args.overwrite)
-    (out / "config.toml").write_text(cfg.to_toml())
-    variants = [c for c in cfg.evaluate.controllers if c in TRAINED]
-    if "lb_deterministic" in cfg.evaluate.controllers and "lb" not in variants:
-        variants.insert(0, "lb")
-    pols, train_wall = {}, {}
-    for v in variants:
-        _say(args, f"[train] {v}: {cfg.train.epochs} epochs x {cfg.cem.popsize} candidates x "
-                   f"{cfg.train.steps} steps")
-        r = train(cfg, v, out / "train" / v, overwrite=args.overwrite, progress=_progress(args))
-        pols[v], train_wall[v] = r.policy, round(r.wall_s, 2)
-        _say(args, f"        best cost {r.log[-1]['best_cost']:.4g}, kept the {r.selected}, "
-                   f"{r.wall_s:.1f} s")
-    _say(args, f"[evaluate] {len(cfg.evaluate.controllers)} controllers x "
-               f"{len(cfg.evaluate.scenarios)} scenarios x {cfg.evaluate.episodes} episodes x "
-               f"{cfg.evaluate.steps} steps")
-    res = evaluate(cfg, pols, out, progress=_progress(args))
-    info = {"config": cfg.name, "config_hash": cfg.hash(), "seed": cfg.seed,
-            "train_wall_s": train_wall, "eval_wall_s": round(res.wall_s, 2)}
-    if args.baseline:
-        from .baseline import train_baseline
-        from .evaluate import merge_results, write_results
-
-        _say(args, f"[baseline] {args.baseline.upper()} for {args.baseline_steps} environment steps")
-        b = train_baseline(args.baseline, cfg, args.baseline_steps, out / "baseline")
-        res = merge_results(res, b["metrics"], b["series"])
-        write_results(out, res.metrics, res.timeseries)
-        info["baseline"] = {k: b[k] for k in ("algorithm", "steps", "train_wall_s", "eval_wall_s")}
-    _print_table(args, res.metrics)
-    t_plot = time.perf_counter()
-    paths = plot_run(out)
-    info["plot_wall_s"] = round(time.perf_counter() - t_plot, 2)
-    info["total_wall_s"] = round(time.perf_counter() - t0, 2)
-    (out / "run.json").write_text(json.dumps(info, indent=2) + "\n")
-    report = write_report(out, info)
-    _say(args, f"[report] {len(paths)} figures; total {info['total_wall_s']:.1f} s")
-    _say(args, f"report: {report}")
+    res = reproduce(cfg, out, overwrite=args.overwrite, progress=_progress(args),
+                    baseline=args.baseline, baseline_steps=args.baseline_steps,
+                    say=lambda m: _say(args, m))
+    _print_table(args, res["metrics"])
+    _say(args, f"report: {res['report']}")
     return 0
+
+
+def _quick_variants(cfg, quick):
+    """--quick also caps the budgets that the config sets per variant."""
+    from .config import config_from_dict
+
+    d = cfg.to_dict()
+    for v in cfg.trained_variants():
+        vt = cfg.for_variant(v).train
+        if (vt.epochs, vt.validation_episodes) == (cfg.train.epochs, cfg.train.validation_episodes):
+            continue  # already on the quick budget
+        tv = d.setdefault("variants", {}).setdefault(v, {}).setdefault("train", {})
+        tv["epochs"] = min(vt.epochs, quick.train.epochs)
+        tv["validation_episodes"] = min(vt.validation_episodes, quick.train.validation_episodes)
+    return config_from_dict(d)
 
 
 def cmd_seeds(args) -> int:
@@ -233,10 +215,12 @@ def cmd_baseline(args) -> int:
 
 def cmd_export(args) -> int:
     from .control import NaivePID
-    from .export import bundle_from_controller, export_bundle, export_onnx, find_policy
-    from .train import load_policy
+    from .artifacts import find_policy, load_policy
+    from .export import bundle_from_controller, export_bundle, export_onnx
 
     out = Path(args.out)
+    if args.variant is None:  # a reproduce run of the tuned preset exports its tuned PID
+        args.variant = "tuned" if (Path(args.source) / "train" / "tuned").is_dir() else "lb"
     if args.source == "naive":
         if out.exists() and not args.overwrite:
             raise UsageError(f"{out} already exists (pass --overwrite to replace it)")
@@ -304,6 +288,9 @@ def _print_table(args, metrics: dict) -> None:
         print(f"    {'controller':<18} {'MSE':>10} {'final MSE':>10} {'state %':>8} {'param % (paper)':>16} "
               f"{'(rigorous)':>10}")
         for c, m in per.items():
+            if c == "floor":
+                print(f"    {'(floor, a bound)':<18} {m['mse']:>10.4g}")
+                continue
             print(f"    {c:<18} {m['mse']:>10.4g} {m['final_mse']:>10.3g} {m['state_stability_pct']:>8.1f} "
                   f"{m['param_stability_paper_pct']:>16.1f} {m['param_stability_rigorous_pct']:>10.1f}")
 
@@ -323,7 +310,8 @@ def _parser() -> argparse.ArgumentParser:
     def common(sp, config=True):
         if config:
             sp.add_argument("--config", default="paper", metavar="FILE|PRESET",
-                            help="a TOML file or a shipped preset (paper, quick, improved); default paper")
+                            help="a TOML file or a shipped preset (paper, tuned, quick, improved); "
+                                 "default paper")
             sp.add_argument("--seed", type=int, help="override the config's seed")
         sp.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
@@ -346,6 +334,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--variant", default="lb", choices=list(VARIANTS),
                    help="which LB variant (default lb, the paper's)")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    t.add_argument("--base", metavar="PATH",
+                   help="residual variants: the constant solution to correct (its run directory "
+                        "or policy.npz)")
     t.add_argument("--overwrite", action="store_true", help="start again in an existing --out")
     t.set_defaults(func=cmd_train)
 
@@ -387,7 +378,8 @@ def _parser() -> argparse.ArgumentParser:
     x.add_argument("source", metavar="RUN_DIR|naive",
                    help="a run directory (train or reproduce), a policy.npz, or 'naive'")
     x.add_argument("--out", required=True, metavar="FILE.json", help="bundle to write")
-    x.add_argument("--variant", default="lb", help="which trained variant of a reproduce run (default lb)")
+    x.add_argument("--variant", default=None,
+                   help="which trained variant of a reproduce run (default: tuned if the run has it, else lb)")
     x.add_argument("--deterministic", action="store_true", help="use the policy mean, no sampling")
     x.add_argument("--model", default=None, help="vehicle model for 'naive' (default rexrov2)")
     x.add_argument("--onnx", metavar="FILE.onnx", help="also write the policy network as ONNX (extra 'export')")

@@ -240,8 +240,10 @@ class RolloutLog:
 
     @property
     def rigorous_ok(self) -> np.ndarray:
-        """All five margins > 0 per step, (B, T) bool."""
-        return np.all(self.margins > 0, axis=-1)
+        """All five margins > RIGOROUS_TOL per step, (B, T) bool."""
+        from .lyapunov import RIGOROUS_TOL
+
+        return np.all(self.margins > RIGOROUS_TOL, axis=-1)
 
 
 def rollout(plant, controller_kernel, episodes: Episodes, *, model=None, log: int = 1,
@@ -329,7 +331,7 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
     from .control import NaivePID
     from .scenarios import sample_episodes
     from .simulator import Trajectory
-    from .train import load_policy
+    from .artifacts import load_policy
     from .vehicle import load_vehicle
 
     plant = load_vehicle(vehicle)

@@ -23,12 +23,14 @@ from numba import njit
 
 from .dynamics import _restoring
 from .kinematics import _jacobian, _jacobian_inv, _wrap
-from .lyapunov import (ALPHA_MODES, NAIVE_EPS, N_ACTION, _fill_from_lambda, _gains, naive_matrices)
+from .lyapunov import (ALPHA_MODES, CERT_FLOOR, NAIVE_EPS, N_ACTION, _fill_from_lambda, _gains,
+                       naive_matrices)
 from .policy import DEFAULT_INPUT_SCALE, N_IN, N_WEIGHTS, _forward, _softplus
 
-__all__ = ["ActionPID", "FixedWrench", "LBPolicy", "LyapunovPID", "PD", "ControllerKernel", "NaivePID"]
+__all__ = ["ActionPID", "ConstantGains", "FixedWrench", "LBPolicy", "LyapunovPID", "PD",
+           "ControllerKernel", "NaivePID"]
 
-KIND_WRENCH, KIND_PD, KIND_FIXED_GAINS, KIND_POLICY, KIND_ACTION = 0, 1, 2, 3, 4
+KIND_WRENCH, KIND_PD, KIND_FIXED_GAINS, KIND_POLICY, KIND_ACTION, KIND_CONSTANT = 0, 1, 2, 3, 4, 5
 
 
 class ControllerKernel(NamedTuple):
@@ -49,13 +51,18 @@ class ControllerKernel(NamedTuple):
     positive_actions: bool
     deterministic: bool
     input_scale: np.ndarray  # (18,)
+    action_floor: np.ndarray  # (19,) added after softplus (positive actions): the certified map
+    action_offset: np.ndarray  # (19,) added to the policy's action before the map (residual policy)
+    action_scale: np.ndarray  # (19,) multiplies the policy's action (residual policy; else ones)
 
 
 def _base_kernel(kind: int, batch: int, **kw) -> ControllerKernel:
     d = dict(kind=kind, wrench=np.zeros(6), kp_diag=np.zeros(6), kd_diag=np.zeros(6),
              M_fixed=np.zeros((3, 6, 6)), eps=0.0, fixed_params_positive=False, P=np.eye(6),
              P_inv=np.eye(6), weights=np.zeros((1, N_WEIGHTS)), member=np.zeros(batch, np.int64),
-             alpha_mode=0, positive_actions=False, deterministic=False, input_scale=np.ones(N_IN))
+             alpha_mode=0, positive_actions=False, deterministic=False, input_scale=np.ones(N_IN),
+             action_floor=np.zeros(N_ACTION), action_offset=np.zeros(N_ACTION),
+             action_scale=np.ones(N_ACTION))
     d.update(kw)
     return ControllerKernel(**{k: (np.ascontiguousarray(v, dtype=float)
                                    if isinstance(v, np.ndarray) and k != "member" else v)
@@ -131,6 +138,15 @@ class LBPolicy:
         The fixed matrix of M_i = P diag(Lambda_i) P^-1.
     input_scaling, positive_actions, deterministic : bool
         See `uuvpid.policy`.
+    certified : bool
+        The certified map (`uuvpid.lyapunov.certified_action`) instead of the plain softplus;
+        with an orthogonal P or P = I every constraint then holds with a positive margin.
+    offset : ndarray, shape (19,), optional
+        Residual policy: the raw action is ``offset + offset_scale * mu`` (before the map), so a
+        network whose output is zero (all weights zero) reproduces the constant parameters
+        ``offset`` exactly.
+    offset_scale : ndarray, shape (19,), optional
+        The residual's correction scale (ones if omitted).
     """
 
     weights: np.ndarray
@@ -140,6 +156,9 @@ class LBPolicy:
     positive_actions: bool = False
     deterministic: bool = False
     name: str = "lb"
+    certified: bool = False
+    offset: np.ndarray | None = None
+    offset_scale: np.ndarray | None = None
 
     def __post_init__(self):
         w = np.asarray(self.weights)
@@ -149,19 +168,80 @@ class LBPolicy:
             raise ValueError(f"P: expected shape (6, 6), got {np.shape(self.P)}")
         if self.alpha_mode not in ALPHA_MODES:
             raise ValueError(f"alpha_mode must be one of {sorted(ALPHA_MODES)}, got {self.alpha_mode!r}")
+        for k in ("offset", "offset_scale"):
+            if getattr(self, k) is not None and np.shape(getattr(self, k)) != (N_ACTION,):
+                raise ValueError(f"{k}: expected shape ({N_ACTION},), got {np.shape(getattr(self, k))}")
 
     def kernel(self, batch: int, member=None) -> ControllerKernel:
         """Arrays for the compiled loop; ``member`` (B,) maps vehicles to policy rows."""
         w = np.atleast_2d(np.asarray(self.weights, dtype=float))
-        m = np.zeros(batch, np.int64) if member is None else np.asarray(member, np.int64)
-        if m.shape != (batch,) or m.min() < 0 or m.max() >= w.shape[0]:
-            raise ValueError(f"member: expected {batch} indices into {w.shape[0]} policies")
+        m = _member(batch, member, w.shape[0])
         P = np.asarray(self.P, dtype=float)
         return _base_kernel(KIND_POLICY, batch, P=P, P_inv=np.linalg.inv(P), weights=w, member=m,
                             alpha_mode=ALPHA_MODES[self.alpha_mode],
-                            positive_actions=bool(self.positive_actions),
+                            positive_actions=bool(self.positive_actions or self.certified),
                             deterministic=bool(self.deterministic),
-                            input_scale=DEFAULT_INPUT_SCALE if self.input_scaling else np.ones(N_IN))
+                            input_scale=DEFAULT_INPUT_SCALE if self.input_scaling else np.ones(N_IN),
+                            action_floor=CERT_FLOOR if self.certified else np.zeros(N_ACTION),
+                            action_offset=(np.zeros(N_ACTION) if self.offset is None
+                                           else np.asarray(self.offset, dtype=float)),
+                            action_scale=(np.ones(N_ACTION) if self.offset_scale is None
+                                          else np.asarray(self.offset_scale, dtype=float)))
+
+
+def _member(batch: int, member, n: int) -> np.ndarray:
+    m = np.zeros(batch, np.int64) if member is None else np.asarray(member, np.int64)
+    if m.shape != (batch,) or m.min() < 0 or m.max() >= n:
+        raise ValueError(f"member: expected {batch} indices into {n} parameter sets")
+    return m
+
+
+@dataclass(frozen=True)
+class ConstantGains:
+    """The paper's gain map with its 19 parameters held constant over the episode.
+
+    The raw parameters a = [Lambda1, Lambda2, Lambda3, eps] (19,) (or a population (n, 19)) go
+    through the same map as an LB action: used as they are, through softplus
+    (``positive_actions``) or through the certified map (``certified``); then
+    M_i = P diag(Lambda_i) P^-1 and the gain map of `uuvpid.lyapunov` at every step (kd and kp
+    still follow the pose through M_eta).
+    """
+
+    params: np.ndarray
+    P: np.ndarray
+    alpha_mode: str = "corrected"
+    positive_actions: bool = False
+    certified: bool = False
+    name: str = "constant"
+
+    def __post_init__(self):
+        a = np.asarray(self.params)
+        if a.ndim not in (1, 2) or a.shape[-1] != N_ACTION:
+            raise ValueError(f"params: expected shape ({N_ACTION},) or (n, {N_ACTION}), got {a.shape}")
+        if np.shape(self.P) != (6, 6):
+            raise ValueError(f"P: expected shape (6, 6), got {np.shape(self.P)}")
+        if self.alpha_mode not in ALPHA_MODES:
+            raise ValueError(f"alpha_mode must be one of {sorted(ALPHA_MODES)}, got {self.alpha_mode!r}")
+
+    def action(self) -> np.ndarray:
+        """The applied parameters (..., 19) after the map."""
+        from .lyapunov import certified_action
+
+        a = np.asarray(self.params, dtype=float)
+        if self.certified:
+            return certified_action(a)
+        return np.logaddexp(0.0, a) if self.positive_actions else a
+
+    def kernel(self, batch: int, member=None) -> ControllerKernel:
+        """Arrays for the compiled loop; ``member`` (B,) maps vehicles to parameter rows."""
+        a = np.atleast_2d(np.asarray(self.params, dtype=float))
+        P = np.asarray(self.P, dtype=float)
+        return _base_kernel(KIND_CONSTANT, batch, P=P, P_inv=np.linalg.inv(P), weights=a,
+                            member=_member(batch, member, a.shape[0]),
+                            alpha_mode=ALPHA_MODES[self.alpha_mode],
+                            positive_actions=bool(self.positive_actions or self.certified),
+                            deterministic=True,
+                            action_floor=CERT_FLOOR if self.certified else np.zeros(N_ACTION))
 
 
 @dataclass(frozen=True)
@@ -249,12 +329,16 @@ def _control(ck, vm, b, eta, nu, integral, xi, dt, gw, dJi, cw, action, tau):
                 for i in range(N_IN):
                     x[i] *= ck.input_scale[i]
                 _forward(ck.weights[ck.member[b]], x, mu, sig, cw[4:6])
+                for i in range(N_ACTION):  # the offset is 0 except for a residual policy
+                    a = mu[i] if ck.deterministic else mu[i] + sig[i] * xi[i]
+                    action[i] = ck.action_offset[i] + ck.action_scale[i] * a
+            elif ck.kind == KIND_CONSTANT:
                 for i in range(N_ACTION):
-                    action[i] = mu[i] if ck.deterministic else mu[i] + sig[i] * xi[i]
+                    action[i] = ck.weights[ck.member[b], i]
             # KIND_ACTION: ``action`` holds the raw action given from outside (e.g. an RL agent)
             ok = True
-            for i in range(N_ACTION):
-                a = _softplus(action[i]) if ck.positive_actions else action[i]
+            for i in range(N_ACTION):  # floor 0 unless certified: floor + softplus(a)
+                a = ck.action_floor[i] + _softplus(action[i]) if ck.positive_actions else action[i]
                 action[i] = a
                 ok = ok and a > 0.0
             for k in range(3):

@@ -2,13 +2,17 @@
 
 For each scenario, ``evaluate.episodes`` episodes of ``evaluate.steps`` control steps are drawn once
 (initial states, sensor/actuator noise, currents, action noise) and every controller runs on the
-same draws. Metrics are computed on the true state (`uuvpid.metrics`).
+same draws. The scenarios share one random stream, so they share their initial states and differ
+only by their disturbances. Metrics are computed on the true state (`uuvpid.metrics`).
+
+Beside the controllers, each scenario gets a ``floor`` entry (``evaluate.floor``): the idealised
+thrust-limited bound of `uuvpid.floor` on the same episodes. It is a yardstick, not a controller.
 
 Files written to the run directory: ``metrics.json`` (``{scenario: {controller: {mse, mse_std,
 final_mse, ..., episodes, steps}}}``) and ``timeseries.npz`` with, for each ``{scenario}__{controller}``:
 ``eta`` (E, T+1, 6), ``V``, ``V_dot``, ``V_next`` (E, T), ``paper_ok``, ``rigorous_ok``, ``state_ok``
 (E, T) bool, ``margins`` (E, T, 5), ``lmin_PQ`` (E, T, 2), ``alpha`` (E, T), all float32 except the
-flags. Besides the keys of DESIGN §9, ``metrics.json`` carries diagnostics: ``P_posdef_pct`` and
+flags. Besides the keys of docs/training_and_evaluation.md, ``metrics.json`` carries diagnostics: ``P_posdef_pct`` and
 ``Q_posdef_pct`` (% of steps with sym(P) of V, and the local V_dot form Q, positive definite) and
 ``fd_sign_agreement_pct`` (analytic V_dot vs the frozen-gain finite difference).
 """
@@ -24,18 +28,25 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .closed_loop import rollout
-from .config import VARIANTS, Config
-from .control import LBPolicy, NaivePID
-from .metrics import episode_metrics, summarize
+from .config import TUNED_VARIANTS, VARIANTS, Config
+from .control import ConstantGains, LBPolicy, NaivePID
+from .artifacts import atomic_savez, atomic_write_text
+from .metrics import NON_CONTROLLER_KEYS, add_paired_statistics, episode_metrics, summarize
 from .scenarios import sample_episodes
 from .vehicle import load_vehicle
 
-__all__ = ["EvalResult", "evaluate", "make_controller"]
+__all__ = ["EvalResult", "evaluate", "make_controller", "pick_tuned"]
 
 TRAINED = tuple(VARIANTS)
 
 
-def make_controller(name: str, policies: dict[str, LBPolicy], deterministic: bool = False):
+def pick_tuned(policies: dict, validation_costs: dict) -> str | None:
+    """The certified tuned variant with the lowest validation cost (ties: the first listed)."""
+    have = [v for v in TUNED_VARIANTS if v in policies and v in validation_costs]
+    return min(have, key=lambda v: validation_costs[v]) if have else None
+
+
+def make_controller(name: str, policies: dict, deterministic: bool = False):
     """The controller object for a name of `uuvpid.config.CONTROLLERS`."""
     if name == "naive":
         return NaivePID()
@@ -46,7 +57,10 @@ def make_controller(name: str, policies: dict[str, LBPolicy], deterministic: boo
             raise ValueError("controller 'lb_deterministic' needs the trained 'lb' policy")
         return replace(policies["lb"], deterministic=True, name=name)
     if name in policies:
-        return replace(policies[name], deterministic=deterministic, name=name)
+        pol = policies[name]
+        if isinstance(pol, ConstantGains) or getattr(pol, "offset", None) is not None:
+            return replace(pol, name=name)  # constant and residual controllers are deterministic
+        return replace(pol, deterministic=deterministic, name=name)
     raise ValueError(f"controller {name!r}: no trained policy given (have: {', '.join(policies) or 'none'})")
 
 
@@ -84,12 +98,15 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
     plant = load_vehicle(config.vehicle.plant)
     model = load_vehicle(config.vehicle.model)
     E, T = config.evaluate.episodes, config.evaluate.steps
-    streams = np.random.SeedSequence([config.seed, 1]).spawn(len(scenarios))
+    # the same stream for every scenario (a fresh SeedSequence each: spawning advances it), the one
+    # the first scenario always had: the initial states, drawn first in each episode's child
+    # stream, are the same in all scenarios, which differ only by their disturbances
     metrics, series = {}, {}
     bar = tqdm(total=len(scenarios) * len(ctrls), desc="evaluate", disable=not progress, leave=False)
-    for sname, ss in zip(scenarios, streams):
+    for sname in scenarios:
         ep = sample_episodes(config.scenario(sname), E, T, plant.n_thrusters,
-                             np.random.default_rng(ss), config.sim.dt)
+                             np.random.default_rng(np.random.SeedSequence([config.seed, 1]).spawn(1)[0]),
+                             config.sim.dt)
         metrics[sname] = {}
         for cname, ctrl in ctrls.items():
             r = rollout(plant, ctrl.kernel(E), ep, model=model, log=2, dt=config.sim.dt,
@@ -97,6 +114,8 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
             per = episode_metrics(r.eta, r.V, r.V_dot, r.paper_ok, r.margins)
             metrics[sname][cname] = summarize(per, T)
             metrics[sname][cname].update(_diagnostics(r))
+            if cname == "tuned":  # which certified variant the name stands for
+                metrics[sname][cname]["variant"] = str(policies["tuned"].name)
             f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
             series[f"{sname}__{cname}"] = {
                 "eta": f32(r.eta), "V": f32(r.V), "V_dot": f32(r.V_dot), "V_next": f32(r.V_next),
@@ -104,6 +123,16 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
                 "margins": f32(r.margins), "paper_ok": r.paper_ok, "rigorous_ok": r.rigorous_ok,
                 "state_ok": r.state_stable}
             bar.update(1)
+        if config.evaluate.floor:
+            from .floor import thrust_floor
+
+            fl = thrust_floor(plant, ep, steps=T, dt=config.sim.dt, horizon=config.evaluate.floor_horizon)
+            metrics[sname]["floor"] = {
+                "mse": float(np.mean(fl.mse)), "mse_std": float(np.std(fl.mse)),
+                "mse_per_episode": [float(x) for x in fl.mse], "horizon": int(fl.horizon),
+                "saturated_pct": float(np.mean(fl.saturated_pct)), "episodes": int(E), "steps": int(T),
+                "note": "idealised thrust-limited bound (open loop, linearised at rest), not a controller"}
+        add_paired_statistics(metrics[sname])
     bar.close()
     wall = time.perf_counter() - t0
     if out_dir is not None:
@@ -112,7 +141,7 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
 
 
 def _diagnostics(r) -> dict:
-    """Lyapunov diagnostics beside the paper's metrics (lyapunov_math.md §9), in %, NaN-free."""
+    """Lyapunov diagnostics beside the paper's metrics (docs/lyapunov.md), in %, NaN-free."""
     if not np.all(np.isfinite(r.V)):
         return {}
     return {"P_posdef_pct": float(100 * np.mean(r.lmin_PQ[..., 0] > 0)),
@@ -124,14 +153,16 @@ def write_results(out_dir: str | Path, metrics: dict, series: dict) -> None:
     """Write ``metrics.json`` and ``timeseries.npz`` (the layout `uuvpid plot` reads)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    np.savez_compressed(out / "timeseries.npz", **{f"{k}__{f}": v for k, d in series.items()
-                                                   for f, v in d.items()})
+    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
+    atomic_savez(out / "timeseries.npz", compressed=True,
+                 **{f"{k}__{f}": v for k, d in series.items() for f, v in d.items()})
 
 
 def merge_results(a: EvalResult, metrics: dict, series: dict) -> EvalResult:
     """Add another controller's metrics and time series (same scenarios) to an evaluation."""
-    m = {s: {**a.metrics.get(s, {}), **metrics.get(s, {})} for s in {**a.metrics, **metrics}}
+    m = {s: {**a.metrics.get(s, {}), **{c: v for c, v in metrics.get(s, {}).items()
+                                        if c not in NON_CONTROLLER_KEYS}}
+         for s in {**a.metrics, **metrics}}
     return EvalResult(metrics=m, timeseries={**a.timeseries, **series}, wall_s=a.wall_s)
 
 

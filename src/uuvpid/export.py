@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .control import LBPolicy, LyapunovPID
-from .lyapunov import EPS_MAX, EPS_MIN
+from .artifacts import find_policy, load_policy
+from .control import ConstantGains, LBPolicy, LyapunovPID
+from .lyapunov import CERT_FLOOR, EPS_MAX, EPS_MIN
 from .policy import DEFAULT_INPUT_SCALE, N_HIDDEN, N_IN, N_OUT, SIGMA_MIN
 from .runtime import BUNDLE_FORMAT, BUNDLE_VERSION, bundle_hash
 from .simulator import CONTROL_DT
@@ -30,13 +31,6 @@ LAYERS = [{"name": "hidden1", "in": N_IN, "out": N_HIDDEN, "activation": "sigmoi
           {"name": "sigma", "in": N_HIDDEN, "out": N_OUT, "activation": "softplus + sigma_min"}]
 
 
-def find_policy(run_dir: str | Path, variant: str = "lb") -> Path:
-    """The policy file of a run: RUN_DIR/policy.npz (a train run) or RUN_DIR/train/VARIANT/policy.npz."""
-    p = Path(run_dir)
-    for cand in (p if p.suffix == ".npz" else p / "policy.npz", p / "train" / variant / "policy.npz"):
-        if cand.is_file():
-            return cand
-    raise ValueError(f"no trained policy found in {p} (looked for policy.npz and train/{variant}/policy.npz)")
 
 
 def bundle_from_controller(controller, model="rexrov2", dt: float = CONTROL_DT,
@@ -51,6 +45,15 @@ def bundle_from_controller(controller, model="rexrov2", dt: float = CONTROL_DT,
                    "max_thrust": [t.max_thrust for t in v.thrusters],
                    "vehicle": v.to_dict()},
          "provenance": provenance or {}}
+    if isinstance(controller, ConstantGains):  # constant parameters: the fixed-gain form
+        a = np.asarray(controller.action(), dtype=float)
+        if a.ndim != 1:
+            raise ValueError("export one parameter set (shape (19,)), not a population")
+        P = np.asarray(controller.P, dtype=float)
+        Pi = np.linalg.inv(P)
+        M = np.stack([P @ np.diag(a[6 * k:6 * k + 6]) @ Pi for k in range(3)])
+        controller = LyapunovPID(M=M, eps=float(a[18]), alpha_mode=controller.alpha_mode,
+                                 name=controller.name)
     if isinstance(controller, LBPolicy):
         w = np.asarray(controller.weights, dtype=float)
         if w.ndim != 1:
@@ -63,8 +66,15 @@ def bundle_from_controller(controller, model="rexrov2", dt: float = CONTROL_DT,
                        "sigma_min": SIGMA_MIN,
                        "action": "[Lambda1 (kd), Lambda2 (ki), Lambda3 (kp), eps] = mu + sigma xi"}
         b["gain_map"] = {"P": np.asarray(controller.P).tolist(), "alpha_mode": controller.alpha_mode,
-                         "eps_clip": [EPS_MIN, EPS_MAX], "positive_actions": controller.positive_actions,
-                         "deterministic": controller.deterministic}
+                         "eps_clip": [EPS_MIN, EPS_MAX],
+                         "positive_actions": bool(controller.positive_actions or controller.certified),
+                         "deterministic": controller.deterministic,
+                         # action = floor + softplus(offset + scale * (mu [+ sigma xi])) when positive
+                         "action_floor": (CERT_FLOOR if controller.certified else np.zeros(19)).tolist(),
+                         "action_offset": (np.zeros(19) if controller.offset is None
+                                           else np.asarray(controller.offset, float)).tolist(),
+                         "action_scale": (np.ones(19) if controller.offset_scale is None
+                                          else np.asarray(controller.offset_scale, float)).tolist()}
     elif isinstance(controller, LyapunovPID):
         b["controller"] = {"kind": "fixed", "name": controller.name,
                            "M": np.asarray(controller.M).tolist(), "eps": controller.eps}
@@ -79,13 +89,11 @@ def bundle_from_controller(controller, model="rexrov2", dt: float = CONTROL_DT,
 def export_bundle(source: str | Path, out: str | Path, variant: str = "lb",
                   deterministic: bool = False, overwrite: bool = False) -> Path:
     """Write the bundle of the policy in ``source`` (a run directory or policy.npz) to ``out``."""
-    from .train import load_policy
-
     out = Path(out)
     if out.exists() and not overwrite:
         raise ValueError(f"{out} already exists (pass --overwrite to replace it)")
     path = find_policy(source, variant)
-    pol = load_policy(path, deterministic=deterministic)
+    pol = load_policy(path, deterministic=deterministic, variant=variant)
     with np.load(path, allow_pickle=False) as z:
         model = str(z["model"]) if "model" in z.files else "rexrov2"
         prov = {"policy_file": str(path), "config_hash": str(z["config_hash"]),

@@ -37,13 +37,25 @@ from .kinematics import _jacobian, _jacobian_inv, _jacobian_inv_derivatives, _wr
 from .vehicle import load_vehicle
 
 __all__ = ["Gains", "constraint_margins", "gains_from_action", "lyapunov_derivative",
-           "lyapunov_function", "mass_matrix_ned", "mass_matrix_ned_derivatives", "naive_gains",
-           "naive_matrices", "random_P", "ALPHA_MODES"]
+           "lyapunov_function", "make_P", "mass_matrix_ned", "mass_matrix_ned_derivatives",
+           "naive_gains", "naive_matrices", "random_P", "certified_action", "certified_raw",
+           "ALPHA_MODES", "CERT_LAMBDA_MIN", "CERT_EPS_MIN", "P_KINDS", "RIGOROUS_TOL"]
 
 ALPHA_MODES = {"corrected": 0, "paper": 1}
 NAIVE_EPS = 1e-5
 EPS_MIN, EPS_MAX = -30.0, 10.0
 N_ACTION = 19
+P_KINDS = ("uniform", "orthogonal", "identity")
+
+# The certified parameterisation (docs/tuning.md §2): Lambda_i = CERT_LAMBDA_MIN + softplus(a),
+# eps = CERT_EPS_MIN + softplus(a_eps), with an orthogonal P (or P = I). Then, at every step,
+# c1..c3 >= CERT_LAMBDA_MIN, c4 >= (1 - exp(-CERT_EPS_MIN)) CERT_LAMBDA_MIN / 2 and c5 = alpha > 0.
+CERT_LAMBDA_MIN = 1e-2
+CERT_EPS_MIN = 1e-3
+CERT_FLOOR = np.array([CERT_LAMBDA_MIN] * 18 + [CERT_EPS_MIN])
+# The rigorous check counts a constraint as holding when its margin exceeds this: eigenvalues of
+# the ~1e3-norm gain matrices carry ~1e-12 rounding, so a margin of +-1e-12 proves nothing.
+RIGOROUS_TOL = 1e-9
 
 
 def naive_matrices() -> np.ndarray:
@@ -60,6 +72,36 @@ def random_P(rng: np.random.Generator, max_cond: float = 1e3, max_draws: int = 1
             return P
     raise ValueError(f"P_max_cond = {max_cond:g}: no U(0, 1) matrix with a condition number that "
                      f"small in {max_draws} draws (their median is ~40; use >= 100)")
+
+
+def make_P(kind: str = "uniform", seed: int = 0, max_cond: float = 1e3) -> np.ndarray:
+    """The gain map's fixed P (6, 6).
+
+    ``uniform`` (the paper's): U(0, 1) entries from ``default_rng(seed)``, redrawn while
+    cond(P) > max_cond. ``orthogonal``: a random orthogonal matrix (QR of a Gaussian, signs fixed),
+    for which P diag(Lambda) P^-1 is symmetric, so Lambda > 0 makes c1..c3 hold exactly.
+    ``identity``: P = I (M_i = diag(Lambda_i)).
+    """
+    if kind not in P_KINDS:
+        raise ValueError(f"P_kind must be one of {', '.join(P_KINDS)}, got {kind!r}")
+    if kind == "identity":
+        return np.eye(6)
+    rng = np.random.default_rng(seed)
+    if kind == "orthogonal":
+        Q, Rq = np.linalg.qr(rng.standard_normal((6, 6)))
+        return Q * np.sign(np.diag(Rq))
+    return random_P(rng, max_cond)
+
+
+def certified_action(raw) -> np.ndarray:
+    """The certified map (..., 19) -> (..., 19): CERT_FLOOR + softplus(raw), elementwise."""
+    return CERT_FLOOR + np.logaddexp(0.0, np.asarray(raw, dtype=float))
+
+
+def certified_raw(action) -> np.ndarray:
+    """Inverse of `certified_action`; parameters at or below the floor map to the floor + 1e-9."""
+    d = np.maximum(np.asarray(action, dtype=float) - CERT_FLOOR, 1e-9)
+    return d + np.log(-np.expm1(-d))  # log(exp(d) - 1), stable for small and large d
 
 
 # ---------------------------------------------------------------------------------------------
@@ -368,10 +410,11 @@ def naive_gains(vehicle, eta, alpha_mode: str = "corrected") -> Gains:
 
 
 def gains_from_action(vehicle, eta, action, P, alpha_mode: str = "corrected",
-                      positive_actions: bool = False) -> Gains:
+                      positive_actions: bool = False, certified: bool = False) -> Gains:
     """Gains from LB-PID actions a = [Lambda1, Lambda2, Lambda3, eps] (..., 19) at poses eta (..., 6).
 
-    M_i = P diag(Lambda_i) P^-1 with P (6, 6); ``positive_actions`` applies softplus to a first.
+    M_i = P diag(Lambda_i) P^-1 with P (6, 6); ``positive_actions`` applies softplus to a first,
+    ``certified`` the certified map `certified_action`.
     """
     act, eta = np.asarray(action, dtype=float), np.asarray(eta, dtype=float)
     if act.ndim == 0 or act.shape[-1] != N_ACTION:
@@ -383,7 +426,9 @@ def gains_from_action(vehicle, eta, action, P, alpha_mode: str = "corrected",
     P = np.asarray(P, dtype=float)
     if P.shape != (6, 6):
         raise ValueError(f"P: expected shape (6, 6), got {P.shape}")
-    if positive_actions:
+    if certified:
+        a = certified_action(a)
+    elif positive_actions:
         a = np.logaddexp(0.0, a)
     Pinv = np.linalg.inv(P)
     lam = a[:, :18].reshape(-1, 3, 6)

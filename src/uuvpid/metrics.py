@@ -5,7 +5,12 @@
 - ``mse``: mean of e2 over the steps 1..T of an episode; ``final_mse``: over the last 10 %;
 - ``state_stability_pct``: % of steps with V > 0 and V_dot < 0 (paper eq. stab_1);
 - ``param_stability_paper_pct``: % of steps whose 19 sampled parameters are all > 0;
-- ``param_stability_rigorous_pct``: % of steps with all five constraint margins > 0.
+- ``param_stability_rigorous_pct``: % of steps with all five constraint margins > RIGOROUS_TOL
+  (1e-9: a margin of +-1e-12 is rounding and proves nothing); ``min_margin`` beside it is the
+  smallest margin seen over all steps and episodes, so a reader sees how close to zero it came;
+- ``final_abs_error_per_dof``: per degree of freedom, the mean |e_i| over the last 10 % of the
+  steps (does the controller regulate that DOF?);
+- ``mse_per_episode``: the MSE of every episode, for paired comparisons (`add_paired_statistics`).
 
 Each is computed per episode; `summarize` gives the mean over episodes and, as ``*_std``, their
 standard deviation (ddof = 0).
@@ -17,10 +22,19 @@ import numpy as np
 
 from .kinematics import wrap
 
-__all__ = ["METRIC_KEYS", "episode_metrics", "running_pct", "squared_error", "summarize"]
+__all__ = ["METRIC_KEYS", "NON_CONTROLLER_KEYS", "RIGOROUS_TOL", "add_paired_statistics",
+           "controllers_of", "episode_metrics", "running_pct", "squared_error", "summarize"]
 
 METRIC_KEYS = ("mse", "final_mse", "state_stability_pct", "param_stability_paper_pct",
                "param_stability_rigorous_pct")
+# entries of a scenario in metrics.json that are not controllers
+NON_CONTROLLER_KEYS = frozenset({"floor"})
+RIGOROUS_TOL = 1e-9  # = uuvpid.lyapunov.RIGOROUS_TOL (not imported: this module stays numba-free)
+
+
+def controllers_of(per_scenario: dict) -> list[str]:
+    """The controller names of one scenario's metrics (without ``floor``)."""
+    return [c for c in per_scenario if c not in NON_CONTROLLER_KEYS]
 
 
 def squared_error(eta: np.ndarray) -> np.ndarray:
@@ -64,9 +78,37 @@ def episode_metrics(eta, V=None, V_dot=None, paper_ok=None, margins=None,
     out["state_stability_pct"] = (100.0 * np.mean((np.asarray(V) > 0) & (np.asarray(V_dot) < 0), axis=1)
                                   if V is not None and V_dot is not None else nan)
     out["param_stability_paper_pct"] = (100.0 * np.mean(paper_ok, axis=1) if paper_ok is not None else nan)
-    out["param_stability_rigorous_pct"] = (100.0 * np.mean(np.all(np.asarray(margins) > 0, axis=-1), axis=1)
-                                           if margins is not None else nan)
+    out["param_stability_rigorous_pct"] = (
+        100.0 * np.mean(np.all(np.asarray(margins) > RIGOROUS_TOL, axis=-1), axis=1)
+        if margins is not None else nan)
+    out["min_margin"] = (np.min(np.asarray(margins, dtype=float), axis=(1, 2))
+                         if margins is not None else nan)
+    e = np.abs(np.concatenate([eta[:, 1:, :3], wrap(eta[:, 1:, 3:])], axis=-1))
+    out["final_abs_error_per_dof"] = e[:, -n_final:].mean(axis=1)  # (E, 6)
     return out
+
+
+def add_paired_statistics(per_scenario: dict, reference: str = "naive") -> dict:
+    """Per-episode comparisons of every controller against ``reference`` on the same episodes.
+
+    Adds to each controller (and the ``floor``) ``paired_vs_<reference>``: the geometric mean and
+    the median of the per-episode MSE ratios and in how many episodes the controller is better;
+    and to each controller ``mse_over_floor`` when a ``floor`` entry is there. Modifies and
+    returns ``per_scenario``.
+    """
+    ref = per_scenario.get(reference)
+    floor = per_scenario.get("floor")
+    for c, m in per_scenario.items():
+        if ref is not None and c != reference and "mse_per_episode" in m:
+            r = np.asarray(m["mse_per_episode"], float) / np.asarray(ref["mse_per_episode"], float)
+            ok = np.isfinite(r) & (r > 0)
+            m[f"paired_vs_{reference}"] = {
+                "gmean_ratio": float(np.exp(np.mean(np.log(r[ok])))) if ok.all() else float("nan"),
+                "median_ratio": float(np.median(r)), "better_episodes": int(np.sum(r < 1)),
+                "episodes": int(r.size)}
+        if floor is not None and c not in NON_CONTROLLER_KEYS and floor.get("mse", 0) > 0:
+            m["mse_over_floor"] = float(m["mse"] / floor["mse"])
+    return per_scenario
 
 
 def summarize(per_episode: dict[str, np.ndarray], steps: int) -> dict[str, float | int]:
@@ -76,6 +118,12 @@ def summarize(per_episode: dict[str, np.ndarray], steps: int) -> dict[str, float
         v = np.asarray(per_episode[k], dtype=float)
         out[k] = float(np.mean(v))
         out[f"{k}_std"] = float(np.std(v))
+    if "min_margin" in per_episode:
+        out["min_margin"] = float(np.min(per_episode["min_margin"]))
+    if "final_abs_error_per_dof" in per_episode:
+        out["final_abs_error_per_dof"] = [float(x) for x in
+                                          np.mean(per_episode["final_abs_error_per_dof"], axis=0)]
+    out["mse_per_episode"] = [float(x) for x in per_episode["mse"]]
     out["episodes"] = int(len(per_episode["mse"]))
     out["steps"] = int(steps)
     return out

@@ -1,4 +1,4 @@
-"""Figures of a study (DESIGN §9): every figure of the paper has its counterpart.
+"""Figures of a study (docs/training_and_evaluation.md §8): every figure of the paper has its counterpart.
 
 All functions build `matplotlib.figure.Figure` objects directly (Agg canvas): no pyplot state is
 touched, nothing is shown, and the user's matplotlib backend is left alone. Each plotting function
@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .metrics import controllers_of
+
 __all__ = ["CONTROLLER_COLORS", "FIGURE_DPI", "controller_color", "controller_label",
            "figure_names", "plot_errors", "plot_mse", "plot_run", "plot_stability",
            "plot_training_curves", "read_train_logs", "scenario_title"]
@@ -49,6 +51,11 @@ CONTROLLER_COLORS = {
     "lb_crn": "#e377c2",             # pink
     "lb_improved": "#000000",        # black
     "lb_deterministic": "#ff7f0e",   # lb's orange, drawn dashed
+    "lb_certified": "#8c564b",       # brown
+    "constant": "#bcbd22",           # olive
+    "constant_certified": "#2ca02c",  # green
+    "residual_certified": "#d62728",  # red
+    "tuned": "#000000",              # black
     "drl_sac": "#bcbd22",            # olive
     "drl_ppo": "#7f7f7f",            # grey
 }
@@ -61,8 +68,12 @@ _LINESTYLES = {
     "lb_scaled": "-.",
     "lb_alpha_paper": (0, (6, 2, 1.5, 2)),
     "lb_deterministic": (0, (4, 2)),
+    "lb_certified": "--",
+    "constant": (0, (1.5, 1.5)),
+    "residual_certified": "--",
+    "tuned": (0, (5, 2)),
 }
-_LINEWIDTHS = {"naive": 2.6, "lb": 2.0}
+_LINEWIDTHS = {"naive": 2.6, "lb": 2.0, "tuned": 2.2}
 _LABELS = {
     "naive": "naive PID",
     "lb": "LB PID",
@@ -74,6 +85,11 @@ _LABELS = {
     "lb_crn": "LB PID, common random numbers in training",
     "lb_improved": "LB PID, all improvements",
     "lb_deterministic": "LB PID, mean action (no sampling)",
+    "lb_certified": "LB PID, certified map",
+    "constant": "constant gains (CMA-ES)",
+    "constant_certified": "certified constant gains (CMA-ES)",
+    "residual_certified": "certified residual policy (CMA-ES)",
+    "tuned": "tuned PID (best certified)",
     "drl_sac": "PID tuned by SAC (DRL baseline)",
     "drl_ppo": "PID tuned by PPO (DRL baseline)",
 }
@@ -156,7 +172,11 @@ def read_train_logs(train_dir: str | Path) -> dict[str, dict[str, np.ndarray]]:
             rows = list(csv.DictReader(f))
         if not rows:
             continue
-        cols = {k: np.array([float(r[k]) for r in rows]) for k in rows[0] if k}
+        try:  # an empty cell (e.g. an epoch whose validation cost was not scored) reads as NaN
+            cols = {k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows])
+                    for k in rows[0] if k}
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{log}: damaged training log ({exc})") from None
         if "epoch" in cols and "best_cost" in cols:
             out[log.parent.name] = cols
     return out
@@ -164,13 +184,15 @@ def read_train_logs(train_dir: str | Path) -> dict[str, dict[str, np.ndarray]]:
 
 def plot_training_curves(logs: Mapping[str, Mapping[str, Sequence[float]]], ax=None, *,
                          title: str | None = None, episode_steps: int | None = None):
-    """CEM training curves of every variant: best, elite-mean and population-mean cost vs epoch.
+    """Training curves of every variant: best, elite-mean and population-mean cost vs epoch, and the
+    validation cost where it was scored (large markers).
 
     Parameters
     ----------
     logs : mapping
         ``{variant: {"epoch": (n,), "best_cost": (n,), "elite_mean_cost": (n,),
-        "population_mean_cost": (n,)}}`` (columns of ``train_log.csv``; missing ones are skipped).
+        "population_mean_cost": (n,), "validation_cost": (n,)}}`` (columns of ``train_log.csv``;
+        missing ones are skipped; NaN validation costs are epochs that were not scored).
     ax : matplotlib Axes, optional
     title : str, optional
     episode_steps : int, optional
@@ -196,11 +218,17 @@ def plot_training_curves(logs: Mapping[str, Mapping[str, Sequence[float]]], ax=N
                 y = np.where(np.isfinite(y) & (y > 0), y, np.nan)
                 ax.plot(ep, y, color=controller_color(v), linestyle=ls, linewidth=1.8,
                         marker="o" if len(ep) <= 30 else None, markersize=3)
+        if "validation_cost" in d:
+            y = np.asarray(d["validation_cost"], dtype=float)
+            ok = np.isfinite(y) & (y > 0)
+            if ok.any():
+                ax.plot(ep[ok], y[ok], color=controller_color(v), linestyle="none", marker="D",
+                        markersize=5, markeredgecolor="white", markeredgewidth=0.6)
     ax.set_yscale("log")
-    ax.set_xlabel("epoch (one episode per candidate)")
+    ax.set_xlabel("epoch (generation of the optimiser)")
     per = f"{episode_steps}-step" if episode_steps else "training"
     ax.set_ylabel(f"cost J per {per} episode\n" r"$\sum_k \frac{1}{6}\sum_i e_i^2$  [m², rad²]")
-    ax.set_title(title or "CEM training curves (lower is better)")
+    ax.set_title(title or "Training curves (lower is better)")
     ax.grid(True, which="major", alpha=0.35)
     ax.grid(True, which="minor", alpha=0.12)
     if len(names):
@@ -208,6 +236,10 @@ def plot_training_curves(logs: Mapping[str, Mapping[str, Sequence[float]]], ax=N
               for v in names]
         h2 = [Line2D([], [], color="0.3", linestyle=ls, linewidth=1.8, label=lab)
               for _, ls, lab in stats]
+        if any(np.isfinite(np.asarray(logs[v].get("validation_cost", [np.nan]), float)).any()
+               for v in names):
+            h2.append(Line2D([], [], color="0.3", linestyle="none", marker="D", markersize=5,
+                             label="validation cost"))
         leg = ax.legend(handles=h1, title="variant", loc="upper right", fontsize=8, title_fontsize=8)
         ax.add_artist(leg)
         ax.legend(handles=h2, title="statistic", loc="upper center", fontsize=8, title_fontsize=8)
@@ -242,7 +274,9 @@ def plot_mse(series: Mapping[str, np.ndarray], scenario: str, ax=None, *, dt: fl
     Returns
     -------
     matplotlib.figure.Figure
-        Mean over episodes of e2_k = 1/6 sum_i e_i(t_k)^2 as a line, the band shaded; log y.
+        Mean over episodes of e2_k = 1/6 sum_i e_i(t_k)^2 as a line, the median as a thin dotted
+        line of the same colour (a few episodes can pull the mean above the band), the band
+        shaded; log y.
     """
     from .metrics import squared_error
 
@@ -259,12 +293,14 @@ def plot_mse(series: Mapping[str, np.ndarray], scenario: str, ax=None, *, dt: fl
         if e2.shape[0] > 1:
             lo, hi = np.percentile(e2, band, axis=0)
             ax.fill_between(k, lo, hi, color=st["color"], alpha=0.18, linewidth=0)
+            ax.plot(k, np.median(e2, axis=0), color=st["color"], linestyle=":", linewidth=1.0)
     ax.set_yscale("log")
     ax.set_xlabel("control step")
     ax.set_ylabel(r"squared error $\frac{1}{6}\sum_i e_i^2$  [m², rad²]")
     ep = f"{n_ep} episodes" if n_ep else "no data"
     ax.set_title(f"Setpoint error, {scenario_title(scenario)}\n"
-                 f"mean over {ep}, band {band[0]:g}-{band[1]:g} percentile", fontsize=10)
+                 f"mean over {ep} (dotted: median), band {band[0]:g}-{band[1]:g} percentile",
+                 fontsize=10)
     ax.grid(True, which="major", alpha=0.35)
     ax.grid(True, which="minor", alpha=0.12)
     _seconds_axis(ax, dt)
@@ -477,7 +513,7 @@ def plot_run(run_dir: str | Path, *, dpi: int = FIGURE_DPI) -> list[Path]:
     if logs:
         save(plot_training_curves(logs, episode_steps=train_steps), "training_curve.png")
     for s, per in metrics.items():
-        ctrls = [c for c in _order(list(per)) if f"{s}__{c}" in ts]
+        ctrls = [c for c in _order(controllers_of(per)) if f"{s}__{c}" in ts]
         if not ctrls:
             continue
         data = {c: ts[f"{s}__{c}"] for c in ctrls}

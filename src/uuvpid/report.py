@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .metrics import RIGOROUS_TOL, controllers_of
 from .plots import _order, controller_label, figure_names, read_train_logs, scenario_title
 
 __all__ = ["Claim", "GAP_PP", "NOT_REPRODUCED", "NOT_TESTABLE", "REPRODUCED", "SIMILAR_PP",
@@ -36,6 +37,7 @@ SIMILAR_PP = 10.0
 GAP_PP = 10.0
 MATCH_FACTOR = 2.0  # "the LB PID matches the naive PID" while its mean squared error is within 2x
 _FULL = 100.0 - 1e-9
+REGULATED_TOL = 0.02  # m or rad: a DOF whose final mean |error| is below this is "regulated"
 
 
 @dataclass(frozen=True)
@@ -110,7 +112,7 @@ def _violations(ts, scenario: str, controller: str) -> np.ndarray | None:
     if m is None:
         return None
     m = np.asarray(m, dtype=float).reshape(-1, np.shape(m)[-1])
-    return 100.0 * np.mean(~(m > 0), axis=0)
+    return 100.0 * np.mean(~(m > RIGOROUS_TOL), axis=0)
 
 
 def _worst_margin(ts, scenarios, controller: str) -> float | None:
@@ -173,7 +175,7 @@ def evaluate_claims(metrics: dict, timeseries: dict | None = None, config=None) 
     Returns
     -------
     list of Claim
-        In the order (a) .. (e).
+        In the order (a) .. (f).
     """
     both = [s for s, per in metrics.items() if "naive" in per and "lb" in per]
     why_missing = None
@@ -278,6 +280,34 @@ def evaluate_claims(metrics: dict, timeseries: dict | None = None, config=None) 
             f"({_f(m(s, 'lb', 'param_stability_rigorous_pct'), '.1f')} %), gap {_f(gap[s], '+.1f')} points"
             for s in both) + f". Gap above {GAP_PP:g} points in {len(wide)} of {len(both)} scenarios."
         claims.append(Claim("e", st, REPRODUCED if ok else NOT_REPRODUCED, ev))
+
+    # (f) depth and yaw are not regulated by either controller; LB regulates more DOFs
+    st = ("Neither controller regulates depth (z) and yaw (psi), and the LB PID regulates more degrees "
+          f"of freedom than the naive PID (here: a DOF is regulated when its mean |error| over the "
+          f"last 10 % of the steps is below {REGULATED_TOL:g} m or rad, averaged over the episodes).")
+    have = [s for s in both if all("final_abs_error_per_dof" in metrics[s][c] for c in ("naive", "lb"))]
+    if why_missing or not have:
+        claims.append(Claim("f", st, NOT_TESTABLE, why_missing or
+                            "needs the per-DOF final errors (final_abs_error_per_dof) of both controllers"))
+    else:
+        dofs = ("x", "y", "z", "phi", "theta", "psi")
+        reg = {s: {c: [d for d, e in zip(dofs, metrics[s][c]["final_abs_error_per_dof"])
+                       if e < REGULATED_TOL] for c in ("naive", "lb")} for s in have}
+        z_psi_bad = all("z" not in reg[s][c] and "psi" not in reg[s][c] for s in have for c in reg[s])
+        more = all(len(reg[s]["lb"]) > len(reg[s]["naive"]) for s in have)
+        ev = "Regulated DOFs (final mean |error|): " + "; ".join(
+            f"{s}: naive {', '.join(reg[s]['naive']) or 'none'} vs LB {', '.join(reg[s]['lb']) or 'none'}"
+            f" (z: {_f(metrics[s]['naive']['final_abs_error_per_dof'][2], '.2g')} m vs "
+            f"{_f(metrics[s]['lb']['final_abs_error_per_dof'][2], '.2g')} m; psi: "
+            f"{_f(metrics[s]['naive']['final_abs_error_per_dof'][5], '.2g')} vs "
+            f"{_f(metrics[s]['lb']['final_abs_error_per_dof'][5], '.2g')} rad)" for s in have) + "."
+        ev += (" Depth and yaw stay unregulated by both in every scenario." if z_psi_bad else
+               " At least one controller regulates depth or yaw here (the paper attributes its drift "
+               "to the vehicle sinking between Gazebo episodes, which a fresh simulated episode does "
+               "not have).")
+        ev += (" The LB PID regulates more DOFs in every scenario." if more else
+               " The LB PID does not regulate more DOFs than the naive PID in every scenario.")
+        claims.append(Claim("f", st, REPRODUCED if (z_psi_bad and more) else NOT_REPRODUCED, ev))
     return claims
 
 
@@ -287,7 +317,7 @@ def evaluate_claims(metrics: dict, timeseries: dict | None = None, config=None) 
 
 def _beyond(metrics: dict, ts: dict | None) -> list[str]:
     """Paragraphs comparing the extra variants to lb and naive, and the alpha ablation."""
-    ctrls = _order({c for per in metrics.values() for c in per})
+    ctrls = _order({c for per in metrics.values() for c in controllers_of(per)})
     out: list[str] = []
     m = lambda s, c, k: float(metrics[s][c].get(k, float("nan")))  # noqa: E731
 
@@ -300,7 +330,7 @@ def _beyond(metrics: dict, ts: dict | None) -> list[str]:
         vs = [v for v in vs if v is not None]
         return np.mean(vs, axis=0) if vs else None
 
-    for v in [c for c in ctrls if c not in ("naive", "lb", "naive_alpha_paper")]:
+    for v in [c for c in ctrls if c not in ("naive", "lb", "naive_alpha_paper", "tuned")]:
         scen = [s for s in metrics if v in metrics[s] and "naive" in metrics[s]]
         if not scen:
             continue
@@ -363,7 +393,7 @@ def _beyond(metrics: dict, ts: dict | None) -> list[str]:
                 f"{_f(ratio, '.3f')}x.")
         if r_p < r_n - 1e-9 and viol is not None and viol[3] > 0:
             txt += (" The drop confirms that the paper's alpha formula violates its own 4th "
-                    "constraint (DESIGN §5).")
+                    "constraint (docs/lyapunov.md §6).")
         elif r_p < r_n - 1e-9:
             txt += " The rigorous parameter stability drops with the paper's alpha."
         if r_p < r_n - 1e-9:
@@ -373,6 +403,42 @@ def _beyond(metrics: dict, ts: dict | None) -> list[str]:
             txt += " No drop of the rigorous parameter stability is seen in this run."
         out.append(txt)
     return out
+
+
+def _tuned_section(metrics: dict) -> list[str]:
+    """What the tuned PID achieves against the naive PID and the floor, and whether the
+    state-dependent residual adds anything over the constant gains."""
+    scen = [s for s, per in metrics.items() if "tuned" in per and "naive" in per]
+    if not scen:
+        return []
+    variant = metrics[scen[0]]["tuned"].get("variant", "?")
+    L = ["## The tuned PID", "",
+         f"`tuned` is **{controller_label(variant)}** (`{variant}`), the certified tuned variant with "
+         "the lower validation cost (the choice never looks at the evaluation episodes). Every Lyapunov "
+         "constraint holds with a positive margin at every step by construction (docs/tuning.md §2).", "",
+         "| scenario | MSE tuned / naive (ratio of means) | paired, geometric mean (better episodes) | "
+         "tuned / floor | naive / floor | rigorous parameter stability [%] (smallest margin) |",
+         "|---|---|---|---|---|---|"]
+    for s in scen:
+        t, n = metrics[s]["tuned"], metrics[s]["naive"]
+        pv = t.get("paired_vs_naive", {})
+        L.append(f"| `{s}` | {_f(t['mse'] / n['mse'], '.3f')} | {_f(pv.get('gmean_ratio'), '.3f')} "
+                 f"({pv.get('better_episodes', '?')}/{pv.get('episodes', '?')}) | "
+                 f"{_f(t.get('mse_over_floor'), '.2f')} | {_f(n.get('mse_over_floor'), '.2f')} | "
+                 f"{_f(t['param_stability_rigorous_pct'], '.1f')} ({_f(t.get('min_margin'), '.2g')}) |")
+    L.append("")
+    both = [s for s in scen if "constant_certified" in metrics[s] and "residual_certified" in metrics[s]]
+    if both:
+        r = [metrics[s]["residual_certified"]["mse"] / metrics[s]["constant_certified"]["mse"] for s in both]
+        g = _gmean(r)
+        verdict = ("adds a measurable improvement over the constant gains" if g < 0.98 else
+                   "adds nothing measurable over the constant gains" if g <= 1.02 else
+                   "does worse than the constant gains")
+        L += [f"State-dependent adaptation: the certified residual policy (a network correcting the tuned "
+              f"constant parameters, starting exactly at them) reaches "
+              + ", ".join(f"{_f(x, '.3f')}x ({s})" for x, s in zip(r, both))
+              + f" the constant gains' MSE (geometric mean {_f(g, '.3f')}): it {verdict} here.", ""]
+    return L
 
 
 # ---------------------------------------------------------------------------------------------
@@ -446,6 +512,21 @@ def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
             "per scenario, the same initial states and noise draws for every controller; metrics on the "
             "true state.",
         ]
+        L += ["- **Evaluation rules** (changed since the first reproduction; the paper preset's "
+              "training is unchanged, its numbers moved only through these): the scenarios share "
+              "their initial states and differ only by their disturbances; the rigorous parameter "
+              f"check counts a margin only above {RIGOROUS_TOL:g}; per-episode paired ratios "
+              "against the naive PID; the thrust-limited floor as a yardstick (docs/tuning.md §4-§5)."]
+        tuned = [v for v in cfg.trained_variants() if cfg.for_variant(v).optimizer.name != "cem"]
+        for v in tuned:
+            vc = cfg.for_variant(v)
+            L += [f"- **Tuning of `{v}`**: {vc.optimizer.name.upper()} ({vc.cmaes.resolved_covariance(19 if vc.policy.parameterization == 'constant' else 2918)} "
+                  f"covariance, sigma0 {vc.cmaes.sigma0:g}), {vc.train.epochs} generations, every candidate "
+                  f"on the same {vc.train.episodes_per_candidate} episodes of {vc.train.steps} steps "
+                  f"({'a fixed set' if vc.train.fixed_episodes else 'fresh each generation'}) from "
+                  f"{', '.join(vc.train.scenario_mix)}; the optimiser's mean scored every "
+                  f"{vc.train.validation_every} generations on {vc.train.validation_episodes} validation "
+                  "episodes, the best one kept."]
         if total < 10 ** 6 or ev.steps < 2000 or ev.episodes < 20:
             L += ["- **Budget**: reduced (the paper trains for 10^6 control steps and evaluates 2000-step "
                   "episodes); the numbers below are a smoke test, not the reproduction.", ""]
@@ -481,15 +562,27 @@ def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
 
 
 def _table(per: dict) -> list[str]:
-    L = ["| controller | MSE [m², rad²] | final MSE (last 10 %) | state stability [%] | "
-         "parameter stability, paper's check [%] | parameter stability, rigorous [%] |",
-         "|---|---|---|---|---|---|"]
-    for c in _order(list(per)):
+    L = ["| controller | MSE [m², rad²] | MSE / naive, paired (better episodes) | MSE / floor | "
+         "final MSE (last 10 %) | state stability [%] | parameter stability, paper's check [%] | "
+         "parameter stability, rigorous [%] (smallest margin) |",
+         "|---|---|---|---|---|---|---|---|"]
+    for c in _order(controllers_of(per)):
         m = per[c]
-        L.append(f"| {_c(c)} | {_pm(m, 'mse', '.3g')} | {_pm(m, 'final_mse', '.3g')} | "
-                 f"{_pm(m, 'state_stability_pct', '.1f')} | {_pm(m, 'param_stability_paper_pct', '.1f')} | "
-                 f"{_pm(m, 'param_stability_rigorous_pct', '.1f')} |")
-    diag = [c for c in _order(list(per)) if "P_posdef_pct" in per[c]]
+        pv = m.get("paired_vs_naive")
+        paired = (f"{_f(pv['gmean_ratio'], '.3f')} ({pv['better_episodes']}/{pv['episodes']})"
+                  if pv else ("1" if c == "naive" else "n/a"))
+        mm = m.get("min_margin")
+        L.append(f"| {_c(c)} | {_pm(m, 'mse', '.3g')} | {paired} | {_f(m.get('mse_over_floor'), '.2f')} | "
+                 f"{_pm(m, 'final_mse', '.3g')} | {_pm(m, 'state_stability_pct', '.1f')} | "
+                 f"{_pm(m, 'param_stability_paper_pct', '.1f')} | "
+                 f"{_pm(m, 'param_stability_rigorous_pct', '.1f')} ({_f(mm, '.2g')}) |")
+    fl = per.get("floor")
+    if fl:
+        pv = fl.get("paired_vs_naive")
+        paired = f"{_f(pv['gmean_ratio'], '.3f')} ({pv['better_episodes']}/{pv['episodes']})" if pv else "n/a"
+        L.append(f"| thrust-limited floor (idealised bound, not a controller) | {_pm(fl, 'mse', '.3g')} | "
+                 f"{paired} | 1 | | | | |")
+    diag = [c for c in _order(controllers_of(per)) if "P_posdef_pct" in per[c]]
     if diag:
         L += ["", "Lyapunov diagnostics (% of steps): sym(P) of V positive definite / the local "
               "V_dot form Q positive definite / analytic V_dot and the frozen-gain finite difference "
@@ -540,7 +633,8 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
     L = ["# uuvpid report: PID tuning by Cross-Entropy deep learning, a Lyapunov stability analysis", "",
          "Reproduction of Kohler, Clement, Chaffre and Le Chenadec, *PID Tuning using Cross-Entropy Deep "
          "Learning: a Lyapunov Stability Analysis*, on the fast batched simulator of uuvpid. "
-         "Controllers: " + ", ".join(_c(c) for c in _order({c for p in metrics.values() for c in p}))
+         "Controllers: " + ", ".join(_c(c) for c in _order({c for p in metrics.values()
+                                                             for c in controllers_of(p)}))
          + ". Scenarios: " + ", ".join(f"`{s}`" for s in metrics) + ".", ""]
     L += _setup(run, metrics, info)
 
@@ -550,7 +644,16 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
           "mixed, as in the paper's cost). State stability: % of steps with V > 0 and dV/dt < 0. "
           "Parameter stability, paper's check: % of steps whose 19 sampled parameters are all positive; "
           "rigorous check: % of steps at which the five constraints of the paper hold as matrix "
-          "inequalities (smallest eigenvalue of each symmetric part > 0, and alpha > 0).", ""]
+          f"inequalities, each margin (smallest eigenvalue of each symmetric part, and alpha) above "
+          f"the tolerance {RIGOROUS_TOL:g} (eigenvalues of these ~1e3-norm matrices carry ~1e-12 of "
+          "rounding, so a margin of ±1e-12 proves nothing); in brackets the smallest margin seen "
+          "over all steps and episodes. MSE / naive is the geometric mean over episodes of the "
+          "per-episode ratio (the same episodes for every controller), with the number of episodes "
+          "in which the controller beats the naive PID. The floor is the idealised thrust-limited "
+          "bound of each episode: the best open-loop thrust sequence on the model linearised at "
+          "rest, thrusters clipped at their limits, no rotor lag and no quadratic damping, the "
+          "initial state and the current known in advance (docs/tuning.md §4); it is a yardstick, "
+          "not a controller, and it ignores sensor and actuator noise.", ""]
     if (run / "figures" / "training_curve.png").is_file():
         L += ["### Training", ""]
         L += _fig(run, "training_curve.png", "CEM training curves", used)
@@ -559,10 +662,10 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
     for s, per in metrics.items():
         L += [f"### Scenario `{s}`: {scenario_title(s)}", ""]
         L += _table(per) + [""]
-        mse_f, stab_f, *err_f = figure_names([s], list(per), training=False)[s]
+        mse_f, stab_f, *err_f = figure_names([s], controllers_of(per), training=False)[s]
         L += _fig(run, mse_f, f"Squared setpoint error vs step, {s}", used)
         L += _fig(run, stab_f, f"Running state and parameter stability, {s}", used)
-        for c, fname in zip(_order(list(per)), err_f):  # figure_names lists them in this order
+        for c, fname in zip(_order(controllers_of(per)), err_f):  # figure_names' order
             L += _fig(run, fname, f"Position and orientation errors, {c}, {s}", used)
     extra = sorted(p.name for p in (run / "figures").glob("*.png")) if (run / "figures").is_dir() else []
     extra = [n for n in extra if n not in used]
@@ -577,6 +680,7 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
     for cl in evaluate_claims(metrics, ts, cfg):
         L += [f"**({cl.key}) {cl.statement}** — *{cl.verdict}*.", "", cl.evidence, ""]
 
+    L += _tuned_section(metrics)
     L += ["## Beyond the paper", ""]
     beyond = _beyond(metrics, ts)
     L += [p + "\n" for p in beyond] if beyond else [

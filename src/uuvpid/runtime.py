@@ -116,6 +116,9 @@ class Controller:
         self.alpha_mode = g["alpha_mode"]
         self.eps_clip = tuple(g["eps_clip"])
         self.positive_actions = bool(g["positive_actions"])
+        self.action_floor = np.array(g.get("action_floor", [0.0] * 19), dtype=float)
+        self.action_offset = np.array(g.get("action_offset", [0.0] * 19), dtype=float)
+        self.action_scale = np.array(g.get("action_scale", [1.0] * 19), dtype=float)
         self.deterministic = bool(g["deterministic"])
         self.kind = bundle["controller"]["kind"]
         if self.kind == "fixed":
@@ -239,7 +242,8 @@ class Controller:
             if xi is None and rng is not None and not self.deterministic:
                 xi = rng.standard_normal(19)
             a = mu if (self.deterministic or xi is None) else mu + sigma * np.asarray(xi, dtype=float)
-            action = _softplus(a) if self.positive_actions else a
+            a = self.action_offset + self.action_scale * a  # a residual policy's base and scale
+            action = self.action_floor + _softplus(a) if self.positive_actions else a
             lam = action[:18].reshape(3, 6)
             M123 = np.stack([self.P @ np.diag(lam[k]) @ self.P_inv for k in range(3)])
             eps = float(action[18])

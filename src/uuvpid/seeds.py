@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from .config import Config
-from .evaluate import TRAINED, evaluate
-from .metrics import METRIC_KEYS
+from .evaluate import evaluate, pick_tuned
+from .metrics import METRIC_KEYS, NON_CONTROLLER_KEYS
 from .train import train
 
 __all__ = ["seed_study", "summarize_seeds"]
@@ -35,6 +36,8 @@ def summarize_seeds(per_seed: dict) -> dict:
     for metrics in per_seed.values():
         for s, per in metrics.items():
             for c, m in per.items():
+                if c in NON_CONTROLLER_KEYS:
+                    continue
                 for k in METRIC_KEYS:
                     out.setdefault(s, {}).setdefault(c, {}).setdefault(k, []).append(m[k])
     for s in out:
@@ -90,18 +93,23 @@ def seed_study(config: Config, seeds, out_dir: str | Path, progress: bool = Fals
     if len(seeds) < 2 or len(set(seeds)) != len(seeds):
         raise ValueError(f"--seeds: need at least two distinct seeds, got {seeds}")
     out = Path(out_dir)
-    variants = [c for c in config.evaluate.controllers if c in TRAINED]
-    if "lb_deterministic" in config.evaluate.controllers and "lb" not in variants:
-        variants.insert(0, "lb")
+    variants = config.trained_variants()
     fixed = [c for c in config.evaluate.controllers if c in ("naive", "naive_alpha_paper")]
     learned = [c for c in config.evaluate.controllers if c not in fixed]
     t0 = time.perf_counter()
     base = evaluate(config, {}, controllers=fixed, progress=progress).metrics
     per_seed = {}
+    no_floor = config.replace(evaluate=replace(config.evaluate, floor=False))  # once, in `base`
     for s in seeds:
-        pols = {v: train(config.replace(seed=s), v, out / f"seed{s}" / v, progress=progress).policy
-                for v in variants}
-        m = evaluate(config, pols, controllers=learned, progress=progress).metrics
+        pols, vcost = {}, {}
+        for v in variants:
+            base_name = config.for_variant(v).policy.residual_base
+            r = train(config.replace(seed=s), v, out / f"seed{s}" / v, progress=progress,
+                      base=pols.get(base_name, base_name or None))
+            pols[v], vcost[v] = r.policy, r.validation_cost
+        if "tuned" in learned:
+            pols["tuned"] = pols[pick_tuned(pols, vcost)]
+        m = evaluate(no_floor, pols, controllers=learned, progress=progress).metrics
         per_seed[str(s)] = {sc: {**base[sc], **m[sc]} for sc in m}
     summary = summarize_seeds(per_seed)
     (out / "figures").mkdir(parents=True, exist_ok=True)
@@ -124,7 +132,7 @@ def _write_md(out: Path, result: dict) -> None:
     for sc, per in result["summary"].items():
         L += [f"## `{sc}`", "", "| controller | MSE | state stability [%] | parameter stability, "
               "paper [%] | rigorous [%] |", "|---|---|---|---|---|"]
-        for c in _order(list(per)):
+        for c in _order([c for c in per if c not in NON_CONTROLLER_KEYS]):
             cell = lambda k, f: (f"{per[c][k]['mean']:{f}} ± {per[c][k]['std']:{f}} "  # noqa: E731
                                  f"[{per[c][k]['min']:{f}}, {per[c][k]['max']:{f}}]")
             L.append(f"| `{c}` | {cell('mse', '.3g')} | {cell('state_stability_pct', '.1f')} | "

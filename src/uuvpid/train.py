@@ -1,27 +1,39 @@
-"""Cross-Entropy training of the LB-PID policy: the whole population as one batch per epoch.
+"""Training of a gain-map controller: the paper's CEM on the LB policy, and the tuned variants.
 
-Each epoch every candidate w_j (2918 weights) runs one episode of ``train.steps`` control steps
-from its own random initial state; its cost is J = sum_steps 1/6 sum_i e_i^2 (true state). The
-CEM (`uuvpid.optim.cem`) keeps the 5 lowest.
+One epoch (generation): the optimiser proposes N candidates; every candidate runs
+``train.episodes_per_candidate`` (K) episodes of ``train.steps`` control steps, all candidates of
+the population as one compiled batch; its cost is the mean over its K episodes of
+J = sum_steps 1/6 sum_i e_i^2 (true state). The paper's set-up is K = 1, each candidate from its
+own random initial state. With ``common_random_numbers`` every candidate runs the SAME K episodes,
+so the ranking compares controllers rather than initial states (docs/tuning.md §3); with
+``train.scenarios`` the K episodes cycle through a mix of scenarios.
 
-Random streams (from ``SeedSequence(seed)``): CEM sampling, training episodes, validation
-episodes; variants trained with the same seed see the same episodes (common random numbers).
+What is trained (``policy.parameterization``): the paper's policy network (``network``, 2918
+weights), the 19 gain-map parameters held constant (``constant``), or a network that corrects a
+given constant solution (``residual``; all weights zero reproduces the constant exactly). The
+optimiser is the paper's CEM or CMA-ES (``optimizer.name``), both behind one ask/tell protocol.
 
-At the end, the final CEM mean and the best candidate ever seen are both run on the same
-``train.validation_episodes`` episodes, and the lower mean cost is kept as the policy: a single
-lucky episode is not a reliable estimate of a candidate's quality.
+Which candidate is kept: with ``train.validation_every = N > 0``, the optimiser's mean is scored on
+fixed validation episodes (their own random stream; never the evaluation episodes) before the
+first epoch, every N epochs and after the last, and the best scored one is kept. With N = 0 (the
+paper preset), the final CEM mean and the best candidate ever seen are compared on the validation
+episodes, as before.
+
+Random streams (from ``SeedSequence(seed)``): optimiser sampling, training episodes, validation
+episodes; variants trained with the same seed see the same episodes. Each epoch's episodes come
+from their own child stream (seed, epoch), so a resumed run continues bit for bit.
 
 A run directory holds ``config.toml``, ``train_log.csv``, ``checkpoint.npz`` (written atomically
-every epoch: CEM state with its generator, the log, wall time, a key of the configuration) and
-``policy.npz``. Each epoch's episodes come from their own child stream (seed, epoch), so a resumed
-run continues bit for bit.
+every epoch: optimiser state with its generator, the best validated solution, the log, wall time,
+a key of the configuration) and ``policy.npz``.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
-import os
+import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -29,22 +41,22 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from .artifacts import (RunDirError, atomic_savez, atomic_write_text, load_npz, load_policy,
+                        prepare_run_dir, save_policy)
 from .closed_loop import rollout
 from .config import Config, PolicyConfig
-from .control import LBPolicy
-from .lyapunov import random_P
-from .optim.cem import CEM
+from .control import ConstantGains, LBPolicy
+from .lyapunov import N_ACTION, NAIVE_EPS, certified_raw, make_P as _make_P
+from .optim import make_optimizer
 from .policy import N_WEIGHTS
-from .scenarios import sample_episodes
+from .scenarios import Episodes, sample_episodes
 from .vehicle import load_vehicle
 
-__all__ = ["LOG_COLUMNS", "TrainResult", "load_policy", "policy_config", "train"]
+__all__ = ["LOG_COLUMNS", "TrainResult", "load_policy", "make_P", "policy_config", "save_policy",
+           "train"]
 
-LOG_COLUMNS = ("epoch", "best_cost", "elite_mean_cost", "population_mean_cost", "wall_s")
-
-
-class RunDirError(ValueError):
-    """The run directory cannot be used (exists, or is not a resumable run)."""
+LOG_COLUMNS = ("epoch", "best_cost", "elite_mean_cost", "population_mean_cost", "validation_cost",
+               "wall_s")
 
 
 def policy_config(config: Config, variant: str = "lb") -> PolicyConfig:
@@ -53,45 +65,114 @@ def policy_config(config: Config, variant: str = "lb") -> PolicyConfig:
 
 
 def make_P(pc: PolicyConfig) -> np.ndarray:
-    """The policy's fixed P from its seed: U(0, 1) entries with cond <= P_max_cond (the paper's),
-    or, as an ablation, a random orthogonal matrix, for which P diag(Lambda) P^-1 is symmetric and
-    so the paper's check (Lambda > 0) and the rigorous one (sym(M_i) > 0) coincide."""
-    rng = np.random.default_rng(pc.P_seed)
-    if pc.P_kind == "orthogonal":
-        Q, Rq = np.linalg.qr(rng.standard_normal((6, 6)))
-        return Q * np.sign(np.diag(Rq))
-    return random_P(rng, pc.P_max_cond)
+    """The policy's fixed P from its config (`uuvpid.lyapunov.make_P`)."""
+    return _make_P(pc.P_kind, pc.P_seed, pc.P_max_cond)
 
 
 @dataclass
 class TrainResult:
     """Outcome of a training run."""
 
-    policy: LBPolicy
+    policy: LBPolicy | ConstantGains
     log: list[dict]
-    selected: str  # "mean" or "best"
+    selected: str  # "mean", "best" or "mean@EPOCH"
     validation_cost: float
     wall_s: float
     out_dir: Path | None
 
 
-def _lb(weights, P, pc: PolicyConfig, name: str) -> LBPolicy:
-    return LBPolicy(weights=weights, P=P, alpha_mode=pc.alpha_mode, input_scaling=pc.input_scaling,
-                    positive_actions=pc.positive_actions, deterministic=False, name=name)
+@dataclass(frozen=True)
+class Parameterization:
+    """What the optimiser searches: D parameters and how they become a controller."""
+
+    dim: int
+    x0: np.ndarray | None  # start of the search (None: the optimiser's default)
+    build: object  # callable (X (n, D) or (D,), name) -> controller with kernel(batch, member)
+
+
+LOG_PARAM_CLIP = (-30.0, 25.0)  # log-coordinates of the constant search: exp() stays finite
+
+
+def softplus_inv(y) -> np.ndarray:
+    """a with softplus(a) = y > 0, stable for tiny and huge y."""
+    y = np.asarray(y, dtype=float)
+    return y + np.log(-np.expm1(-y))
+
+
+def constant_params(phi, pc: PolicyConfig) -> np.ndarray:
+    """Raw gain-map parameters (..., 19) from the constant search's log-coordinates phi (..., 19).
+
+    The search runs on phi = log(Lambda - floor) (and the same for eps): gains that span orders of
+    magnitude (the tuned ones reach 1e4) are then a few units away, not 1e4 (docs/tuning.md §3).
+    The raw parameter is what the controller's map (floor + softplus) turns into that Lambda.
+    """
+    y = np.exp(np.clip(np.asarray(phi, dtype=float), *LOG_PARAM_CLIP))
+    if pc.certified or pc.positive_actions:
+        return softplus_inv(y)
+    return y  # the raw map: Lambda = exp(phi) directly
+
+
+def naive_start(pc: PolicyConfig) -> np.ndarray:
+    """Log-coordinates (19,) of the naive PID's Lambda = 0.5 (eps 1e-5, or 2e-3 when certified)."""
+    from .lyapunov import CERT_FLOOR
+
+    a = np.array([0.5] * 18 + [2e-3 if pc.certified else NAIVE_EPS])
+    return np.log(a - (CERT_FLOOR if pc.certified else 0.0))
+
+
+def pd_start(pc: PolicyConfig, M: np.ndarray, omega: float, zeta: float = 1.0) -> np.ndarray:
+    """Log-coordinates (19,) of a critically damped start: per DOF, with m_i = M_ii of the
+    controller's model, kd = 2 zeta omega m_i and kp = omega^2 m_i at rest (kd = M_eta + M1,
+    kp = kd + (2/alpha) ki + M3; ki small). The engineer's first guess, refined by the search."""
+    from .lyapunov import CERT_FLOOR
+
+    m = np.diag(np.asarray(M, dtype=float))
+    floor = CERT_FLOOR if pc.certified else np.zeros(19)
+    lam1 = np.maximum(2 * zeta * omega * m - m, 1.0)
+    lam3 = np.maximum(omega * omega * m - m - lam1, 1.0)
+    a = np.concatenate([lam1, np.full(6, 1.0), lam3, [2e-3 if pc.certified else NAIVE_EPS]])
+    return np.log(np.maximum(a - floor, 1e-12))
+
+
+def parameterization(config: Config, base=None) -> Parameterization:
+    """The search space of a variant's resolved config; ``base`` is a residual's constant."""
+    pc = config.policy
+    P = make_P(pc)
+    common = dict(P=P, alpha_mode=pc.alpha_mode, positive_actions=pc.positive_actions,
+                  certified=pc.certified)
+    if pc.parameterization == "constant":
+        x0 = (naive_start(pc) if pc.start_omega == 0 else
+              pd_start(pc, load_vehicle(config.vehicle.model).M, pc.start_omega))
+        return Parameterization(N_ACTION, x0, lambda X, name: ConstantGains(
+            params=constant_params(X, pc), name=name, **common))
+    if pc.parameterization == "residual":
+        if not isinstance(base, ConstantGains):
+            raise ValueError("a residual policy needs the constant solution it corrects (base=...)")
+        if base.certified != pc.certified or not np.array_equal(base.P, P):
+            raise ValueError(f"residual base {base.name!r}: its map (certified = {base.certified}, "
+                             "P) differs from the residual's")
+        off = np.asarray(base.params, dtype=float)
+        # the network's output is a correction relative to the base's size: in the linear range of
+        # the softplus, Lambda = Lambda0 + scale * mu, so mu ~ 0.1 means ~10 % of Lambda0
+        scale = np.maximum(1.0, np.logaddexp(0.0, off))
+        return Parameterization(N_WEIGHTS, np.zeros(N_WEIGHTS), lambda X, name: LBPolicy(
+            weights=X, input_scaling=pc.input_scaling, deterministic=True, offset=off,
+            offset_scale=scale, name=name, **common))
+    return Parameterization(N_WEIGHTS, None, lambda X, name: LBPolicy(
+        weights=X, input_scaling=pc.input_scaling, deterministic=False, name=name, **common))
+
+
+def _optimizer_config(config: Config):
+    return config.cem if config.optimizer.name == "cem" else config.cmaes
 
 
 def _write_log(path: Path, rows: list[dict]) -> None:
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=LOG_COLUMNS)
-        w.writeheader()
-        for r in rows:
-            w.writerow(r)
-
-
-def _read_log(path: Path) -> list[dict]:
-    with open(path, newline="") as f:
-        return [{"epoch": int(r["epoch"]), **{k: float(r[k]) for k in LOG_COLUMNS[1:]}}
-                for r in csv.DictReader(f)]
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=LOG_COLUMNS)
+    w.writeheader()
+    for r in rows:
+        w.writerow(r)
+    atomic_write_text(path, buf.getvalue())
 
 
 def _resume_key(config: Config) -> str:
@@ -105,172 +186,204 @@ def _episode_rng(ep_ss: np.random.SeedSequence, epoch: int) -> np.random.Generat
                                                         spawn_key=ep_ss.spawn_key + (epoch,)))
 
 
-def _save_checkpoint(path: Path, cem: CEM, key: str, wall: float, rows) -> None:
-    state = cem.state_dict()
+def _stack_episodes(ep: Episodes, reps: int) -> Episodes:
+    """``reps`` copies of the episodes one after another (batch reps * B)."""
+    return Episodes(**{k: np.concatenate([getattr(ep, k)] * reps) for k in
+                       ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current", "action_noise")})
+
+
+def _repeat_episodes(ep: Episodes, reps: int) -> Episodes:
+    """Each episode ``reps`` times in a row (batch B * reps; rows b * reps .. b * reps + reps - 1)."""
+    return Episodes(**{k: np.repeat(getattr(ep, k), reps, axis=0) for k in
+                       ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current", "action_noise")})
+
+
+def draw_episodes(config: Config, n: int, rng: np.random.Generator, n_thrusters: int) -> Episodes:
+    """``n`` training-distribution episodes: episode j from scenario ``mix[j % len(mix)]``."""
+    mix = config.train.scenario_mix
+    if len(mix) == 1:
+        return sample_episodes(config.scenario(mix[0]), n, config.train.steps, n_thrusters, rng,
+                               config.sim.dt)
+    parts = []
+    for j, g in enumerate(rng.spawn(len(mix))):
+        count = len(range(j, n, len(mix)))
+        parts.append(sample_episodes(config.scenario(mix[j]), count, config.train.steps, n_thrusters,
+                                     g, config.sim.dt) if count else None)
+    order = [(j % len(mix), j // len(mix)) for j in range(n)]
+    return Episodes(**{k: np.stack([getattr(parts[s], k)[i] for s, i in order]) for k in
+                       ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current", "action_noise")})
+
+
+def _save_checkpoint(path: Path, opt, key: str, wall: float, rows, best) -> None:
+    state = dict(opt.state_dict())
     state["resume_key"] = np.array(key)
     state["wall_s"] = np.array(wall)
     state["log_json"] = np.array(json.dumps(rows))
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **state)
-    os.replace(tmp, path)
+    state["val_best_cost"] = np.array(best[0])
+    state["val_best_x"] = np.asarray(best[1] if best[1] is not None else np.zeros(0), dtype=float)
+    state["val_best_epoch"] = np.array(best[2])
+    atomic_savez(path, **state)
 
 
-def _load_checkpoint(path: Path, config: Config):
+def _load_checkpoint(path: Path, config: Config, opt):
+    d = load_npz(path, "uuvpid training checkpoint")
     try:
-        with np.load(path, allow_pickle=False) as z:
-            d = {k: z[k] for k in z.files}
         key = str(d.pop("resume_key"))
         wall = float(d.pop("wall_s"))
         rows = json.loads(str(d.pop("log_json")))
-    except (OSError, KeyError, ValueError) as exc:
+        best = (float(d.pop("val_best_cost")), d.pop("val_best_x"), int(d.pop("val_best_epoch")))
+    except (KeyError, ValueError) as exc:
         raise RunDirError(f"{path}: not a uuvpid training checkpoint ({exc})") from None
     if key != _resume_key(config):
         raise RunDirError(f"{path}: the checkpoint was made with a different configuration "
                           "(only train.epochs may change on --resume)")
-    return CEM.from_state_dict(d, config.cem), wall, rows
-
-
-def prepare_run_dir(out: Path, overwrite: bool = False, resume: bool = False) -> None:
-    """Create ``out``; refuse an existing non-empty one unless overwrite/resume says otherwise."""
-    if out.exists() and not out.is_dir():
-        raise RunDirError(f"{out} exists and is not a directory")
-    if out.exists() and any(out.iterdir()) and not (overwrite or resume):
-        raise RunDirError(f"{out} already exists and is not empty (use --overwrite, or --resume)")
-    if resume and not (out / "checkpoint.npz").is_file():
-        raise RunDirError(f"{out}: nothing to resume (no checkpoint.npz)")
-    if overwrite and not resume and out.exists():
-        for name in ("checkpoint.npz", "train_log.csv", "policy.npz", "config.toml"):
-            (out / name).unlink(missing_ok=True)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        opt.load_state_dict(d)
+    except (KeyError, ValueError) as exc:
+        raise RunDirError(f"{path}: cannot restore the optimiser ({exc})") from None
+    return wall, rows, (best[0], best[1] if best[1].size else None, best[2])
 
 
 def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None, *,
           resume: bool = False, overwrite: bool = False, progress: bool = False,
-          stop_after: int | None = None) -> TrainResult:
-    """Train one LB-PID variant with CEM.
+          stop_after: int | None = None, base=None) -> TrainResult:
+    """Train one variant.
 
     Parameters
     ----------
     config : Config
     variant : str
-        A key of `uuvpid.config.VARIANTS`: ``lb`` (the paper's), ``lb_constrained`` (positive
-        actions), ``lb_constrained_orth`` (positive actions, orthogonal P), ``lb_scaled`` (input
-        scaling), ``lb_alpha_paper`` (the paper's alpha), ``lb_crn`` (common random numbers in
-        training), ``lb_improved`` (all our improvements).
+        A key of `uuvpid.config.VARIANTS`: the paper's ``lb`` and its ablations (``lb_constrained``,
+        ``lb_constrained_orth``, ``lb_scaled``, ``lb_alpha_paper``, ``lb_crn``, ``lb_improved``,
+        ``lb_certified``), or the tuned ``constant``, ``constant_certified`` and
+        ``residual_certified``.
     out_dir : path, optional
         Run directory (checkpoint every epoch); None keeps everything in memory.
     resume : bool
         Continue the run in ``out_dir`` from its checkpoint (bit-for-bit as an uninterrupted run).
     stop_after : int, optional
         Stop after this many epochs in total (simulates an interruption; for tests).
+    base : ConstantGains or path, optional
+        A residual variant's constant solution (a trained ``constant_certified``, or its policy
+        file / run directory).
     """
     config = config.for_variant(variant)
     pc = config.policy
     plant = load_vehicle(config.vehicle.plant)
     model = load_vehicle(config.vehicle.model)
-    P = make_P(pc)
-    cem_ss, ep_ss, val_ss = np.random.SeedSequence(config.seed).spawn(3)
-    scenario = config.scenario(config.train.scenario)
-    N = config.cem.popsize
+    if pc.parameterization == "residual" and base is None:
+        raise ValueError(f"variant {variant!r} corrects a constant solution: pass base= (a trained "
+                         f"{pc.residual_base!r} or its run directory)")
+    if base is not None and not isinstance(base, ConstantGains):
+        base = load_policy(base, variant=pc.residual_base or "constant_certified")
+        if not isinstance(base, ConstantGains):
+            raise ValueError("base: expected a constant-gain policy")
+    space = parameterization(config, base)
+    opt_ss, ep_ss, val_ss = np.random.SeedSequence(config.seed).spawn(3)
+    tr = config.train
+    K = tr.episodes_per_candidate
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         prepare_run_dir(out, overwrite=overwrite, resume=resume)
+    opt = make_optimizer(config.optimizer.name, space.dim, _optimizer_config(config),
+                         np.random.default_rng(opt_ss),
+                         None if config.optimizer.name == "cem" else space.x0)
+    N = opt.popsize
+    # the log's "elite mean": CEM's elites, or CMA-ES's parents (the better half)
+    n_elites = config.cem.n_elites if config.optimizer.name == "cem" else max(1, N // 2)
+    best = (math.inf, None, -1)  # (validation cost, parameters, epoch) of the best scored mean
     if resume:
         if out is None:
             raise RunDirError("resume needs the run directory (out_dir)")
-        cem, wall0, rows = _load_checkpoint(out / "checkpoint.npz", config)
-        if len(rows) > config.train.epochs:
+        wall0, rows, best = _load_checkpoint(out / "checkpoint.npz", config, opt)
+        if len(rows) > tr.epochs:
             raise RunDirError(f"{out}: the checkpoint already has {len(rows)} epochs, more than "
-                              f"train.epochs = {config.train.epochs}; resume with --epochs >= {len(rows)}")
-        if cem.dim != N_WEIGHTS:
-            raise RunDirError(f"{out}: checkpoint has dimension {cem.dim}, expected {N_WEIGHTS}")
+                              f"train.epochs = {tr.epochs}; resume with --epochs >= {len(rows)}")
+        if opt.dim != space.dim:
+            raise RunDirError(f"{out}: checkpoint has dimension {opt.dim}, expected {space.dim}")
     else:
-        cem = CEM(N_WEIGHTS, config.cem, np.random.default_rng(cem_ss))
         wall0, rows = 0.0, []
     key = _resume_key(config)
     if out is not None:
-        (out / "config.toml").write_text(config.to_toml())
+        atomic_write_text(out / "config.toml", config.to_toml())
         _write_log(out / "train_log.csv", rows)
-    member = np.arange(N, dtype=np.int64)
-    epochs = config.train.epochs if stop_after is None else min(stop_after, config.train.epochs)
+
+    nv = tr.validation_episodes
+    vep = draw_episodes(config, nv, np.random.default_rng(val_ss), plant.n_thrusters)
+
+    def validate(X: np.ndarray) -> np.ndarray:
+        """Mean validation cost of each parameter vector (rows of X); failures are inf."""
+        X = np.atleast_2d(X)
+        n = X.shape[0]
+        r = rollout(plant, space.build(X, variant).kernel(n * nv, np.repeat(np.arange(n), nv)),
+                    _stack_episodes(vep, n), model=model, log=0, dt=config.sim.dt,
+                    substeps=config.sim.substeps)
+        return np.nan_to_num(r.cost.reshape(n, nv).mean(axis=1), nan=np.inf)
+
+    def score(epoch: int, bestv):
+        v = float(validate(opt.mean)[0])
+        return (v, np.array(opt.mean), epoch) if v < bestv[0] else bestv, v
+
+    every = tr.validation_every
+    if every and not rows:  # score the starting point: the kept solution is never worse than it
+        best, _ = score(0, best)
+    member = np.repeat(np.arange(N, dtype=np.int64), K)
+    epochs = tr.epochs if stop_after is None else min(stop_after, tr.epochs)
     t0 = time.perf_counter() - wall0
-    bar = tqdm(total=config.train.epochs, initial=len(rows), desc=f"train {variant}",
+    bar = tqdm(total=tr.epochs, initial=len(rows), desc=f"train {variant}",
                disable=not progress, unit="epoch", leave=False)
     for epoch in range(len(rows) + 1, epochs + 1):
-        X = cem.ask()
-        if config.train.common_random_numbers:  # one draw, shared by every candidate
-            ep = _stack_episodes(sample_episodes(scenario, 1, config.train.steps, plant.n_thrusters,
-                                                 _episode_rng(ep_ss, epoch), config.sim.dt), N)
+        if opt.stop():
+            break
+        X = opt.ask()
+        rng = _episode_rng(ep_ss, 0 if tr.fixed_episodes else epoch)
+        if tr.common_random_numbers:  # one draw of K episodes, shared by every candidate
+            ep = _stack_episodes(draw_episodes(config, K, rng, plant.n_thrusters), N)
+            if K > 1:  # rows candidate-major: candidate n runs rows n K .. n K + K - 1
+                ep = Episodes(**{k: getattr(ep, k).reshape((K, N) + getattr(ep, k).shape[1:])
+                                 .swapaxes(0, 1).reshape((N * K,) + getattr(ep, k).shape[1:])
+                                 for k in ("eta0", "nu0", "sensor", "sensor_nu", "actuator",
+                                           "current", "action_noise")})
         else:
-            ep = sample_episodes(scenario, N, config.train.steps, plant.n_thrusters,
-                                 _episode_rng(ep_ss, epoch), config.sim.dt)
-        res = rollout(plant, _lb(X, P, pc, variant).kernel(N, member), ep, model=model, log=0,
+            ep = draw_episodes(config, N * K, rng, plant.n_thrusters)
+        res = rollout(plant, space.build(X, variant).kernel(N * K, member), ep, model=model, log=0,
                       dt=config.sim.dt, substeps=config.sim.substeps)
-        cost = np.where(np.isfinite(res.cost), res.cost, np.inf)
-        cem.tell(X, cost)
-        elite = np.sort(cost)[:config.cem.n_elites]
+        c = np.where(np.isfinite(res.cost), res.cost, np.inf)
+        cost = c if K == 1 else c.reshape(N, K).mean(axis=1)
+        opt.tell(X, cost)
+        elite = np.sort(cost)[:n_elites]
+        vcost = None  # an empty cell: not scored at this epoch
+        if every and (epoch % every == 0 or epoch == epochs):
+            best, vcost = score(epoch, best)
         rows.append({"epoch": epoch, "best_cost": float(cost.min()),
                      "elite_mean_cost": float(elite.mean()),
-                     "population_mean_cost": float(np.mean(cost)),
+                     "population_mean_cost": float(np.mean(cost)), "validation_cost": vcost,
                      "wall_s": round(time.perf_counter() - t0, 4)})
         if out is not None:
-            with open(out / "train_log.csv", "a", newline="") as f:
-                csv.DictWriter(f, fieldnames=LOG_COLUMNS).writerow(rows[-1])
-            _save_checkpoint(out / "checkpoint.npz", cem, key, rows[-1]["wall_s"], rows)
+            _write_log(out / "train_log.csv", rows)
+            _save_checkpoint(out / "checkpoint.npz", opt, key, rows[-1]["wall_s"], rows, best)
         bar.update(1)
         bar.set_postfix(best=f"{rows[-1]['best_cost']:.3g}", elite=f"{rows[-1]['elite_mean_cost']:.3g}")
     bar.close()
-    # choose between the final mean and the best-ever candidate on common validation episodes
-    r = cem.result
-    cands = np.stack([r.mean, r.best_x if r.best_x is not None else r.mean])
-    nv = config.train.validation_episodes
-    vep = sample_episodes(scenario, nv, config.train.steps, plant.n_thrusters,
-                          np.random.default_rng(val_ss), config.sim.dt)
-    vep2 = _stack_episodes(vep, 2)
-    vres = rollout(plant, _lb(cands, P, pc, variant).kernel(2 * nv, np.repeat([0, 1], nv)), vep2,
-                   model=model, log=0, dt=config.sim.dt, substeps=config.sim.substeps)
-    vcost = np.nan_to_num(vres.cost.reshape(2, nv).mean(axis=1), nan=np.inf)
-    pick = int(np.argmin(vcost))
-    policy = _lb(cands[pick], P, pc, variant)
+    if every:
+        if rows and rows[-1]["validation_cost"] is None:  # stopped early: score the last mean
+            best, rows[-1]["validation_cost"] = score(len(rows), best)
+        if not math.isfinite(best[0]):
+            raise ValueError(f"training {variant}: every validated solution failed (cost inf or NaN)")
+        x, vbest, selected = best[1], best[0], f"mean@{best[2]}"
+    else:  # the paper preset: the final mean or the best candidate ever seen
+        r = opt.result
+        cands = np.stack([r.mean, r.best_x if r.best_x is not None else r.mean])
+        vcost = validate(cands)
+        pick = int(np.argmin(vcost))
+        x, vbest, selected = cands[pick], float(vcost[pick]), ("mean", "best")[pick]
+        if not math.isfinite(vbest):
+            raise ValueError(f"training {variant}: both the final mean and the best candidate "
+                             "failed on the validation episodes (cost inf or NaN)")
+    policy = space.build(x, variant)
     wall = time.perf_counter() - t0
     if out is not None:
-        save_policy(out / "policy.npz", policy, config, variant, ("mean", "best")[pick], float(vcost[pick]))
-    return TrainResult(policy=policy, log=rows, selected=("mean", "best")[pick],
-                       validation_cost=float(vcost[pick]), wall_s=wall, out_dir=out)
-
-
-def _stack_episodes(ep, reps: int):
-    from .scenarios import Episodes
-
-    return Episodes(**{k: np.concatenate([getattr(ep, k)] * reps) for k in
-                       ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current", "action_noise")})
-
-
-def save_policy(path: Path, policy: LBPolicy, config: Config, variant: str, selected: str,
-                validation_cost: float) -> None:
-    """Write a trained policy (weights, P, settings, config hash) to an .npz file."""
-    np.savez(path, weights=np.asarray(policy.weights), P=policy.P, variant=np.array(variant),
-             alpha_mode=np.array(policy.alpha_mode), input_scaling=np.array(policy.input_scaling),
-             positive_actions=np.array(policy.positive_actions), selected=np.array(selected),
-             validation_cost=np.array(validation_cost), config_hash=np.array(config.hash()),
-             plant=np.array(config.vehicle.plant), model=np.array(config.vehicle.model))
-
-
-def load_policy(path: str | Path, deterministic: bool = False, variant: str = "lb") -> LBPolicy:
-    """Read a policy written by `train`: a ``policy.npz``, a train run directory, or a reproduce
-    run directory (its ``train/<variant>/policy.npz``)."""
-    from .export import find_policy
-
-    p = Path(path)
-    if not p.exists():
-        raise ValueError(f"policy file {p} not found")
-    p = find_policy(p, variant)
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            return LBPolicy(weights=z["weights"], P=z["P"], alpha_mode=str(z["alpha_mode"]),
-                            input_scaling=bool(z["input_scaling"]),
-                            positive_actions=bool(z["positive_actions"]),
-                            deterministic=deterministic, name=str(z["variant"]))
-    except (KeyError, OSError, ValueError, EOFError) as exc:
-        what = f"missing field {exc}" if isinstance(exc, KeyError) else "unreadable as a policy .npz"
-        raise ValueError(f"{p}: not a uuvpid policy file ({what})") from None
+        _write_log(out / "train_log.csv", rows)
+        save_policy(out / "policy.npz", policy, config, variant, selected, vbest)
+    return TrainResult(policy=policy, log=rows, selected=selected, validation_cost=vbest,
+                       wall_s=wall, out_dir=out)

@@ -129,8 +129,7 @@ def _settings(scenario="nominal", vehicle="rexrov2", model=None, episode_steps=2
               action_mode="gains", scaled_observations=False, positive_actions=False,
               alpha_mode="corrected", P_seed=0, action_bound=10.0, render_mode=None,
               dt=CONTROL_DT, substeps=DEFAULT_SUBSTEPS, P_kind="uniform") -> _Settings:
-    from ..config import PolicyConfig
-    from ..train import make_P
+    from ..lyapunov import make_P
 
     sc = get_scenario(scenario)  # ValueError "unknown scenario ..." names it
     if action_mode not in ACTION_MODES:
@@ -166,7 +165,7 @@ def _settings(scenario="nominal", vehicle="rexrov2", model=None, episode_steps=2
     return _Settings(scenario=sc, plant=plant, model=mdl, episode_steps=int(episode_steps),
                      action_mode=action_mode, scaled_observations=bool(scaled_observations),
                      positive_actions=bool(positive_actions), alpha_mode=alpha_mode,
-                     P=make_P(PolicyConfig(P_seed=int(P_seed), P_kind=P_kind)), action_bound=bound,
+                     P=make_P(P_kind, int(P_seed)), action_bound=bound,
                      render_mode=render_mode, dt=float(dt), substeps=int(substeps))
 
 
@@ -438,7 +437,7 @@ _KWARGS_DOC = """
     alpha_mode : ``"corrected"`` or ``"paper"``
         The alpha formula of the gain map.
     P_seed : int
-        Seed of the gain map's fixed P (`uuvpid.train.make_P`; 0 as in the ``paper`` preset).
+        Seed of the gain map's fixed P (`uuvpid.lyapunov.make_P`; 0 as in the ``paper`` preset).
     P_kind : str
         ``"uniform"`` (the paper's P) or ``"orthogonal"`` (see `uuvpid.config.PolicyConfig`).
     action_bound : float

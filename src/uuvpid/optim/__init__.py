@@ -1,5 +1,16 @@
 """Generic black-box optimisers (no knowledge of vehicles)."""
 
+from .base import Optimizer, make_optimizer
 from .cem import CEM, CEMConfig, CEMResult
+from .cmaes import CMAES, CMAESConfig, CMAESResult
 
-__all__ = ["CEM", "CEMConfig", "CEMResult"]
+__all__ = [
+    "CEM",
+    "CEMConfig",
+    "CEMResult",
+    "CMAES",
+    "CMAESConfig",
+    "CMAESResult",
+    "Optimizer",
+    "make_optimizer",
+]

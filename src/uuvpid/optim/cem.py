@@ -274,6 +274,11 @@ class CEM:
         return self._dim
 
     @property
+    def popsize(self) -> int:
+        """int: Number of candidates ``P = config.popsize`` per :meth:`ask`."""
+        return self._config.popsize
+
+    @property
     def config(self) -> CEMConfig:
         """CEMConfig: Hyper-parameters in use."""
         return self._config
@@ -557,6 +562,28 @@ class CEM:
             float(v) for v in np.asarray(d["history_elite_mean_cost"]).ravel()
         ]
         return opt
+
+    def load_state_dict(self, d: Mapping[str, Any]) -> None:
+        """Restore :meth:`state_dict` output in place (see :meth:`from_state_dict`).
+
+        The optimiser keeps its current config (which must be consistent with
+        ``d``, e.g. the same elite count) and continues bit for bit like the
+        one that produced ``d``; :attr:`rng` becomes a new generator restored
+        from ``d``.
+
+        Raises
+        ------
+        ValueError
+            As :meth:`from_state_dict`, or if the stored ``dim`` differs from
+            this optimiser's.
+        """
+        restored = type(self).from_state_dict(d, self._config)
+        if restored._dim != self._dim:
+            raise ValueError(
+                f"stored dim {restored._dim} differs from this optimiser's dim {self._dim}"
+            )
+        # Everything validated by from_state_dict: adopt its state wholesale.
+        self.__dict__.update(restored.__dict__)
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write :meth:`state_dict` to an ``.npz`` file.
