@@ -31,6 +31,7 @@ reproduce: $(VENV)/.installed
 bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/throughput.py --json runs/bench/throughput.json
 	$(BIN)/python benchmarks/train_speed.py --json runs/bench/train_speed.json
+	$(BIN)/python benchmarks/tuned_study.py --json runs/bench/tuned_study.json
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

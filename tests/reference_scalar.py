@@ -5,7 +5,7 @@ only reads plain attributes of a ``Vehicle`` (mass, gravity, density, volume, in
 M_a, D_lin, D_quad, thrusters). Everything is one vehicle, one state: Python lists and loops, with
 numpy only for a 6x6 linear solve and a pseudo-inverse.
 
-Conventions (DESIGN §2, §4): earth NED, body FRD, SNAME order,
+Conventions (docs/conventions.md §1-§2, docs/vehicle_model.md §8): earth NED, body FRD, SNAME order,
 eta = [x, y, z, phi, theta, psi] (zyx Euler), nu = [u, v, w, p, q, r].
 
     eta_dot = J(eta) nu,   J = blockdiag(R, T)
@@ -225,7 +225,7 @@ def current_in_body(eta, v_c):
 
 
 def nu_dot(vehicle, eta, nu, tau, v_c=(0.0, 0.0, 0.0)):
-    """Body acceleration of the plant (DESIGN §4), added mass implicit through M = M_RB + M_A."""
+    """Body acceleration of the plant (docs/vehicle_model.md §8), added mass implicit through M = M_RB + M_A."""
     eta, nu, tau, v_c = list(eta), list(nu), list(tau), list(v_c)
     Mrb, Ma = rigid_body_mass(vehicle), as_list(vehicle.M_a)
     nu_c = current_in_body(eta, v_c)

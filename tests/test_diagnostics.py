@@ -17,7 +17,7 @@ from uuvpid.vehicle import vehicle_from_dict
 
 
 def test_lmin_P_and_Q_regression_values():
-    """lyapunov_math.md §2.2-2.3: naive gains, rexrov2-simple, eta = 0: lmin(P) = 1.66e-4, lmin(Q) = 236."""
+    """docs/lyapunov.md §7-§8: naive gains, rexrov2-simple, eta = 0: lmin(P) = 1.66e-4, lmin(Q) = 236."""
     v = load_vehicle("rexrov2-simple")
     ep = sample_episodes("nominal", 1, 3, v.n_thrusters, np.random.default_rng(0), eta0=np.zeros((1, 6)))
     r = rollout(v, NaivePID().kernel(1), ep, log=2)

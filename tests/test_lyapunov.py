@@ -1,6 +1,6 @@
 """The Lyapunov gain map, V, V_dot, the constraint margins and the naive PID in closed loop.
 
-Reference: shared/reference/lyapunov_math.md (§2.3 V_dot, §3 margins, §4 alpha and dM_eta, §5 the
+Reference: docs/lyapunov.md (§4 V_dot, §5 margins, §6 alpha, §2.2 dM_eta, §8 the
 naive-PID regression numbers, §9 decisions). Every independent formula here is written with numpy
 and the slow scalar reference of the plant (tests/reference_scalar.py); none of it calls the
 compiled kernels it checks.
@@ -76,14 +76,14 @@ def g_np(vehicle, eta):
 
 
 def control_law_np(model, eta, nu, integral, gains):
-    """tau = g(eta) + J^T [kp e + ki I - kd eta_dot], e = -wrap(eta) (DESIGN §5), numpy only."""
+    """tau = g(eta) + J^T [kp e + ki I - kd eta_dot], e = -wrap(eta) (docs/lyapunov.md §1), numpy only."""
     J = J_np(eta)
     e = -eta_tilde_np(eta)
     return g_np(model, eta) + J.T @ (gains.kp @ e + gains.ki @ integral - gains.kd @ (J @ nu))
 
 
 def P_form_V(M, eta, nu, integral, gains):
-    """1/2 x_L^T P x_L with x_L = [p, eta_tilde, z], P of lyapunov_math.md §2.1 / §9 (numpy)."""
+    """1/2 x_L^T P x_L with x_L = [p, eta_tilde, z], P of docs/lyapunov.md §3.2 / §9 (numpy)."""
     Ji = Jinv_np(eta)
     M_eta = Ji.T @ M @ Ji
     p = Ji.T @ M @ nu
@@ -429,7 +429,7 @@ def test_random_P_properties():
     # the redraw loop: a tight bound forces several draws but is still met
     P = random_P(np.random.default_rng(0), max_cond=30.0)
     assert np.linalg.cond(P) <= 30.0
-    # the first draw of default_rng(0) (lyapunov_math §6) passes the bound and is P itself
+    # the first draw of default_rng(0) (docs/lyapunov.md §2.3) passes the bound and is P itself
     first = np.random.default_rng(0).uniform(0, 1, (6, 6))
     assert np.linalg.cond(first) <= 1e3
     np.testing.assert_array_equal(random_P(np.random.default_rng(0)), first)

@@ -27,7 +27,7 @@ from uuvpid.vehicle import vehicle_from_dict
 H_DEFAULT = CONTROL_DT / DEFAULT_SUBSTEPS
 T6 = np.diag([1.0, -1.0, -1.0, 1.0, -1.0, -1.0])  # FLU <-> FRD body flip (6-vectors)
 
-# rexrov2_control/config/TAM.yaml (FLU, rows Fx Fy Fz Mx My Mz, columns thrusters 0..5); ref §5.3
+# rexrov2_control/config/TAM.yaml (FLU, rows Fx Fy Fz Mx My Mz, columns thrusters 0..5); docs/vehicle_model.md §11
 TAM_FLU = np.array([
     [0.0, 0.2588192276583895, 0.0, 0.0, 0.9063078136609996, 0.9063078136609996],
     [0.9999999999999744, 0.0, 0.3826835895134471, 0.3826835895134471, 0.4226182046445928,
@@ -225,11 +225,11 @@ def test_open_loop_matches_reference_rk4(general):
     np.testing.assert_allclose(tr.nu, nus, rtol=1e-12, atol=1e-13)
 
 
-# ================================================================== unit checks (ref §11.3)
+# ================================================================== unit checks (docs/vehicle_model.md §12)
 
 
 def _flu_damping_and_coriolis(v, nu_flu):
-    """The hydrodynamic wrenches of ref §11.3 in FLU: -D(nu_r) nu_r and -C_A(nu_r) nu_r."""
+    """The hydrodynamic wrenches of docs/vehicle_model.md §12 in FLU: -D(nu_r) nu_r and -C_A(nu_r) nu_r."""
     nu = T6 @ np.asarray(nu_flu, dtype=float)
     d = -damping_matrix(v, nu) @ nu
     c = -coriolis_matrix(v.M_a, nu) @ nu
@@ -448,7 +448,7 @@ def test_allocation_rotor_speeds_for_surge(rexrov2):
     np.testing.assert_allclose(w, [0, -72.563, 52.464, -52.464, 146.743, 146.743], atol=6e-4)
 
 
-# ================================================================== free rise (ref §11.4)
+# ================================================================== free rise (docs/vehicle_model.md §12)
 
 
 def test_free_rise_terminal_speed(rexrov2):
@@ -466,7 +466,7 @@ def test_free_rise_terminal_speed(rexrov2):
     zdot = (jacobian(tr.eta[-1]) @ tr.nu[-1])[2]
     assert zdot == pytest.approx(-w_term, abs=1e-3)
     assert np.abs(tr.nu[-1, [0, 1]]).max() < 0.01  # small surge/sway from M_A coupling
-    # ref §11.4 (Gazebo-like, g = 9.8, lagged added mass): rise 0.463 m at 5 s, 3.654 m at 20 s,
+    # docs/vehicle_model.md §12 (Gazebo-like, g = 9.8, lagged added mass): rise 0.463 m at 5 s, 3.654 m at 20 s,
     # 12.834 m at 60 s. Ours has g = 9.81 (B - W 0.1 % larger) and implicit added mass: loose check.
     rise = 20.0 - z
     # (measured: 0.0231, 0.4630, 3.6563, 12.8430 m)

@@ -1,7 +1,7 @@
 """The LB-PID policy network, its use in the closed loop, CEM training, the CLI and the config.
 
-References: shared/reference/lyapunov_math.md §6 (network, flat weight order, action map) and §7
-(CEM), shared/spec/DESIGN.md §5-7. The MLP is re-implemented here with plain numpy.
+References: docs/training_and_evaluation.md §1 (network, flat weight order, action map) and §2
+(CEM), docs/lyapunov.md §2. The MLP is re-implemented here with plain numpy.
 """
 
 from __future__ import annotations

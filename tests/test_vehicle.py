@@ -88,7 +88,7 @@ def test_rexrov2_values():
     Mrb[3:, 3:] = INERTIA_FRD
     np.testing.assert_allclose(v.M_rb, Mrb, atol=1e-12)
     np.testing.assert_allclose(v.M, Mrb + RR2_MA, atol=1e-12)
-    # eigenvalues of the (symmetrised) added mass, ref §3.1 (derived)
+    # eigenvalues of the (symmetrised) added mass, docs/vehicle_model.md §11 (derived)
     np.testing.assert_allclose(np.linalg.eigvalsh(v.M_a),
                                [220.1, 344.0, 606.3, 962.3, 1415.5, 3715.3], atol=0.06)
 

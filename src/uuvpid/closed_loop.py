@@ -38,7 +38,7 @@ def _lmin_P_Q(model, nu, gw, alpha, diag):
     """lmin sym(P) (18x18, the V matrix) and lmin(Q) (12x12, the local V_dot form) into diag (2,).
 
     Q = [[sym(kd + D_eta) - alpha M_eta, alpha/2 (kd + D_eta)^T + skw(kp)/2], [., alpha sym(kp) - sym(ki)]]
-    with D_eta = J^-T D(nu) J^-1 of the controller's model (lyapunov_math.md §2.3); needs J^-1 of
+    with D_eta = J^-T D(nu) J^-1 of the controller's model (docs/lyapunov.md §4.3); needs J^-1 of
     the pose in gw[0] and the gains of the step in gw.
     """
     Ji, Me, kd, ki, kp = gw[0], gw[1], gw[3], gw[4], gw[5]

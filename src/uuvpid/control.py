@@ -1,6 +1,6 @@
 """Controllers: the paper's nonlinear MIMO PID with the Lyapunov gain map, and simple baselines.
 
-The paper's law (DESIGN §5), with e = eta_d - eta (angles wrapped), eta_d = 0:
+The paper's law (docs/lyapunov.md §1), with e = eta_d - eta (angles wrapped), eta_d = 0:
 
     tau = g(eta) + J(eta)^T [kp e + ki I - kd eta_dot],   I_k = I_{k-1} + dt e_k,  eta_dot = J nu
 

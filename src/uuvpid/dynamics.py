@@ -1,6 +1,6 @@
 """Rigid-body and hydrodynamic forces and the state derivative (Fossen 2011, ch. 6-8).
 
-Plant (DESIGN §4), with nu_r = nu - nu_c, nu_c = [R^T v_c; 0] for a NED current v_c:
+Plant (docs/vehicle_model.md §8), with nu_r = nu - nu_c, nu_c = [R^T v_c; 0] for a NED current v_c:
 
     eta_dot = J(eta) nu
     M_RB nu_dot + C_RB(nu) nu + M_A nu_r_dot + C_A(nu_r) nu_r + D(nu_r) nu_r + g(eta) = tau

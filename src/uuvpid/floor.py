@@ -75,6 +75,7 @@ import ctypes
 import math
 import os
 import threading
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
@@ -91,6 +92,10 @@ __all__ = ["FloorResult", "discretize", "linearize_at_rest", "restoring_stiffnes
 # Solve-horizon schedule [s]: the first short horizon and its increment (see the module docstring).
 _FIRST_HORIZON_S = 3.5
 _HORIZON_STEP_S = 1.0
+# Longest short horizon tried before the full one [s]: bvls time grows steeply with it (about
+# 0.05 s at 2 s, 0.5 s at 3.5 s, several s beyond 8 s), so past it the floor keeps its best
+# certified bracket and warns rather than run for minutes.
+_MAX_SOLVE_HORIZON_S = 8.0
 # Terminal-state penalty of the short problem, in the residual's units (m): eta_{H1} [m, rad] times
 # 10, nu_{H1} [m/s, rad/s] times 100 s. Stiff enough that the hold after H1 costs ~1e-7 of the
 # floor; much stiffer only slows bvls down.
@@ -263,8 +268,16 @@ def _level(blocks: np.ndarray, h: int, terminal: bool) -> _Level:
 
 
 def _dual_bound(L: np.ndarray, b: np.ndarray, y: np.ndarray) -> float:
-    """Weak-duality lower bound on min 0.5 ||L u - b||^2 over |u_i| <= 1, at any dual point y."""
-    return float(-0.5 * y @ y - b @ y - np.abs(L.T @ y).sum())
+    """Weak-duality lower bound on min 0.5 ||L u - b||^2 over |u_i| <= 1, along the ray a y, a >= 0.
+
+    For any y: min >= d(y) = -1/2 ||y||^2 - b.y - ||L^T y||_1 (min over u of the Lagrangian
+    y.(L u - b) - 1/2 ||y||^2). The best a is s / ||y||^2 with s = -(b.y + ||L^T y||_1), giving
+    s^2 / (2 ||y||^2) if s > 0 (at the optimum's residual a = 1 and the bound is the optimum), and
+    the trivial bound 0 otherwise.
+    """
+    s = -float(b @ y + np.abs(L.T @ y).sum())
+    yy = float(y @ y)
+    return 0.5 * s * s / yy if s > 0 and yy > 0 else 0.0
 
 
 def _simulate(Ad, Bd, Cd, x0, f, c) -> np.ndarray:
@@ -425,11 +438,14 @@ def thrust_floor(vehicle, episodes, steps: int | None = None, dt: float = 0.05,
     free[:, 0] = x0
     for k in range(H):
         free[:, k + 1] = free[:, k] @ Ad.T + c[:, k] @ Cd.T
+    idle = 0.5 * np.sum(free[:, 1:, :6] ** 2, axis=(1, 2)) / 6.0  # the cost of no thrust at all
     # the thrust that holds x = 0 exactly: Bd f + Cd c = Cd (M^-1 B_thr f + c) = 0
     hold = np.clip(-c @ (v.allocation_pinv @ v.M).T, -fmax, fmax)  # (E, H, n) [N]
 
-    first = min(H, max(1, math.ceil(_FIRST_HORIZON_S / dt - 1e-9)))
-    step = max(1, math.ceil(_HORIZON_STEP_S / dt - 1e-9))
+    steps_of = lambda sec: max(1, math.ceil(sec / dt - 1e-9))  # noqa: E731
+    first = min(H, steps_of(_FIRST_HORIZON_S))
+    last = min(H, max(first, steps_of(_MAX_SOLVE_HORIZON_S)))
+    horizons = list(range(first, last, steps_of(_HORIZON_STEP_S))) + [last]
     levels: dict[int, _Level] = {}
     lock = threading.Lock()
 
@@ -439,29 +455,35 @@ def thrust_floor(vehicle, episodes, steps: int | None = None, dt: float = 0.05,
                 levels[h] = _level(blocks, h, terminal=h < H)
             return levels[h]
 
-    def solve(e: int) -> tuple[np.ndarray, float]:
-        """Thrust (H, n) [N] and the certified lower bound (0.5 sum e2) of episode e."""
+    def certified(upper: float, lower: float, e: int) -> bool:
+        # relative gap, with an absolute floor far below the cost of no thrust at all (a floor
+        # of ~0, e.g. without limits, is then certified by a bound of ~0 of either sign)
+        return upper - lower <= rtol * upper + 1e-12 * idle[e]
+
+    def solve(e: int) -> tuple[np.ndarray, float, float]:
+        """Thrust (H, n) [N], its cost and a certified lower bound (both 0.5 sum e2), episode e."""
         _blas_one_thread()
-        h = first
-        while True:
+        best = None
+        for h in horizons:
             lv = level(h)
             b = -free[e, 1:h + 1, :6].ravel() / math.sqrt(6.0)
-            nvar = n * h
+            max_iter = 20 * n * h  # bvls moves one variable per iteration; ~1x is typical
             if lv.Tw is None:  # the full problem: exact to bvls's KKT tolerance
-                res = lsq_linear(lv.L, b, bounds=(-1.0, 1.0), method="bvls", max_iter=20 * nvar)
-                u = res.x.reshape(h, n)
-                return u * fmax, _dual_bound(lv.L, b, res.fun)
-            t = -free[e, h] * lv.w  # the terminal state must cancel the free response's
+                res = lsq_linear(lv.L, b, bounds=(-1.0, 1.0), method="bvls", max_iter=max_iter)
+                return res.x.reshape(h, n) * fmax, float(res.cost), _dual_bound(lv.L, b, res.fun)
+            t = -free[e, h] * lv.w  # the forced response must cancel the free one at step h
             res = lsq_linear(lv.LT, np.concatenate([b, t]), bounds=(-1.0, 1.0), method="bvls",
-                             max_iter=20 * nvar)
+                             max_iter=max_iter)
             r, s = res.fun[:6 * h], res.fun[6 * h:]  # eta residual, weighted terminal residual
             lower = _dual_bound(lv.L, b, r + lv.K @ s)
             f = np.concatenate([res.x.reshape(h, n) * fmax, hold[e, h:]])
             x = _simulate(Ad, Bd, Cd, x0[e], f, c[e])
             upper = 0.5 * float(np.sum(x[1:, :6] ** 2)) / 6.0
-            if upper - lower <= rtol * upper:
-                return f, lower
-            h = min(h + step, H)
+            if best is None or upper - lower < best[1] - best[2]:
+                best = (f, upper, lower)
+            if certified(upper, lower, e):
+                break
+        return best
 
     with _single_threaded_blas():
         if workers > 1:
@@ -471,7 +493,14 @@ def thrust_floor(vehicle, episodes, steps: int | None = None, dt: float = 0.05,
             out = [solve(e) for e in range(E)]
 
     thrust = np.stack([o[0] for o in out])  # (E, H, n) [N]
-    lower = np.array([o[1] for o in out])  # 0.5 sum e2, certified
+    upper = np.array([o[1] for o in out])
+    lower = np.array([o[2] for o in out])  # 0.5 sum e2, certified
+    bad = [e for e in range(E) if not certified(upper[e], lower[e], e)]
+    if bad:
+        gap = max((upper[e] - lower[e]) / upper[e] for e in bad)
+        warnings.warn(f"thrust_floor: {len(bad)} of {E} episodes not certified to rtol={rtol:g} "
+                      f"within a {last}-step solve horizon (largest relative gap {gap:.2g}); "
+                      "mse_lower gives their certified lower bound", RuntimeWarning, stacklevel=2)
     # the reported trajectory: the discrete model under the returned thrust, all episodes at once
     x = free[:, 0].copy()
     e2 = np.empty((E, H))

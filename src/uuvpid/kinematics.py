@@ -117,7 +117,7 @@ def _jacobian_inv_derivatives(eta, dJi):
     """dJ^-1/d eta_i for i = phi, theta, psi into dJi (3, 6, 6) (zero for x, y, z).
 
     dR/dphi = R S(e1), dR/dtheta = R S(Rx(phi)^T e2), dR/dpsi = S(e3) R; the T^-1 blocks are
-    differentiated entry by entry (lyapunov_math.md §4).
+    differentiated entry by entry (docs/lyapunov.md §2.2).
     """
     phi, theta, psi = eta[3], eta[4], eta[5]
     cf, sf = math.cos(phi), math.sin(phi)

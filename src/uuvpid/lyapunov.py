@@ -1,4 +1,4 @@
-"""The paper's Lyapunov gain map and the stability analysis (lyapunov_math.md §9 "Decisions").
+"""The paper's Lyapunov gain map and the stability analysis (docs/lyapunov.md, "Decisions" §9).
 
 Gain map, recomputed every control step from the measured pose (paper eq. "sol"):
 
@@ -9,16 +9,16 @@ Gain map, recomputed every control step from the measured pose (paper eq. "sol")
     alpha = max_ij |-kd / (-kd - 2 M_eta + S)| + eps ("paper": elementwise; violates c4 by design)
 
 alpha4* = 1 / lmax(A^-1/2 B A^-1/2) with A = sym(kd)/2, B = A + M_eta - S/2 is the largest alpha for
-which constraint 4 holds (lyapunov_math.md §4); eps is clipped to [-30, 10] for numerical safety.
+which constraint 4 holds (docs/lyapunov.md §6); eps is clipped to [-30, 10] for numerical safety.
 
 Lyapunov state x_L = [p, eta_tilde, z], eta_tilde = eta (angles wrapped), z = -I (the paper's
-integral with the sign that makes V work, §2.1):
+integral with the sign that makes V work, docs/lyapunov.md §3.2):
 
     V = 1/2 nu^T M nu + alpha nu^T M J^-1 eta_tilde + 1/2 eta_tilde^T sym(kp) eta_tilde
         + eta_tilde^T sym(ki) z + alpha/2 z^T sym(ki) z
 
-and V_dot is its exact Lie derivative with the gains frozen over the step (§2.3), using the
-plant's nu_dot. Constraint margins (rigorous check, §3): c1..c3 = lmin sym(M1..M3),
+and V_dot is its exact Lie derivative with the gains frozen over the step (docs/lyapunov.md §4), using the
+plant's nu_dot. Constraint margins (rigorous check, docs/lyapunov.md §5): c1..c3 = lmin sym(M1..M3),
 c4 = lmin sym(1/2 (1 - alpha) kd - alpha M_eta + alpha/2 S), c5 = alpha.
 
 M is the controller's model (its own `Vehicle`); nu_dot comes from the true plant.
@@ -322,7 +322,7 @@ def _V(M, eta, nu, z, gw, alpha, v6):
 
 @njit(cache=True)
 def _V_dot(M, eta, nu, nu_dot, z, gw, dJi, alpha, v6, J):
-    """Frozen-gain Lie derivative of V (lyapunov_math.md §2.3); needs J^-1 in gw[0], kp, ki set."""
+    """Frozen-gain Lie derivative of V (docs/lyapunov.md §4.1); needs J^-1 in gw[0], kp, ki set."""
     et, Mn, Mnd, ed, Jd = v6[0], v6[1], v6[2], v6[3], gw[9]
     _error_state(eta, et)
     _jacobian(eta, J)

@@ -37,6 +37,7 @@ SIMILAR_PP = 10.0
 GAP_PP = 10.0
 MATCH_FACTOR = 2.0  # "the LB PID matches the naive PID" while its mean squared error is within 2x
 _FULL = 100.0 - 1e-9
+_OPT_NAMES = {"cem": "CEM", "cmaes": "CMA-ES"}
 REGULATED_TOL = 0.02  # m or rad: a DOF whose final mean |error| is below this is "regulated"
 
 
@@ -520,7 +521,7 @@ def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
         tuned = [v for v in cfg.trained_variants() if cfg.for_variant(v).optimizer.name != "cem"]
         for v in tuned:
             vc = cfg.for_variant(v)
-            L += [f"- **Tuning of `{v}`**: {vc.optimizer.name.upper()} ({vc.cmaes.resolved_covariance(19 if vc.policy.parameterization == 'constant' else 2918)} "
+            L += [f"- **Tuning of `{v}`**: {_OPT_NAMES[vc.optimizer.name]} ({vc.cmaes.resolved_covariance(19 if vc.policy.parameterization == 'constant' else 2918)} "
                   f"covariance, sigma0 {vc.cmaes.sigma0:g}), {vc.train.epochs} generations, every candidate "
                   f"on the same {vc.train.episodes_per_candidate} episodes of {vc.train.steps} steps "
                   f"({'a fixed set' if vc.train.fixed_episodes else 'fresh each generation'}) from "

@@ -5,7 +5,7 @@ ahead of time from that episode's own generator, spawned from the one generator 
 draws of episode i do not depend on the batch size, and controllers compared on the same
 `Episodes` see identical initial states, noise and currents (common random numbers).
 
-Currents (DESIGN §4): v_c = V_c (cos b cos g, sin b cos g, sin g) in NED, from the speed V_c, the
+Currents (docs/vehicle_model.md §7): v_c = V_c (cos b cos g, sin b cos g, sin g) in NED, from the speed V_c, the
 horizontal angle b (from north towards east) and the vertical angle g (positive down), each a
 first-order Gauss-Markov process dX = -mu (X - mean) dt + sigma dW, discretised exactly at the
 control period and clipped to [lo, hi]:

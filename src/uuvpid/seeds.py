@@ -30,7 +30,7 @@ def summarize_seeds(per_seed: dict) -> dict:
     """Across-seed statistics of ``{seed: {scenario: {controller: metrics}}}``.
 
     Returns ``{scenario: {controller: {key: {"mean", "std", "min", "max", "n"}}}}`` for the keys
-    of DESIGN §9 (the episode means of each seed's evaluation).
+    of docs/training_and_evaluation.md §7 (the episode means of each seed's evaluation).
     """
     out: dict = {}
     for metrics in per_seed.values():

@@ -2,7 +2,7 @@
 
 A control period (0.05 s, 20 Hz) is split into ``substeps`` RK4 steps. Within the period the
 thruster set-points are held; the rotor speeds follow their first-order lag in closed form, so the
-thrust is exact at every RK4 stage time, and the current is held constant (DESIGN §4).
+thrust is exact at every RK4 stage time, and the current is held constant (docs/vehicle_model.md §10).
 
 DEFAULT_SUBSTEPS = 2 (h = 0.025 s) keeps the open-loop error against scipy's DOP853 at rtol 1e-10
 below 1e-5 over 20 s (tests/test_physics.py measures it).

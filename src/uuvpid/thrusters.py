@@ -1,4 +1,4 @@
-"""The thruster chain: allocation, saturation, rotor-speed lag and quadratic thrust (DESIGN §4).
+"""The thruster chain: allocation, saturation, rotor-speed lag and quadratic thrust (docs/vehicle_model.md §9).
 
     f_cmd = B_thr^+ tau_cmd (+ actuator noise)        pseudo-inverse allocation (thruster manager)
     f_cmd <- clip(f_cmd, -f_max, f_max)                per thruster, not rescaled as a vector

@@ -7,12 +7,12 @@ control step here is the control step of the paper's loop (20 Hz, thrusters, RK4
 Step k (0-based) of an episode:
 
 - observation x_k = [p, eta, I] (18,) on the *measured* state (sensor noise of the scenario), the
-  LB policy's input (DESIGN §7): p = J^-T M nu (M of the controller's ``model``), eta unwrapped,
+  LB policy's input (docs/training_and_evaluation.md §1): p = J^-T M nu (M of the controller's ``model``), eta unwrapped,
   I = sum_{j <= k} dt e_j the controller's integral of e = wrap(eta_d - eta) on the measured pose;
   float32, raw SI units, or multiplied by `uuvpid.policy.DEFAULT_INPUT_SCALE` with
   ``scaled_observations=True``;
 - action, ``action_mode="gains"``: the 19 LB-PID parameters a = [Lambda1, Lambda2, Lambda3, eps]
-  (DESIGN §5) that the gain map turns into kp, ki, kd; the law tau = g + J^T (kp e + ki I - kd eta_dot)
+  (docs/lyapunov.md §2) that the gain map turns into kp, ki, kd; the law tau = g + J^T (kp e + ki I - kd eta_dot)
   runs on the measured state with the ``model``'s g and M, and tau goes through the thrusters
   (allocation, actuator noise, saturation, rotor lag). Raw values (like the CEM policy's samples),
   or softplus(a) with ``positive_actions=True``. The box is [-action_bound, action_bound]^19
