@@ -143,7 +143,7 @@ def test_unconstrained_limit_equals_lstsq():
 def test_thrust_within_bounds_and_e2_is_the_simulated_cost():
     v = load_vehicle("rexrov2")
     ep = _episodes("actuator_noise_current", 3, 120)
-    fl = thrust_floor(v, ep)  # H = 120 > the 70-step first solve: the short-horizon path
+    fl = thrust_floor(v, ep)
     fmax = np.array([t.max_thrust for t in v.thrusters])
     assert fl.horizon == 120 and fl.steps == 120
     assert fl.thrust.shape == (3, 120, 6) and fl.e2.shape == (3, 120)
@@ -152,22 +152,23 @@ def test_thrust_within_bounds_and_e2_is_the_simulated_cost():
         np.testing.assert_allclose(fl.e2[e], _simulate_e2(v, ep, fl.thrust[e], e),
                                    rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(fl.mse, fl.e2.sum(axis=1) / 120, rtol=1e-12)
-    assert np.all(fl.mse_lower <= fl.mse) and np.all(fl.mse - fl.mse_lower <= 1e-4 * fl.mse)
+    assert np.all(fl.mse_lower <= fl.mse) and np.all(fl.mse - fl.mse_lower <= 1e-6 * fl.mse)
     assert np.all((fl.saturated_pct > 0) & (fl.saturated_pct <= 100))
     assert fl.mean_mse == pytest.approx(float(np.mean(fl.mse)))
 
 
-def test_short_horizon_shortcut_matches_the_direct_solve():
-    """The 70-step solve + hold equals bvls on the whole 90-step problem, within rtol."""
+def test_clarabel_qp_matches_scipy_bvls_on_the_dense_problem():
+    """Two solvers, two formulations: the sparse QP (Clarabel) and the dense box-constrained
+    least squares (scipy's bvls) reach the same optimum."""
     v = load_vehicle("rexrov2")
-    ep = _episodes("nominal", 1, 90, seed=11)
+    ep = _episodes("nominal", 1, 40, seed=11)
     fl = thrust_floor(v, ep)
-    L, b = _stacked_problem(v, ep, 0, 90)
-    fmax = np.tile([t.max_thrust for t in v.thrusters], 90)
+    L, b = _stacked_problem(v, ep, 0, 40)
+    fmax = np.tile([t.max_thrust for t in v.thrusters], 40)
     res = lsq_linear(L * fmax, b, bounds=(-1.0, 1.0), method="bvls", max_iter=20 * L.shape[1])
-    exact = float(np.sum(res.fun ** 2) / 6.0 / 90)
-    assert fl.mse_lower[0] <= exact * (1 + 1e-9)
-    assert fl.mse[0] == pytest.approx(exact, rel=1e-4)
+    exact = float(np.sum(res.fun ** 2) / 6.0 / 40)
+    assert fl.mse_lower[0] <= exact * (1 + 1e-7)
+    assert fl.mse[0] == pytest.approx(exact, rel=1e-6)
 
 
 def test_floor_is_below_the_naive_pid_per_episode():

@@ -12,6 +12,21 @@ One call runs B episodes of T control steps in parallel (one vehicle per thread 
    angles wrapped).
 
 Log levels: 0 = cost only (training), 1 = + states, wrench commands and actions, 2 = + metrics.
+
+Divergence is a result, not a crash. Before the first step and after every control period the true
+state is checked against the bounds below (`state_within_bounds`); a state outside them (or any
+NaN/inf) is never given to the controller or the Lyapunov metrics (no eigvalsh or inv on it). The
+episode then stops: ``diverged_step`` records the index d of that state in ``eta`` (0 = the initial
+state; d = k + 1 when control period k produced it), every log entry from there on is NaN
+(``eta[d:]``, ``nu[d:]``, the per-step logs of steps >= d, and ``V_next[d - 1]``, which would be V of
+the bad state; the flags are False) and the cost is +inf. The other episodes of the batch carry on.
+
+- ``POSITION_MAX`` = 1e4 m on |x|, |y|, |z|;
+- ``VELOCITY_MAX`` = 1e3 (m/s, rad/s) on every |nu_i|;
+- ``PITCH_MAX`` = pi/2 - 1e-3 rad on |theta|: the Euler angles (and J, J^-1, M_eta) are singular at
+  cos(theta) = 0, and the unwrapped pitch can only pass pi/2 through that singularity;
+  1e-3 rad is the 0.06 deg of the up-front check of `simulate_closed_loop`;
+- ``ANGLE_MAX`` = 1e4 rad (about 1600 turns) on the unwrapped |phi| and |psi|.
 """
 
 from __future__ import annotations
@@ -30,7 +45,39 @@ from .scenarios import Episodes
 from .simulator import CONTROL_DT, DEFAULT_SUBSTEPS, _new_workspace, _thruster_period
 from .thrusters import _command, _wrench
 
-__all__ = ["RolloutLog", "rollout", "simulate_closed_loop"]
+__all__ = ["ANGLE_MAX", "PITCH_MAX", "POSITION_MAX", "VELOCITY_MAX", "RolloutLog", "rollout",
+           "simulate_closed_loop", "state_within_bounds"]
+
+# Divergence bounds on the true state (module docstring); compiled in as constants.
+POSITION_MAX = 1.0e4  # m, |x|, |y|, |z|
+VELOCITY_MAX = 1.0e3  # m/s and rad/s, every |nu_i|
+PITCH_MAX = 0.5 * np.pi - 1.0e-3  # rad, |theta| (cos(theta) >= ~1e-3)
+ANGLE_MAX = 1.0e4  # rad, unwrapped |phi| and |psi|
+
+
+@njit(cache=True)
+def _state_ok(eta, nu):
+    """Whether (eta, nu) (6,) is finite and within the divergence bounds (NaN compares False)."""
+    for i in range(6):
+        if not abs(nu[i]) <= VELOCITY_MAX:
+            return False
+    for i in range(3):
+        if not abs(eta[i]) <= POSITION_MAX:
+            return False
+    return abs(eta[4]) <= PITCH_MAX and abs(eta[3]) <= ANGLE_MAX and abs(eta[5]) <= ANGLE_MAX
+
+
+def state_within_bounds(eta, nu) -> np.ndarray:
+    """Whether each state (..., 6), (..., 6) is finite and within the divergence bounds, (...,) bool.
+
+    The NumPy twin of the compiled check of `rollout` and `LoopStepper`.
+    """
+    eta, nu = np.asarray(eta, dtype=float), np.asarray(nu, dtype=float)
+    with np.errstate(invalid="ignore"):
+        return (np.all(np.abs(nu) <= VELOCITY_MAX, axis=-1)
+                & np.all(np.abs(eta[..., :3]) <= POSITION_MAX, axis=-1)
+                & (np.abs(eta[..., 4]) <= PITCH_MAX)
+                & (np.abs(eta[..., 3]) <= ANGLE_MAX) & (np.abs(eta[..., 5]) <= ANGLE_MAX))
 
 
 @njit(cache=True)
@@ -117,7 +164,7 @@ def _sq_error(eta):
 @njit(cache=True, parallel=True)
 def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, action_noise,
              dt, n_sub, log, o_eta, o_nu, o_tau, o_action, o_alpha, o_V, o_Vdot, o_Vnext,
-             o_margins, o_diag, o_paper, cost):
+             o_margins, o_diag, o_paper, cost, o_diverged):
     B, T = eta0.shape[0], current.shape[1]
     n_thr = actuator.shape[2]
     lyap = ck.kind >= KIND_FIXED_GAINS
@@ -140,10 +187,13 @@ def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, 
         z = np.empty(6)
         J6 = np.empty((6, 6))
         c = 0.0
-        if log >= 1:
+        d = -1  # index in eta of the first state outside the bounds
+        if not _state_ok(eta, nu):
+            d = 0
+        elif log >= 1:
             o_eta[b, 0] = eta
             o_nu[b, 0] = nu
-        for k in range(T):
+        for k in range(T if d < 0 else 0):
             for i in range(6):
                 eta_m[i] = eta[i] + sensor[b, k, i]
                 nu_m[i] = nu[i] + sensor_nu[b, k, i]
@@ -168,6 +218,17 @@ def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, 
                     o_diag[b, k, 1] = np.nan
             _command(plant, tau, actuator[b, k], omega_cmd)
             _thruster_period(plant, eta, nu, omega, omega_cmd, current[b, k], dt, n_sub, ws, J, R)
+            if not _state_ok(eta, nu):
+                d = k + 1
+                if log >= 1:  # this step's control came from a valid state
+                    o_alpha[b, k] = alpha
+                    for i in range(6):
+                        o_tau[b, k, i] = tau[i]
+                    for i in range(19):
+                        o_action[b, k, i] = action[i]
+                if log >= 2:
+                    o_Vnext[b, k] = np.nan
+                break
             c += _sq_error(eta)
             if log >= 1:
                 o_eta[b, k + 1] = eta
@@ -179,7 +240,32 @@ def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, 
                     o_action[b, k, i] = action[i]
             if log >= 2 and lyap:
                 o_Vnext[b, k] = _V_next(model, eta, nu, integral, sensor[b, k + 1], dt, gw, alpha, v6, z)
-        cost[b] = c
+        o_diverged[b] = d
+        if d < 0:
+            cost[b] = c
+        else:
+            cost[b] = np.inf
+            _fill_diverged(d, log, o_eta, o_nu, o_tau, o_action, o_alpha, o_V, o_Vdot, o_Vnext,
+                           o_margins, o_diag, o_paper, b)
+
+
+@njit(cache=True)
+def _fill_diverged(d, log, o_eta, o_nu, o_tau, o_action, o_alpha, o_V, o_Vdot, o_Vnext, o_margins,
+                   o_diag, o_paper, b):
+    """NaN (flags False) in the logs of episode b from the diverged state d on."""
+    if log >= 1:
+        o_eta[b, d:] = np.nan
+        o_nu[b, d:] = np.nan
+        o_tau[b, d:] = np.nan
+        o_action[b, d:] = np.nan
+        o_alpha[b, d:] = np.nan
+    if log >= 2:
+        o_V[b, d:] = np.nan
+        o_Vdot[b, d:] = np.nan
+        o_Vnext[b, max(d - 1, 0):] = np.nan
+        o_margins[b, d:] = np.nan
+        o_diag[b, d:] = np.nan
+        o_paper[b, d:] = False
 
 
 @dataclass
@@ -197,6 +283,9 @@ class RolloutLog:
     margins : (B, T, 5)  c1..c5                                 (log >= 2)
     lmin_PQ : (B, T, 2)  lmin sym(P) of V and lmin(Q) of the local V_dot form (diagnostics)
     paper_ok : (B, T) bool  all 19 parameters > 0               (log >= 2)
+    diverged_step : (B,) int64  index in ``eta`` of the first state outside the divergence bounds
+        (module docstring), -1 if the episode did not diverge; the logs are NaN from there on and
+        the cost is +inf
     """
 
     cost: np.ndarray
@@ -212,6 +301,12 @@ class RolloutLog:
     margins: np.ndarray | None = None
     lmin_PQ: np.ndarray | None = None
     paper_ok: np.ndarray | None = None
+    diverged_step: np.ndarray | None = None
+
+    @property
+    def diverged(self) -> np.ndarray:
+        """Which episodes diverged, (B,) bool."""
+        return np.asarray(self.diverged_step) >= 0
 
     @property
     def t(self) -> np.ndarray:
@@ -262,6 +357,12 @@ def rollout(plant, controller_kernel, episodes: Episodes, *, model=None, log: in
         The controller's model (defaults to the plant).
     log : int
         0 cost only, 1 + trajectories, 2 + Lyapunov metrics.
+
+    Returns
+    -------
+    RolloutLog
+        An episode whose state leaves the divergence bounds (module docstring) stops there:
+        ``diverged_step`` says where, its logs are NaN from there on and its cost is +inf.
     """
     if log not in (0, 1, 2):
         raise ValueError(f"log must be 0, 1 or 2, got {log}")
@@ -285,13 +386,15 @@ def rollout(plant, controller_kernel, episodes: Episodes, *, model=None, log: in
                V_next=arr(B, T, on=2), margins=arr(B, T, 5, on=2), lmin_PQ=arr(B, T, 2, on=2),
                paper_ok=arr(B, T, on=2, dtype=np.bool_))
     cost = np.empty(B)
+    diverged_step = np.empty(B, np.int64)
     c = np.ascontiguousarray
     _rollout(plant.kernel(), model.kernel(), controller_kernel, c(episodes.eta0), c(episodes.nu0),
              c(episodes.sensor), c(episodes.sensor_nu), c(episodes.actuator), c(episodes.current),
              c(episodes.action_noise), float(dt), int(substeps), int(log), out["eta"], out["nu"],
              out["tau_cmd"], out["action"], out["alpha"], out["V"], out["V_dot"], out["V_next"],
-             out["margins"], out["lmin_PQ"], out["paper_ok"], cost)
-    return RolloutLog(cost=cost, dt=dt, **{k: v for k, v in out.items() if v.size})
+             out["margins"], out["lmin_PQ"], out["paper_ok"], cost, diverged_step)
+    return RolloutLog(cost=cost, dt=dt, diverged_step=diverged_step,
+                      **{k: v for k, v in out.items() if v.size})
 
 
 def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller="naive",
@@ -324,7 +427,14 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
     Trajectory
         ``t`` (steps + 1,), ``eta``, ``nu`` (..., steps + 1, 6) true states at every control step,
         and extras ``tau_cmd``, ``action``, ``alpha``, ``V``, ``V_dot``, ``V_next``, ``margins``,
-        ``paper_ok``, ``cost`` (the batch shape first).
+        ``paper_ok``, ``cost`` and ``diverged_step`` (the batch shape first). ``diverged_step`` is
+        the index in ``eta`` of the first state outside the divergence bounds (module docstring),
+        -1 if none; from there on every array holds NaN and ``cost`` is +inf.
+
+    Raises
+    ------
+    ValueError
+        For NaN or inf in ``eta0`` or ``nu0`` (named), bad shapes, or a pitch at +-90 deg.
     """
     from pathlib import Path
 
@@ -339,8 +449,19 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
     e0 = np.asarray(eta0, dtype=float)
     single = e0.ndim == 1
     e0 = np.atleast_2d(e0)
-    if e0.shape[-1] != 6 or e0.ndim != 2 or not np.all(np.isfinite(e0)):
+    if e0.shape[-1] != 6 or e0.ndim != 2:
         raise ValueError(f"eta0: expected finite values of shape (6,) or (B, 6), got {np.shape(eta0)}")
+    if not np.all(np.isfinite(e0)):
+        raise ValueError("eta0: contains NaN or inf (expected finite values)")
+    if nu0 is not None:
+        n0 = np.asarray(nu0, dtype=float)
+        try:
+            np.broadcast_to(n0, (e0.shape[0], 6))
+        except ValueError:
+            raise ValueError(f"nu0: expected finite values of shape (6,) or ({e0.shape[0]}, 6), "
+                             f"got {n0.shape}") from None
+        if not np.all(np.isfinite(n0)):
+            raise ValueError("nu0: contains NaN or inf (expected finite values)")
     if not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
     if np.any(np.abs(np.cos(e0[:, 4])) < 1e-3):
@@ -362,6 +483,7 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
     extras = {k: getattr(r, k) for k in ("tau_cmd", "action", "alpha", "V", "V_dot", "V_next",
                                          "margins", "lmin_PQ", "paper_ok")}
     extras["cost"] = r.cost
+    extras["diverged_step"] = r.diverged_step
     if single:
         extras = {k: v[0] for k, v in extras.items()}
         return Trajectory(t=r.t, eta=r.eta[0], nu=r.nu[0], extras=extras)
@@ -375,42 +497,59 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
 @njit(cache=True, parallel=True)
 def _loop_step(plant, model, ck, eta, nu, omega, integral, actions, sensor, sensor_nu, sensor_next,
                actuator, current, dt, n_sub, metrics, tau_out, alpha_out, ok_out, V_out, Vdot_out,
-               Vnext_out, margins_out, diag_out):
-    """One control step of B vehicles whose controller action (B, 19) is given (kind ACTION).
+               Vnext_out, margins_out, diag_out, k, dstep):
+    """One control step (step k of the episodes) of B vehicles whose controller action (B, 19) is
+    given (kind ACTION).
 
     For kinds that compute their own action (naive, policy) ``actions`` is the action noise xi.
     The applied action is written back to ``actions``; state arrays are updated in place. With
-    ``metrics``, V, V_dot, V_next and the margins are computed as in `_rollout`.
+    ``metrics``, V, V_dot, V_next and the margins are computed as in `_rollout`. ``dstep`` (B,)
+    is the diverged step of each row (-1: running): a row whose state is outside the divergence
+    bounds at step k (dstep = k) or after the period (dstep = k + 1) gets a NaN state and is not
+    stepped again; the outputs of a row that is not controlled are left as they were.
     """
     for b in prange(eta.shape[0]):
-        ws, J, R = _new_workspace()
-        gw = np.zeros((12, 6, 6))
-        dJi = np.empty((3, 6, 6))
-        cw = np.zeros((6, 32))
-        v6 = np.empty((4, 6))
-        eta_m = np.empty(6)
-        nu_m = np.empty(6)
-        for i in range(6):
-            eta_m[i] = eta[b, i] + sensor[b, i]
-            nu_m[i] = nu[b, i] + sensor_nu[b, i]
-        xi = actions[b].copy()
-        tau = np.empty(6)
-        alpha, ok = _control(ck, model, b, eta_m, nu_m, integral[b], xi, dt, gw, dJi, cw,
-                             actions[b], tau)
-        alpha_out[b], ok_out[b] = alpha, ok
-        z = np.empty(6)
-        if metrics:
-            V_out[b], Vdot_out[b] = _metrics_now(plant, model, gw, dJi, alpha, eta[b], nu[b], omega[b],
-                                                 integral[b], current[b], ws, R, v6, np.empty((6, 6)),
-                                                 z, np.empty(6), np.empty(6), margins_out[b],
-                                                 diag_out[b])
-        omega_cmd = np.empty(omega.shape[1])
-        for i in range(6):
-            tau_out[b, i] = tau[i]
-        _command(plant, tau, actuator[b], omega_cmd)
-        _thruster_period(plant, eta[b], nu[b], omega[b], omega_cmd, current[b], dt, n_sub, ws, J, R)
-        if metrics:
-            Vnext_out[b] = _V_next(model, eta[b], nu[b], integral[b], sensor_next[b], dt, gw, alpha, v6, z)
+        if dstep[b] < 0 and not _state_ok(eta[b], nu[b]):
+            dstep[b] = k
+        if dstep[b] >= 0:
+            for i in range(6):
+                eta[b, i] = np.nan
+                nu[b, i] = np.nan
+        else:
+            ws, J, R = _new_workspace()
+            gw = np.zeros((12, 6, 6))
+            dJi = np.empty((3, 6, 6))
+            cw = np.zeros((6, 32))
+            v6 = np.empty((4, 6))
+            eta_m = np.empty(6)
+            nu_m = np.empty(6)
+            for i in range(6):
+                eta_m[i] = eta[b, i] + sensor[b, i]
+                nu_m[i] = nu[b, i] + sensor_nu[b, i]
+            xi = actions[b].copy()
+            tau = np.empty(6)
+            alpha, ok = _control(ck, model, b, eta_m, nu_m, integral[b], xi, dt, gw, dJi, cw,
+                                 actions[b], tau)
+            alpha_out[b], ok_out[b] = alpha, ok
+            z = np.empty(6)
+            if metrics:
+                V_out[b], Vdot_out[b] = _metrics_now(plant, model, gw, dJi, alpha, eta[b], nu[b],
+                                                     omega[b], integral[b], current[b], ws, R, v6,
+                                                     np.empty((6, 6)), z, np.empty(6), np.empty(6),
+                                                     margins_out[b], diag_out[b])
+            omega_cmd = np.empty(omega.shape[1])
+            for i in range(6):
+                tau_out[b, i] = tau[i]
+            _command(plant, tau, actuator[b], omega_cmd)
+            _thruster_period(plant, eta[b], nu[b], omega[b], omega_cmd, current[b], dt, n_sub, ws, J, R)
+            if not _state_ok(eta[b], nu[b]):
+                dstep[b] = k + 1
+                for i in range(6):
+                    eta[b, i] = np.nan
+                    nu[b, i] = np.nan
+            elif metrics:
+                Vnext_out[b] = _V_next(model, eta[b], nu[b], integral[b], sensor_next[b], dt, gw,
+                                       alpha, v6, z)
 
 
 class LoopStepper:
@@ -419,6 +558,11 @@ class LoopStepper:
     The state is the true (eta, nu), the rotor speeds and the controller's integral. The
     observation at step k is the LB policy's input x_k = [p, eta, I] (B, 18) on the measured
     state, with I already including dt e_k (as the policy sees it).
+
+    A row whose state leaves the divergence bounds (module docstring) stops: ``diverged_step``
+    (B,) records the step (-1 while running; k when the state at step k was already outside,
+    k + 1 when step k's period took it out), its state becomes NaN (so is its observation) and
+    later steps leave it alone, with NaN outputs.
 
     Parameters
     ----------
@@ -444,6 +588,7 @@ class LoopStepper:
         self.omega = np.zeros((self.batch, self.plant.n_thrusters))
         self.integral = np.zeros((self.batch, 6))
         self.k = 0
+        self.diverged_step = np.full(self.batch, -1, np.int64)
         return self.observe()
 
     def measured(self) -> tuple[np.ndarray, np.ndarray]:
@@ -452,29 +597,39 @@ class LoopStepper:
         return self.eta + ep.sensor[:, self.k], self.nu + ep.sensor_nu[:, self.k]
 
     def observe(self) -> np.ndarray:
-        """x = [p, eta, I] (B, 18) on the measured state (p = J^-T M nu)."""
+        """x = [p, eta, I] (B, 18) on the measured state (p = J^-T M nu); NaN on diverged rows."""
         from .kinematics import jacobian_inv, wrap
 
         eta_m, nu_m = self.measured()
+        bad = ~(np.all(np.isfinite(eta_m), axis=1) & np.all(np.isfinite(nu_m), axis=1))
+        if bad.any():  # a diverged row (NaN state): computed on zeros, then NaN
+            eta_m, nu_m = np.where(bad[:, None], 0.0, eta_m), np.where(bad[:, None], 0.0, nu_m)
         e = -np.concatenate([eta_m[:, :3], wrap(eta_m[:, 3:])], axis=1)
         p = np.einsum("bji,bj->bi", jacobian_inv(eta_m), nu_m @ self.model.M.T)
-        return np.concatenate([p, eta_m, self.integral + self.dt * e], axis=1)
+        x = np.concatenate([p, eta_m, self.integral + self.dt * e], axis=1)
+        x[bad] = np.nan
+        return x
 
     def step(self, actions, metrics: bool = False) -> dict:
         """Apply actions (B, 19) for one control step.
 
         Returns ``tau_cmd`` (B, 6), ``alpha`` (B,), ``action`` (B, 19) applied, ``paper_ok`` (B,),
-        and with ``metrics`` also ``V``, ``V_dot``, ``V_next`` (B,) and ``margins`` (B, 5) of this step.
+        ``diverged`` (B,) bool (the row has diverged, on this step or before), and with
+        ``metrics`` also ``V``, ``V_dot``, ``V_next`` (B,) and ``margins`` (B, 5) of this step.
+        Rows not controlled on this step (diverged) read NaN (``paper_ok`` False).
         """
         if self.episodes is None:
             raise RuntimeError("call reset() first")
         if self.k >= self.episodes.steps:
             raise RuntimeError(f"episode horizon of {self.episodes.steps} steps reached; reset()")
         a = np.array(actions, dtype=float, copy=True).reshape(self.batch, 19)
-        if not np.all(np.isfinite(a)):
-            raise ValueError("actions: contains NaN or inf")
         ep, k, B = self.episodes, self.k, self.batch
-        out = {"tau_cmd": np.empty((B, 6)), "alpha": np.empty(B), "paper_ok": np.zeros(B, np.bool_),
+        if getattr(self, "diverged_step", None) is None or self.diverged_step.shape != (B,):
+            self.diverged_step = np.full(B, -1, np.int64)
+        if not np.all(np.isfinite(a[self.diverged_step < 0])):  # diverged rows ignore theirs
+            raise ValueError("actions: contains NaN or inf")
+        out = {"tau_cmd": np.full((B, 6), np.nan), "alpha": np.full(B, np.nan),
+               "paper_ok": np.zeros(B, np.bool_),
                "V": np.full(B, np.nan), "V_dot": np.full(B, np.nan), "V_next": np.full(B, np.nan),
                "margins": np.full((B, 5), np.nan), "lmin_PQ": np.full((B, 2), np.nan)}
         c = np.ascontiguousarray
@@ -482,9 +637,12 @@ class LoopStepper:
                    self.integral, a, c(ep.sensor[:, k]), c(ep.sensor_nu[:, k]), c(ep.sensor[:, k + 1]),
                    c(ep.actuator[:, k]), c(ep.current[:, k]), self.dt, self.substeps, bool(metrics),
                    out["tau_cmd"], out["alpha"], out["paper_ok"], out["V"], out["V_dot"], out["V_next"],
-                   out["margins"], out["lmin_PQ"])
+                   out["margins"], out["lmin_PQ"], int(k), self.diverged_step)
+        idle = (self.diverged_step >= 0) & (self.diverged_step <= k)  # not controlled on this step
+        a[idle] = np.nan
         self.k += 1
         out["action"] = a
+        out["diverged"] = self.diverged_step >= 0
         if not metrics:
             for key in ("V", "V_dot", "V_next", "margins", "lmin_PQ"):
                 del out[key]

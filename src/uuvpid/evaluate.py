@@ -15,6 +15,14 @@ final_mse, ..., episodes, steps}}}``) and ``timeseries.npz`` with, for each ``{s
 flags. Besides the keys of docs/training_and_evaluation.md, ``metrics.json`` carries diagnostics: ``P_posdef_pct`` and
 ``Q_posdef_pct`` (% of steps with sym(P) of V, and the local V_dot form Q, positive definite) and
 ``fd_sign_agreement_pct`` (analytic V_dot vs the frozen-gain finite difference).
+
+Divergence is a result: an episode whose state leaves the bounds of `uuvpid.closed_loop` stops
+there. Its time series are NaN from the divergence on (flags False); the metrics of a controller
+are over its other episodes, with ``diverged`` (the count; present only when non-zero) and None in
+``mse_per_episode`` for the diverged ones; the Lyapunov diagnostics are over the non-diverged
+episodes; paired ratios skip an episode that diverged under either controller. `evaluate` raises
+ValueError only when every episode of every controller diverged. ``metrics.json`` is strict JSON:
+NaN and inf (a mean over no episode, say) are written as null.
 """
 
 from __future__ import annotations
@@ -102,6 +110,7 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
     # the first scenario always had: the initial states, drawn first in each episode's child
     # stream, are the same in all scenarios, which differ only by their disturbances
     metrics, series = {}, {}
+    n_runs = n_diverged = 0
     bar = tqdm(total=len(scenarios) * len(ctrls), desc="evaluate", disable=not progress, leave=False)
     for sname in scenarios:
         ep = sample_episodes(config.scenario(sname), E, T, plant.n_thrusters,
@@ -111,7 +120,10 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
         for cname, ctrl in ctrls.items():
             r = rollout(plant, ctrl.kernel(E), ep, model=model, log=2, dt=config.sim.dt,
                         substeps=config.sim.substeps)
-            per = episode_metrics(r.eta, r.V, r.V_dot, r.paper_ok, r.margins)
+            per = episode_metrics(r.eta, r.V, r.V_dot, r.paper_ok, r.margins,
+                                  diverged_step=r.diverged_step)
+            n_runs += E
+            n_diverged += int(np.sum(r.diverged))
             metrics[sname][cname] = summarize(per, T)
             metrics[sname][cname].update(_diagnostics(r))
             if cname == "tuned":  # which certified variant the name stands for
@@ -134,6 +146,10 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
                 "note": "idealised thrust-limited bound (open loop, linearised at rest), not a controller"}
         add_paired_statistics(metrics[sname])
     bar.close()
+    if n_runs and n_diverged == n_runs:
+        raise ValueError(f"every episode diverged ({n_runs} episodes of {len(ctrls)} controller(s) on "
+                         f"{len(scenarios)} scenario(s), plant {config.vehicle.plant}): the state left "
+                         "the bounds of uuvpid.closed_loop; nothing to evaluate")
     wall = time.perf_counter() - t0
     if out_dir is not None:
         write_results(out_dir, metrics, series)
@@ -141,21 +157,45 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
 
 
 def _diagnostics(r) -> dict:
-    """Lyapunov diagnostics beside the paper's metrics (docs/lyapunov.md), in %, NaN-free."""
-    if not np.all(np.isfinite(r.V)):
+    """Lyapunov diagnostics beside the paper's metrics (docs/lyapunov.md), in %, NaN-free; over
+    the episodes that did not diverge."""
+    keep = ~r.diverged
+    if not keep.any():
         return {}
-    return {"P_posdef_pct": float(100 * np.mean(r.lmin_PQ[..., 0] > 0)),
-            "Q_posdef_pct": float(100 * np.mean(r.lmin_PQ[..., 1] > 0)),
-            "fd_sign_agreement_pct": float(100 * r.fd_sign_agreement)}
+    V, lmin, V_dot, V_next = r.V, r.lmin_PQ, r.V_dot, r.V_next
+    if not keep.all():
+        V, lmin, V_dot, V_next = V[keep], lmin[keep], V_dot[keep], V_next[keep]
+    if not np.all(np.isfinite(V)):
+        return {}
+    fd = (V_next - V) / r.dt
+    return {"P_posdef_pct": float(100 * np.mean(lmin[..., 0] > 0)),
+            "Q_posdef_pct": float(100 * np.mean(lmin[..., 1] > 0)),
+            "fd_sign_agreement_pct": float(100 * np.mean(np.sign(V_dot) == np.sign(fd)))}
 
 
 def write_results(out_dir: str | Path, metrics: dict, series: dict) -> None:
     """Write ``metrics.json`` and ``timeseries.npz`` (the layout `uuvpid plot` reads)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
+    atomic_write_text(out / "metrics.json",
+                      json.dumps(_strict_json(metrics), indent=2, allow_nan=False) + "\n")
     atomic_savez(out / "timeseries.npz", compressed=True,
                  **{f"{k}__{f}": v for k, d in series.items() for f, v in d.items()})
+
+
+def _strict_json(x):
+    """``x`` with every non-finite float replaced by None (strict JSON has no NaN or inf)."""
+    if isinstance(x, dict):
+        return {k: _strict_json(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_strict_json(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
 
 
 def merge_results(a: EvalResult, metrics: dict, series: dict) -> EvalResult:

@@ -71,6 +71,16 @@ def _gmean(xs) -> float:
     return math.exp(sum(map(math.log, xs)) / len(xs)) if xs else float("nan")
 
 
+def _null_as_nan(x):
+    """metrics.json writes NaN (e.g. the mean of a controller whose every episode diverged) as
+    null: read it back as NaN so that the numbers stay numbers."""
+    if isinstance(x, dict):
+        return {k: _null_as_nan(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_null_as_nan(v) for v in x]
+    return float("nan") if x is None else x
+
+
 def _c(name: str) -> str:
     return f"{controller_label(name)} (`{name}`)"
 
@@ -583,6 +593,12 @@ def _table(per: dict) -> list[str]:
         paired = f"{_f(pv['gmean_ratio'], '.3f')} ({pv['better_episodes']}/{pv['episodes']})" if pv else "n/a"
         L.append(f"| thrust-limited floor (idealised bound, not a controller) | {_pm(fl, 'mse', '.3g')} | "
                  f"{paired} | 1 | | | | |")
+    div = [c for c in _order(controllers_of(per)) if (per[c].get("diverged") or 0) > 0]
+    if div:
+        L += ["", "Diverged episodes (the simulated state left the bounds of `uuvpid.closed_loop`: "
+              "non-finite, runaway or at the pitch singularity; left out of the means above and of "
+              "the paired ratios; n/a when every episode diverged): " + "; ".join(
+                  f"{c} {int(per[c]['diverged'])}/{per[c].get('episodes', '?')}" for c in div) + "."]
     diag = [c for c in _order(controllers_of(per)) if "P_posdef_pct" in per[c]]
     if diag:
         L += ["", "Lyapunov diagnostics (% of steps): sym(P) of V positive definite / the local "
@@ -616,7 +632,7 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
     mpath = run / "metrics.json"
     if not mpath.is_file():
         raise ValueError(f"{run}: no metrics.json (not an evaluated run directory)")
-    metrics = json.loads(mpath.read_text())
+    metrics = _null_as_nan(json.loads(mpath.read_text()))
     info: dict = {}
     if (run / "run.json").is_file():
         try:

@@ -26,12 +26,15 @@ Step k (0-based) of an episode:
   1864, 2649, 2989 N m);
 - reward r_k = -(1/6) sum_i e_i^2 on the TRUE state after the step (angles wrapped): the per-step
   term of the CEM cost, so the return is minus the paper's episode cost J;
-- ``terminated`` only when the true state becomes non-finite (the loop diverged numerically); the
-  reward of that step is then `NONFINITE_REWARD` and its observation is all zeros;
+- ``terminated`` only when the loop diverges: the true state leaves the divergence bounds of
+  `uuvpid.closed_loop` (`state_within_bounds`: non-finite, |position| > 1e4 m, |nu| > 1e3, pitch
+  at the Euler singularity, ...); the state then reads NaN, the reward of that step is
+  `NONFINITE_REWARD`, its observation is all zeros and ``info["diverged"]`` is True;
   ``truncated`` when the episode reaches ``episode_steps`` (the environment sets it itself: no
   `TimeLimit` wrapper is needed or registered);
 - info: ``eta``, ``nu`` (true state, (6,) float64), and after a step ``tau_cmd`` (the body wrench
-  command, (6,)) and, in gains mode, ``alpha`` (the Lyapunov alpha of the step's gains).
+  command, (6,)), ``diverged`` (bool, = ``terminated``) and, in gains mode, ``alpha`` (the
+  Lyapunov alpha of the step's gains).
 
 Episode randomness (initial pose, sensor and actuator noise, current) is drawn at `reset` from
 ``self.np_random`` with `uuvpid.scenarios.sample_episodes`, one episode per reset.
@@ -55,7 +58,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ..closed_loop import LoopStepper
+from ..closed_loop import LoopStepper, state_within_bounds
 from ..control import ActionPID, FixedWrench
 from ..kinematics import wrap
 from ..lyapunov import ALPHA_MODES, N_ACTION
@@ -278,6 +281,9 @@ class _RowStepper:
             tau = a * self.wrench_scale
             sim.step(tau)
             self.eta[rows], self.nu[rows], self.omega[rows] = sim.eta, sim.nu, sim.omega
+            # diverged (as LoopStepper does in gains mode): the state reads NaN, the episode ends
+            out = ~(state_within_bounds(eta, nu) & state_within_bounds(sim.eta, sim.nu))
+            self.eta[rows[out]], self.nu[rows[out]] = np.nan, np.nan
             e = -np.concatenate([eta_m[:, :3], wrap(eta_m[:, 3:])], axis=1)
             self.integral[rows] += self.s.dt * e
             alpha = np.full(n, np.nan)
@@ -293,6 +299,7 @@ def _load(ls: LoopStepper, window: Episodes, omega: np.ndarray, integral: np.nda
     ls.eta, ls.nu = window.eta0.copy(), window.nu0.copy()
     ls.omega, ls.integral = np.array(omega, dtype=float), np.array(integral, dtype=float)
     ls.k = 0
+    ls.diverged_step = np.full(len(ls.eta), -1, np.int64)
 
 
 def _stack(episodes: list[Episodes]) -> Episodes:
@@ -340,7 +347,8 @@ def _clip_actions(s: _Settings, actions, n: int) -> np.ndarray:
 
 
 def _rewards(eta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rewards -(1/6) sum e^2 (B,) of true poses (B, 6) and the non-finite flags (B,)."""
+    """Rewards -(1/6) sum e^2 (B,) of true poses (B, 6) and the non-finite (= diverged: a diverged
+    row's state is NaN) flags (B,)."""
     bad = ~np.all(np.isfinite(eta), axis=1)
     with np.errstate(invalid="ignore", over="ignore"):
         r = -squared_error(eta)
@@ -506,7 +514,7 @@ class RexROV2SetpointEnv(_SettingsViews, gym.Env):
         r, bad = _rewards(eta[None])
         reward, terminated = float(r[0]), bool(bad[0])
         truncated = bool(self._loop.k[0] >= self._s.episode_steps)
-        info = {"eta": eta, "nu": nu, "tau_cmd": out["tau_cmd"][0].copy()}
+        info = {"eta": eta, "nu": nu, "tau_cmd": out["tau_cmd"][0].copy(), "diverged": terminated}
         if self._s.action_mode == "gains":
             info["alpha"] = float(out["alpha"][0])
         self._last_reward = reward
@@ -630,7 +638,8 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
             r, bad = _rewards(eta)
             rewards[step_rows], terminated[step_rows] = r, bad
             truncated[step_rows] = self._loop.k[step_rows] >= self._s.episode_steps
-            vals = {"eta": eta, "nu": self._loop.nu[step_rows].copy(), "tau_cmd": out["tau_cmd"]}
+            vals = {"eta": eta, "nu": self._loop.nu[step_rows].copy(), "tau_cmd": out["tau_cmd"],
+                    "diverged": bad}
             if self._s.action_mode == "gains":
                 vals["alpha"] = out["alpha"]
             parts.append((step_rows, vals))
