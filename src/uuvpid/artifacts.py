@@ -16,18 +16,23 @@ variants existed lack the newer keys and load as the network parameterisation.
 
 from __future__ import annotations
 
+import csv
 import io
+import json
+import math
 import os
 import tempfile
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from .control import ConstantGains, LBPolicy
+from .lyapunov import N_ACTION
+from .policy import N_WEIGHTS
 
-__all__ = ["RunDirError", "atomic_savez", "atomic_write_bytes", "atomic_write_text", "find_policy",
-           "load_policy", "prepare_run_dir", "save_policy"]
+__all__ = ["RunDirError", "atomic_savefig", "atomic_savez", "atomic_write_bytes", "atomic_write_text",
+           "find_policy", "load_json", "load_npz", "load_policy", "npz_path", "prepare_run_dir",
+           "read_csv_rows", "save_policy"]
 
 
 class RunDirError(ValueError):
@@ -62,13 +67,89 @@ def atomic_savez(path: str | Path, compressed: bool = False, **arrays) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
-def load_npz(path: str | Path, what: str = "uuvpid file") -> dict[str, np.ndarray]:
-    """Every array of an .npz file; a damaged file raises one ValueError naming it."""
+def atomic_savefig(fig, path: str | Path, **kw) -> Path:
+    """``fig.savefig(path)`` through a temporary file in the same folder and a rename."""
+    path = Path(path)
+    fmt = kw.pop("format", None) or path.suffix.lstrip(".") or "png"
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with os.fdopen(fd, "wb") as f:
+            fig.savefig(f, format=fmt, **kw)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def npz_path(path: str | Path) -> Path:
+    """The file ``np.savez(path)`` writes: ``path`` with ``.npz`` appended unless it ends so."""
+    p = Path(path)
+    return p if p.name.endswith(".npz") else p.with_name(p.name + ".npz")
+
+
+def _short(exc: BaseException) -> str:
+    msg = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {msg[:200]}" if msg else type(exc).__name__
+
+
+def load_npz(path: str | Path, what: str = "uuvpid file") -> dict[str, np.ndarray]:
+    """Every array of an .npz file; a missing, truncated, empty or damaged file (any failure to
+    parse it) raises one ValueError naming it."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{p}: is a directory, not a {what}")
+    if not p.exists():
+        raise ValueError(f"{p}: no such file (expected a {what})")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            if not hasattr(z, "files"):
+                raise ValueError("a single .npy array, not an .npz archive")
             return {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
-        raise ValueError(f"{path}: not a readable {what} ({type(exc).__name__}: {exc})") from None
+    except Exception as exc:  # BadZipFile, EOFError, zlib.error, CRC errors, bad headers, ...
+        raise ValueError(f"{p}: not a readable {what} ({_short(exc)})") from None
+
+
+def load_json(path: str | Path, what: str = "JSON file"):
+    """The content of a JSON file; a missing, unreadable or damaged one is one ValueError naming it."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{p}: is a directory, not a {what}")
+    try:
+        return json.loads(p.read_bytes().decode("utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"{p}: no such file (expected a {what})") from None
+    except OSError as exc:
+        raise ValueError(f"{p}: cannot read the {what} ({exc.strerror or exc})") from None
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise ValueError(f"{p}: not a readable {what} ({_short(exc)})") from None
+
+
+def read_csv_rows(path: str | Path, what: str = "CSV file") -> list[dict]:
+    """The rows of a CSV file with a header, as written by `csv.DictWriter`.
+
+    An unreadable file, one cut short (its last line has no line end, or a row has fewer or more
+    cells than the header) or one that is not UTF-8 is one ValueError naming it.
+    """
+    p = Path(path)
+    try:
+        text = p.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise ValueError(f"{p}: cannot read the {what} ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{p}: not a readable {what} ({_short(exc)})") from None
+    if text and not text.endswith("\n"):
+        raise ValueError(f"{p}: damaged {what} (cut short: the last line is incomplete)")
+    try:
+        rows = list(csv.DictReader(io.StringIO(text, newline="")))
+    except csv.Error as exc:
+        raise ValueError(f"{p}: not a readable {what} ({_short(exc)})") from None
+    for i, r in enumerate(rows, start=2):
+        if None in r or None in r.values():
+            raise ValueError(f"{p}: damaged {what} (line {i} has not as many cells as the header)")
+    return rows
 
 
 def prepare_run_dir(out: Path, overwrite: bool = False, resume: bool = False) -> None:
@@ -129,26 +210,54 @@ def load_policy(path: str | Path, deterministic: bool = False, variant: str = "l
         raise ValueError(f"policy file {p} not found")
     p = find_policy(p, variant)
     z = load_npz(p, "uuvpid policy file")
+
+    def text(k: str, default: str | None = None) -> str:
+        if k not in z and default is not None:
+            return default
+        a = z[k]
+        if a.shape != () or a.dtype.kind not in "US":
+            raise ValueError(f"{k}: expected a string, got an array of shape {a.shape}")
+        return str(a)
+
+    def flag(k: str, default: bool | None = None) -> bool:
+        if k not in z and default is not None:
+            return default
+        a = z[k]
+        if a.shape != () or a.dtype.kind not in "bi":
+            raise ValueError(f"{k}: expected true or false, got an array of shape {a.shape}")
+        return bool(a)
+
+    def vector(k: str, n: int) -> np.ndarray:
+        a = np.asarray(z[k], dtype=float)
+        if a.shape != (n,):
+            raise ValueError(f"{k}: expected one vector of shape ({n},), got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{k}: contains NaN or inf")
+        return a
+
     try:
-        name = str(z["variant"])
-        param = str(z["parameterization"]) if "parameterization" in z else "network"
-        certified = bool(z["certified"]) if "certified" in z else False
-        common = dict(P=z["P"], alpha_mode=str(z["alpha_mode"]),
-                      positive_actions=bool(z["positive_actions"]), certified=certified, name=name)
-        w = np.asarray(z["weights"], dtype=float)
-        if w.ndim != 1 or not np.all(np.isfinite(w)):
-            raise ValueError("weights must be one finite vector")
+        name = text("variant")
+        param = text("parameterization", "network")
+        if param not in ("network", "constant", "residual"):
+            raise ValueError(f"unknown parameterization {param!r}")
+        P = np.asarray(z["P"], dtype=float)
+        if P.shape != (6, 6) or not np.all(np.isfinite(P)):
+            raise ValueError(f"P: expected a finite (6, 6) matrix, got shape {P.shape}")
+        cond = np.linalg.cond(P)
+        if not math.isfinite(cond) or cond > 1e12:
+            raise ValueError(f"P: singular (condition number {cond:.3g})")
+        common = dict(P=P, alpha_mode=text("alpha_mode"), positive_actions=flag("positive_actions"),
+                      certified=flag("certified", False), name=name)
+        w = vector("weights", N_ACTION if param == "constant" else N_WEIGHTS)
         if param == "constant":
             return ConstantGains(params=w, **common)
         if param == "residual":
-            return LBPolicy(weights=w, input_scaling=bool(z["input_scaling"]), deterministic=True,
-                            offset=np.asarray(z["offset"], dtype=float),
-                            offset_scale=np.asarray(z["offset_scale"], dtype=float), **common)
-        if param != "network":
-            raise ValueError(f"unknown parameterization {param!r}")
-        return LBPolicy(weights=w, input_scaling=bool(z["input_scaling"]),
+            return LBPolicy(weights=w, input_scaling=flag("input_scaling"), deterministic=True,
+                            offset=vector("offset", N_ACTION),
+                            offset_scale=vector("offset_scale", N_ACTION), **common)
+        return LBPolicy(weights=w, input_scaling=flag("input_scaling"),
                         deterministic=deterministic, **common)
     except KeyError as exc:
         raise ValueError(f"{p}: not a uuvpid policy file (missing field {exc})") from None
-    except ValueError as exc:
+    except (TypeError, ValueError, np.linalg.LinAlgError) as exc:
         raise ValueError(f"{p}: not a valid uuvpid policy file ({exc})") from None

@@ -128,5 +128,7 @@ def train_baseline(algo: str, config: Config, steps: int, out_dir: str | Path, *
     info = {"algorithm": algo, "steps": steps, "train_wall_s": round(train_wall, 2),
             "eval_wall_s": round(time.perf_counter() - t1, 2), "config_hash": config.hash(),
             "scaled_observations": scaled_observations}
-    (out / "baseline.json").write_text(json.dumps(info, indent=2) + "\n")
+    from .artifacts import atomic_write_text
+
+    atomic_write_text(out / "baseline.json", json.dumps(info, indent=2) + "\n")
     return {"metrics": metrics, "series": series, **info}

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +33,34 @@ def _say(args, msg: str) -> None:
         print(msg, flush=True)
 
 
-def _config(args, overrides: dict | None = None):
+def _int_flag(args, name: str, lo: int, hi: int | None = None) -> None:
+    """Refuse an out-of-range integer option, naming it (argparse has checked it is an integer)."""
+    v = getattr(args, name, None)
+    if v is None:
+        return
+    if v < lo or (hi is not None and v > hi):
+        want = f">= {lo}" if hi is None else f"from {lo} to {hi}"
+        raise UsageError(f"--{name.replace('_', '-')}: expected an integer {want}, got {v}")
+
+
+def _check_flags(args) -> None:
+    """The numeric options every command shares, checked before anything is read or written."""
+    from .config import MAX_EPISODES, MAX_EPOCHS, MAX_STEPS
+
+    _int_flag(args, "seed", 0)
+    _int_flag(args, "epochs", 1, MAX_EPOCHS)
+    _int_flag(args, "episodes", 1, MAX_EPISODES)
+    if args.command == "evaluate":
+        _int_flag(args, "steps", 10, MAX_STEPS)
+    elif args.command == "simulate":
+        _int_flag(args, "steps", 1, MAX_STEPS)
+    elif args.command == "baseline":
+        _int_flag(args, "steps", 1)
+    _int_flag(args, "baseline_steps", 1)
+
+
+def _config(args, overrides: dict | None = None, path=None):
+    """The config of --config (or ``path``: a run's own resolved config.toml) with the options."""
     from .config import load_config
 
     ov: dict = {}
@@ -45,14 +74,77 @@ def _config(args, overrides: dict | None = None):
         ov.setdefault("evaluate", {})["steps"] = args.steps
     for k, v in (overrides or {}).items():
         ov.setdefault(k, {}).update(v) if isinstance(v, dict) else ov.__setitem__(k, v)
-    return load_config(args.config, ov)
+    if path is not None:  # a variant's resolved config: it trains that variant only
+        return load_config(path, ov, check_variants=False)
+    return load_config(getattr(args, "config", None) or "paper", ov)
+
+
+def _check_out_dir(path: Path, overwrite: bool) -> None:
+    """Refuse an output directory that is a file, or exists non-empty without --overwrite."""
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"output directory {path} exists and is not a directory")
+    if path.exists() and any(path.iterdir()) and not overwrite:
+        raise UsageError(f"output directory {path} already exists and is not empty "
+                         "(choose another --out, or pass --overwrite)")
+    for parent in path.parents:  # the first existing ancestor must be a directory
+        if parent.exists():
+            if not parent.is_dir():
+                raise UsageError(f"cannot create {path}: {parent} is not a directory")
+            break
+
+
+def _snapshot(path: Path) -> dict:
+    """Names and modification times of everything under ``path`` (empty if it does not exist)."""
+    if not path.is_dir():
+        return {}
+    return {str(p.relative_to(path)): p.stat().st_mtime_ns for p in sorted(path.rglob("*"))}
+
+
+def _remove_new(path: Path, before: dict, created: list[Path]) -> None:
+    """Undo a failed command's output: remove what appeared under ``path`` since ``before``, and
+    the directories it created (``created``, deepest first) if they are then empty."""
+    if path.is_dir():
+        for p in sorted(path.rglob("*"), key=lambda q: len(q.parts), reverse=True):
+            rel = str(p.relative_to(path))
+            if rel in before:
+                continue
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+    for d in created:
+        try:
+            d.rmdir()
+        except OSError:
+            break
+
+
+@contextmanager
+def _output_dir(path: Path, overwrite: bool, what: str = "output directory"):
+    """Create an output directory for a command; if the command fails, remove what it wrote.
+
+    A new or empty directory is left as it was found (removed, or empty again). A directory
+    reused with --overwrite keeps its older files; the error says that it may hold partial output.
+    """
+    _check_out_dir(path, overwrite)
+    created = [p for p in (path, *path.parents) if not p.exists()]
+    before = _snapshot(path)
+    path.mkdir(parents=True, exist_ok=True)
+    try:
+        yield
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:
+        _remove_new(path, before, created)
+        if before and isinstance(exc, ValueError):  # reused with --overwrite: say so, in one line
+            raise UsageError(f"{exc} ({what} {path} was reused with --overwrite: the files written "
+                             "before this run are kept, the new ones were removed)") from None
+        raise
 
 
 def _fresh_dir(path: Path, overwrite: bool) -> None:
     """Refuse to write into an existing non-empty directory unless --overwrite."""
-    if path.exists() and (not path.is_dir() or any(path.iterdir())) and not overwrite:
-        raise UsageError(f"output directory {path} already exists and is not empty "
-                         "(choose another --out, or pass --overwrite)")
+    _check_out_dir(path, overwrite)
     path.mkdir(parents=True, exist_ok=True)
 
 
@@ -60,18 +152,74 @@ def _fresh_dir(path: Path, overwrite: bool) -> None:
 # Subcommands
 
 
+def _train_files(out: Path) -> tuple[str, ...]:
+    return ("config.toml", "train_log.csv", "checkpoint.npz", "policy.npz")
+
+
+def _resume_config(args, out: Path):
+    """The config of a resumed run: the run's own ``config.toml`` (or --config if given), with
+    the epoch budget of the run unless --epochs changes it."""
+    from dataclasses import replace
+
+    from .config import load_config
+
+    if not (out / "checkpoint.npz").is_file():
+        raise UsageError(f"{out}: nothing to resume (no checkpoint.npz)")
+    saved = (load_config(out / "config.toml", check_variants=False)
+             if (out / "config.toml").is_file() else None)
+    if saved is None and (args.epochs is None or args.config is None):
+        raise UsageError(f"{out}: no config.toml, so the run's configuration is unknown; pass the "
+                         "run's --config and --epochs")
+    cfg = _config(args, path=out / "config.toml" if args.config is None else None)
+    vc = cfg.for_variant(args.variant)
+    epochs = args.epochs if args.epochs is not None else saved.train.epochs
+    return vc.replace(train=replace(vc.train, epochs=epochs))
+
+
 def cmd_train(args) -> int:
     from .train import train
 
-    cfg = _config(args)
-    out = Path(args.out or f"runs/{cfg.name}-{args.variant}-seed{cfg.seed}")
+    _check_flags(args)
+    if args.out:
+        out = Path(args.out)
+    else:
+        c0 = _config(args)
+        out = Path(f"runs/{c0.name}-{args.variant}-seed{c0.seed}")
+    if args.resume:
+        cfg = _resume_config(args, out)
+    else:
+        cfg = _config(args)
+        if not args.overwrite:
+            _check_out_dir(out, False)
+    created = [p for p in (out, *out.parents) if not p.exists()]
+    before = _snapshot(out)
     t0 = time.perf_counter()
-    res = train(cfg, args.variant, out, resume=args.resume, overwrite=args.overwrite,
-                progress=_progress(args), base=args.base)
-    last = res.log[-1]
-    _say(args, f"trained {args.variant}: {len(res.log)} epochs, best cost {last['best_cost']:.4g}, "
-               f"elite mean {last['elite_mean_cost']:.4g}; kept the {res.selected} "
-               f"(validation cost {res.validation_cost:.4g}); {time.perf_counter() - t0:.1f} s")
+    try:
+        res = train(cfg, args.variant, out, resume=args.resume, overwrite=args.overwrite,
+                    progress=_progress(args), base=args.base)
+    except KeyboardInterrupt:
+        if (out / "checkpoint.npz").is_file():
+            print(f"uuvpid train: interrupted; continue with: uuvpid train --out {out} --variant "
+                  f"{args.variant} --resume", file=sys.stderr)
+        raise
+    except ValueError as exc:
+        if args.resume:
+            if _snapshot(out) != before:  # it had started: the checkpoint is only ever replaced
+                raise UsageError(f"{exc} ({out} keeps its last complete checkpoint: --resume "
+                                 "continues from it)") from None
+            raise
+        if _snapshot(out) != before or (created and out.exists()):  # a fresh run failed: remove it
+            if before:  # --overwrite of an older run: its files were already replaced
+                for name in _train_files(out):
+                    (out / name).unlink(missing_ok=True)
+            _remove_new(out, before, created)
+            raise UsageError(f"{exc} (the partial run in {out} was removed)") from None
+        raise
+    if res.log:
+        last = res.log[-1]
+        _say(args, f"trained {args.variant}: {len(res.log)} epochs, best cost {last['best_cost']:.4g}, "
+                   f"elite mean {last['elite_mean_cost']:.4g}; kept the {res.selected} "
+                   f"(validation cost {res.validation_cost:.4g}); {time.perf_counter() - t0:.1f} s")
     _say(args, f"policy: {out / 'policy.npz'}")
     return 0
 
@@ -88,10 +236,11 @@ def _policies(specs: list[str]) -> dict:
 
 
 def cmd_evaluate(args) -> int:
+    from .artifacts import atomic_write_text
+    from .config import CONTROLLERS
     from .evaluate import evaluate
 
-    from .config import CONTROLLERS
-
+    _check_flags(args)
     cfg = _config(args)
     for c in args.controllers or []:
         if c not in CONTROLLERS:
@@ -107,25 +256,33 @@ def cmd_evaluate(args) -> int:
     for s in args.scenario or []:
         cfg.scenario(s)
     out = Path(args.out)
-    _fresh_dir(out, args.overwrite)
-    (out / "config.toml").write_text(cfg.to_toml())
-    res = evaluate(cfg, pols, out, controllers=controllers, scenarios=args.scenario,
-                   progress=_progress(args))
+    with _output_dir(out, args.overwrite):
+        res = evaluate(cfg, pols, out, controllers=controllers, scenarios=args.scenario,
+                       progress=_progress(args))
+        atomic_write_text(out / "config.toml", cfg.to_toml())
     _print_table(args, res.metrics)
     _say(args, f"metrics: {out / 'metrics.json'} ({res.wall_s:.1f} s)")
     return 0
 
 
 def cmd_plot(args) -> int:
-    from .plots import plot_run
+    from .artifacts import load_json
+    from .plots import check_run, plot_run
     from .report import write_report
 
     run = Path(args.run_dir)
+    if not run.is_dir():
+        raise UsageError(f"{run}: no such run directory (no metrics.json)")
     if not (run / "metrics.json").is_file():
         raise UsageError(f"{run} is not a run directory (no metrics.json)")
-    paths = plot_run(run)
-    info = json.loads((run / "run.json").read_text()) if (run / "run.json").is_file() else None
-    report = write_report(run, info)
+    check_run(run)  # every file it reads, before a figure is written
+    info = load_json(run / "run.json", "run facts file") if (run / "run.json").is_file() else None
+    try:
+        paths = plot_run(run)
+        report = write_report(run, info)
+    except (KeyError, TypeError, IndexError, AttributeError) as exc:  # content of another layout
+        raise UsageError(f"{run}: metrics.json or timeseries.npz does not have the layout uuvpid "
+                         f"writes ({type(exc).__name__}: {exc})") from None
     _say(args, f"{len(paths)} figures in {run / 'figures'}; report: {report}")
     return 0
 
@@ -134,6 +291,7 @@ def cmd_reproduce(args) -> int:
     from .config import load_config
     from .study import reproduce
 
+    _check_flags(args)
     quick = {}
     if args.quick:  # the quick preset's budget on top of the chosen config, nothing else
         q = load_config("quick")
@@ -142,12 +300,17 @@ def cmd_reproduce(args) -> int:
     cfg = _config(args, quick)
     if args.quick:
         cfg = _quick_variants(cfg, q)
-        if args.config == "paper":
+        if args.config in (None, "paper"):
             cfg = cfg.replace(name="quick")
     out = Path(args.out or f"runs/{cfg.name}")
-    res = reproduce(cfg, out, overwrite=args.overwrite, progress=_progress(args),
-                    baseline=args.baseline, baseline_steps=args.baseline_steps,
-                    say=lambda m: _say(args, m))
+    if args.baseline:
+        from .baseline import _sb3
+
+        _sb3()  # the extra 'rl' is there, before hours of training
+    with _output_dir(out, args.overwrite, "run directory"):
+        res = reproduce(cfg, out, overwrite=args.overwrite, progress=_progress(args),
+                        baseline=args.baseline, baseline_steps=args.baseline_steps,
+                        say=lambda m: _say(args, m))
     _print_table(args, res["metrics"])
     _say(args, f"report: {res['report']}")
     return 0
@@ -169,8 +332,10 @@ def _quick_variants(cfg, quick):
 
 
 def cmd_seeds(args) -> int:
+    from .artifacts import atomic_write_text
     from .seeds import seed_study
 
+    _check_flags(args)
     cfg = _config(args)
     try:
         seeds = [int(s) for s in args.seeds.split(",")]
@@ -179,11 +344,11 @@ def cmd_seeds(args) -> int:
     if len(seeds) < 2 or len(set(seeds)) != len(seeds) or min(seeds) < 0:
         raise UsageError(f"--seeds: need at least two distinct seeds >= 0, got {args.seeds!r}")
     out = Path(args.out or f"runs/{cfg.name}-seeds")
-    _fresh_dir(out, args.overwrite)
-    (out / "config.toml").write_text(cfg.to_toml())
-    _say(args, f"[seeds] {len(seeds)} training seeds x the LB variants of {cfg.name}; "
-               f"evaluation on the episodes of seed {cfg.seed}")
-    res = seed_study(cfg, seeds, out, progress=_progress(args))
+    with _output_dir(out, args.overwrite):
+        atomic_write_text(out / "config.toml", cfg.to_toml())
+        _say(args, f"[seeds] {len(seeds)} training seeds x the LB variants of {cfg.name}; "
+                   f"evaluation on the episodes of seed {cfg.seed}")
+        res = seed_study(cfg, seeds, out, progress=_progress(args))
     if not args.quiet:
         for sc, per in res["summary"].items():
             print(f"  {sc}")
@@ -198,15 +363,21 @@ def cmd_baseline(args) -> int:
     from .baseline import train_baseline
     from .evaluate import write_results
 
+    from .artifacts import atomic_write_text
+    from .baseline import _sb3
+
+    _check_flags(args)
     cfg = _config(args)
     out = Path(args.out)
-    _fresh_dir(out, args.overwrite)
-    (out / "config.toml").write_text(cfg.to_toml())
-    _say(args, f"[baseline] {args.algo.upper()} for {args.steps} environment steps on "
-               f"{cfg.train.scenario}, then {cfg.evaluate.episodes} x {cfg.evaluate.steps}-step "
-               "episodes per scenario")
-    res = train_baseline(args.algo, cfg, args.steps, out / "agent")
-    write_results(out, res["metrics"], res["series"])
+    _check_out_dir(out, args.overwrite)
+    _sb3()  # the optional extra 'rl', before anything is written
+    with _output_dir(out, args.overwrite):
+        _say(args, f"[baseline] {args.algo.upper()} for {args.steps} environment steps on "
+                   f"{cfg.train.scenario}, then {cfg.evaluate.episodes} x {cfg.evaluate.steps}-step "
+                   "episodes per scenario")
+        res = train_baseline(args.algo, cfg, args.steps, out / "agent")
+        write_results(out, res["metrics"], res["series"])
+        atomic_write_text(out / "config.toml", cfg.to_toml())
     _print_table(args, res["metrics"])
     _say(args, f"trained in {res['train_wall_s']:.1f} s, evaluated in {res['eval_wall_s']:.1f} s; "
                f"metrics: {out / 'metrics.json'} (uuvpid plot {out} draws the figures)")
@@ -214,29 +385,51 @@ def cmd_baseline(args) -> int:
 
 
 def cmd_export(args) -> int:
+    from .artifacts import atomic_write_text, find_policy, load_policy
     from .control import NaivePID
-    from .artifacts import find_policy, load_policy
-    from .export import bundle_from_controller, export_bundle, export_onnx
+    from .export import bundle_from_controller, bundle_of_policy, export_onnx, onnx_available
 
     out = Path(args.out)
+    onnx_path = Path(args.onnx) if args.onnx else None
+    # everything is checked, and the bundle built in memory, before a file is written
+    for p, flag in ((out, "--out"), (onnx_path, "--onnx")):
+        if p is None:
+            continue
+        if p.is_dir():
+            raise UsageError(f"{flag}: {p} is a directory, not a file name")
+        if p.exists() and not args.overwrite:
+            raise UsageError(f"{p} already exists (pass --overwrite to replace it)")
+        if not p.parent.is_dir():
+            raise UsageError(f"{flag}: cannot write {p}: directory {p.parent} does not exist")
+    if onnx_path is not None:
+        if onnx_path.resolve() == out.resolve():
+            raise UsageError("--onnx and --out name the same file")
+        if args.source == "naive":
+            raise UsageError("--onnx needs a trained policy (the naive PID has no network)")
+        if not onnx_available():
+            raise UsageError("--onnx needs the optional extra: pip install 'uuvpid[export]'")
     if args.variant is None:  # a reproduce run of the tuned preset exports its tuned PID
         args.variant = "tuned" if (Path(args.source) / "train" / "tuned").is_dir() else "lb"
     if args.source == "naive":
-        if out.exists() and not args.overwrite:
-            raise UsageError(f"{out} already exists (pass --overwrite to replace it)")
-        out.write_text(json.dumps(bundle_from_controller(NaivePID(), model=args.model or "rexrov2"),
-                                  indent=1) + "\n")
+        bundle = bundle_from_controller(NaivePID(), model=args.model or "rexrov2")
     else:
-        export_bundle(args.source, out, variant=args.variant, deterministic=args.deterministic,
-                      overwrite=args.overwrite)
+        if args.model is not None:
+            raise UsageError("--model is only for 'naive' (a trained policy names its own model)")
+        bundle = bundle_of_policy(args.source, variant=args.variant, deterministic=args.deterministic)
+    text = json.dumps(bundle, indent=1) + "\n"
+    if onnx_path is not None:
+        onnx_new = not onnx_path.exists()
+        export_onnx(load_policy(find_policy(args.source, args.variant), variant=args.variant), onnx_path)
+        try:
+            atomic_write_text(out, text)
+        except BaseException:
+            if onnx_new:
+                onnx_path.unlink(missing_ok=True)
+            raise
+    else:
+        atomic_write_text(out, text)
     _say(args, f"controller bundle: {out}")
-    if args.onnx:
-        if args.source == "naive":
-            raise UsageError("--onnx needs a trained policy (the naive PID has no network)")
-        onnx_path = Path(args.onnx)
-        if onnx_path.exists() and not args.overwrite:
-            raise UsageError(f"{onnx_path} already exists (pass --overwrite to replace it)")
-        export_onnx(load_policy(find_policy(args.source, args.variant)), onnx_path)
+    if onnx_path is not None:
         _say(args, f"ONNX policy network: {onnx_path}")
     return 0
 
@@ -245,16 +438,30 @@ def cmd_simulate(args) -> int:
     from .closed_loop import simulate_closed_loop
     from .metrics import squared_error
 
+    from .artifacts import load_policy, npz_path
+    from .kinematics import check_pose
+    from .scenarios import get_scenario
+    from .vehicle import load_vehicle
+
+    _check_flags(args)
     eta0 = None
-    if args.eta0:
+    if args.eta0 is not None:  # given, even if empty: never silently a random pose
         try:
             eta0 = np.array([float(x) for x in args.eta0.split(",")])
         except ValueError:
             eta0 = np.zeros(0)
-        if eta0.shape != (6,):
-            raise UsageError(f"--eta0: expected 6 comma-separated numbers, got {args.eta0!r}")
+        if eta0.shape != (6,) or not np.all(np.isfinite(eta0)):
+            raise UsageError(f"--eta0: expected 6 comma-separated finite numbers "
+                             f"(x,y,z,phi,theta,psi), got {args.eta0!r}")
+        try:
+            check_pose(eta0, "--eta0")
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+    out = None
     if args.out:
-        out = Path(args.out)
+        out = npz_path(args.out)  # the name np.savez would write: FILE -> FILE.npz
+        if out.is_dir():
+            raise UsageError(f"--out: {out} is a directory, not a file name")
         if not out.parent.is_dir():
             raise UsageError(f"--out: cannot write {out}: directory {out.parent} does not exist")
         if out.exists() and not args.overwrite:
@@ -263,20 +470,34 @@ def cmd_simulate(args) -> int:
     if ctrl not in ("naive", "naive_alpha_paper") and not Path(ctrl).exists():
         raise UsageError(f"--controller: {ctrl!r} is neither naive, naive_alpha_paper nor a policy "
                          "file or run directory")
+    load_vehicle(args.vehicle)
+    if args.model is not None:
+        load_vehicle(args.model)
+    get_scenario(args.scenario)
+    if ctrl not in ("naive", "naive_alpha_paper"):
+        ctrl = load_policy(ctrl)
     if eta0 is None:
         rng = np.random.default_rng(args.seed)
         eta0 = rng.uniform(-1, 1, 6) * np.array([1, 1, 1, 0.1, 0.1, 0.5])
-    tr = simulate_closed_loop(args.vehicle, eta0, steps=args.steps, controller=args.controller,
+    tr = simulate_closed_loop(args.vehicle, eta0, steps=args.steps, controller=ctrl,
                               scenario=args.scenario, seed=args.seed, model=args.model)
     e2 = squared_error(tr.eta)
     _say(args, f"{args.steps} steps ({args.steps * 0.05:.1f} s) of {args.controller} on {args.vehicle}, "
                f"scenario {args.scenario if isinstance(args.scenario, str) else args.scenario.name}")
+    k_div = int(np.asarray(tr.extras.get("diverged_step", -1)).ravel()[0])
+    if k_div >= 0:  # a result, not a crash: say where it stopped
+        _say(args, f"  diverged at step {k_div} ({k_div * 0.05:.2f} s): the state left the bounds of "
+                   "uuvpid.closed_loop (or became NaN); the trajectory stops there")
+        if out is not None:
+            written = tr.save_npz(out)
+            _say(args, f"  trajectory: {written}")
+        return 0
     _say(args, f"  MSE {e2[1:].mean():.4g}, final MSE {e2[-max(1, args.steps // 10):].mean():.4g}, "
                f"state stability {100 * np.mean((tr.V > 0) & (tr.V_dot < 0)):.1f} %")
     _say(args, "  final eta: " + ", ".join(f"{x:+.4f}" for x in tr.eta[-1]))
-    if args.out:
-        tr.save_npz(args.out)
-        _say(args, f"  trajectory: {args.out}")
+    if out is not None:
+        written = tr.save_npz(out)
+        _say(args, f"  trajectory: {written}")
     return 0
 
 
@@ -287,12 +508,17 @@ def _print_table(args, metrics: dict) -> None:
         print(f"  {sname}")
         print(f"    {'controller':<18} {'MSE':>10} {'final MSE':>10} {'state %':>8} {'param % (paper)':>16} "
               f"{'(rigorous)':>10}")
+        def f(x, spec, width):  # a metric, or n/a (null in metrics.json: every episode diverged)
+            return format(x, f">{width}{spec}") if isinstance(x, (int, float)) else format("n/a", f">{width}")
+
         for c, m in per.items():
             if c == "floor":
-                print(f"    {'(floor, a bound)':<18} {m['mse']:>10.4g}")
+                print(f"    {'(floor, a bound)':<18} {f(m['mse'], '.4g', 10)}")
                 continue
-            print(f"    {c:<18} {m['mse']:>10.4g} {m['final_mse']:>10.3g} {m['state_stability_pct']:>8.1f} "
-                  f"{m['param_stability_paper_pct']:>16.1f} {m['param_stability_rigorous_pct']:>10.1f}")
+            div = f"   {m['diverged']} of {m['episodes']} episodes diverged" if m.get("diverged") else ""
+            print(f"    {c:<18} {f(m['mse'], '.4g', 10)} {f(m['final_mse'], '.3g', 10)} "
+                  f"{f(m['state_stability_pct'], '.1f', 8)} {f(m['param_stability_paper_pct'], '.1f', 16)} "
+                  f"{f(m['param_stability_rigorous_pct'], '.1f', 10)}{div}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -309,9 +535,9 @@ def _parser() -> argparse.ArgumentParser:
 
     def common(sp, config=True):
         if config:
-            sp.add_argument("--config", default="paper", metavar="FILE|PRESET",
+            sp.add_argument("--config", default=None, metavar="FILE|PRESET",
                             help="a TOML file or a shipped preset (paper, tuned, quick, improved); "
-                                 "default paper")
+                                 "default paper (train --resume: the run's own config.toml)")
             sp.add_argument("--seed", type=int, help="override the config's seed")
         sp.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
@@ -333,7 +559,9 @@ def _parser() -> argparse.ArgumentParser:
 
     t.add_argument("--variant", default="lb", choices=list(VARIANTS),
                    help="which LB variant (default lb, the paper's)")
-    t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    t.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its checkpoint, with the run's own config "
+                        "and epoch budget (unless --config / --epochs are given)")
     t.add_argument("--base", metavar="PATH",
                    help="residual variants: the constant solution to correct (its run directory "
                         "or policy.npz)")
@@ -414,6 +642,10 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:  # unreadable or unwritable files
         print(f"uuvpid {args.command}: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "),
               file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"uuvpid {args.command}: error: out of memory (fewer episodes or steps, or a smaller "
+              "population, need less)", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"uuvpid {args.command}: interrupted", file=sys.stderr)

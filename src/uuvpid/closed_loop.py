@@ -462,10 +462,11 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
                              f"got {n0.shape}") from None
         if not np.all(np.isfinite(n0)):
             raise ValueError("nu0: contains NaN or inf (expected finite values)")
-    if not isinstance(steps, (int, np.integer)) or steps < 1:
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
-    if np.any(np.abs(np.cos(e0[:, 4])) < 1e-3):
-        raise ValueError("eta0: pitch within 0.06 deg of +-90 deg, where the Euler angles are singular")
+    from .kinematics import check_pose
+
+    check_pose(e0, "eta0")  # the one pose guard: finite, pitch away from +-90 deg
     B = e0.shape[0]
     if isinstance(controller, str) and controller in ("naive", "naive_alpha_paper"):
         ctrl = NaivePID("paper" if controller == "naive_alpha_paper" else "corrected")

@@ -5,73 +5,120 @@ A config file has the tables ``[vehicle]``, ``[sim]``, ``[policy]``, ``[cem]``, 
 top-level ``seed``. A file may start from a preset with ``preset = "paper"``; the keys it gives
 replace the preset's. Presets shipped: ``paper`` (the default: the paper's set-up), ``quick``
 (a smoke-test budget) and ``improved`` (our improvements switched on).
+
+Every value is checked when the config is built, and an error names the field
+(``train.epochs: expected an integer >= 1 (at most 1000000), got true``): a bool is not a number,
+a string is neither a number nor a list, and values are finite wherever infinity means nothing.
+Sizes are capped, so that a typo fails at load rather than as a MemoryError mid-run:
+``train.steps`` and ``evaluate.steps`` at most `MAX_STEPS` = 20 000 control steps (1000 s at
+20 Hz; the paper uses 200 and 2000), ``train.epochs`` 1e6, ``train.validation_episodes`` and
+``evaluate.episodes`` 10 000, ``train.episodes_per_candidate`` 1000, ``sim.substeps`` 1000 and
+``sim.dt`` in (0, 1] s.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
+import numbers
+import re
 import tomllib
 from dataclasses import asdict, dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 
+from . import registry as _registry
 from .lyapunov import ALPHA_MODES, P_KINDS
 from .optim.cem import CEMConfig
 from .optim.cmaes import CMAESConfig
 from .scenarios import SCENARIOS, Scenario
 
-__all__ = ["Config", "EvalConfig", "OptimizerConfig", "PolicyConfig", "SimConfig", "TrainConfig",
+__all__ = ["MAX_STEPS", "Config", "EvalConfig", "OptimizerConfig", "PolicyConfig", "SimConfig", "TrainConfig",
            "VehicleConfig", "CONTROLLERS", "TUNED_VARIANTS", "VARIANTS", "load_config", "presets"]
 
-# The tuning recipe of the tuned variants (docs/tuning.md §3): CMA-ES, and an objective that ranks
-# parameters rather than initial states: every candidate runs the same 8 episodes, drawn from all
-# three scenarios, and the kept solution is the best one on fixed validation episodes.
-_TUNING = {"optimizer": {"name": "cmaes"},
-           "train": {"episodes_per_candidate": 8, "common_random_numbers": True,
-                     "scenarios": ["nominal", "sensor_noise", "actuator_noise_current"],
-                     "validation_every": 5, "validation_episodes": 24}}
-
-# Trained variants: the paper's (`lb`) and one switch each (config overrides), all trained by the
-# same pipeline; then the tuned variants, which have their own recipe (`_TUNING`).
-VARIANTS = {
-    "lb": {},
-    "lb_constrained": {"policy": {"positive_actions": True}},
-    "lb_constrained_orth": {"policy": {"positive_actions": True, "P_kind": "orthogonal"}},
-    "lb_scaled": {"policy": {"input_scaling": True}},
-    "lb_alpha_paper": {"policy": {"alpha_mode": "paper"}},
-    "lb_crn": {"train": {"common_random_numbers": True}},
-    "lb_improved": {"policy": {"input_scaling": True, "positive_actions": True, "P_kind": "orthogonal"},
-                    "train": {"common_random_numbers": True}},
-    # the paper's state-dependent policy in the certified form (docs/tuning.md §2)
-    "lb_certified": {"policy": {"certified": True, "P_kind": "orthogonal"}},
-    # the 19 gain-map parameters held constant: raw (like the paper's action), and certified
-    "constant": {"policy": {"parameterization": "constant", "positive_actions": True,
-                            "P_kind": "identity", "start_omega": 2.5}, **_TUNING},
-    "constant_certified": {"policy": {"parameterization": "constant", "certified": True,
-                                      "P_kind": "identity", "start_omega": 2.5}, **_TUNING},
-    # a network correcting the tuned constant parameters; it starts exactly at them
-    "residual_certified": {"policy": {"parameterization": "residual", "certified": True,
-                                      "P_kind": "identity", "input_scaling": True,
-                                      "residual_base": "constant_certified"}, **_TUNING},
-}
-# Certified tuned variants: `tuned` names the one of them with the lowest validation cost.
-TUNED_VARIANTS = ("constant_certified", "residual_certified")
-# Controllers the evaluation knows: the naive baseline, its alpha ablation, the variants,
-# `lb_deterministic` (the trained `lb` policy evaluated with its mean action: is the paper's
-# explanation, the stochastic adaptation, behind the LB PID's lower stability?) and `tuned`.
-CONTROLLERS = ("naive", "naive_alpha_paper") + tuple(VARIANTS) + ("lb_deterministic", "tuned")
+# Trained variants and their config overrides, the certified tuned variants, and every controller
+# the evaluation knows (fixed, trained and derived: `lb_deterministic` is the trained `lb` policy
+# with its mean action, `tuned` the better certified tuned variant) come from the one registry.
+VARIANTS = _registry.VARIANTS
+TUNED_VARIANTS = _registry.TUNED_VARIANTS
+CONTROLLERS = tuple(c for c in _registry.controller_names() if _registry.spec(c).kind != "external")
 PARAMETERIZATIONS = ("network", "constant", "residual")
 OPTIMIZERS = ("cem", "cmaes")
 
 
+# Caps on the sizes a config may ask for: the randomness of every episode is drawn ahead of time
+# (about 7 MB per episode of MAX_STEPS control steps), so a typo such as ``steps = 100000000`` is
+# refused here rather than met as a MemoryError after the first epochs.
+MAX_STEPS = 20_000  # control steps per episode (1000 s at 20 Hz; the paper uses 200 and 2000)
+MAX_EPOCHS = 1_000_000
+MAX_EPISODES = 10_000  # evaluation episodes per scenario, validation episodes
+MAX_EPISODES_PER_CANDIDATE = 1_000
+MAX_SUBSTEPS = 1_000
+MAX_DT = 1.0  # s, the control period
+
+
 def _is_int(x) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool)
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool)
 
 
 def _check(cond: bool, msg: str) -> None:
     if not cond:
         raise ValueError(msg)
+
+
+def _show(v) -> str:
+    """A value as a TOML file spells it (``true``, ``"10"``, ``inf``), for messages."""
+    try:
+        return _tv(v)
+    except TypeError:
+        return repr(v)
+
+
+def _int(obj, table: str, key: str, lo: int = 1, hi: int | None = None) -> None:
+    """Check that field ``key`` of ``obj`` is an integer in [lo, hi] (normalised to a Python int)."""
+    v = getattr(obj, key)
+    ok = _is_int(v) and v >= lo and (hi is None or v <= hi)
+    want = f">= {lo}" if hi is None else f">= {lo} (at most {hi})"
+    _check(ok, f"{table}.{key}: expected an integer {want}, got {_show(v)}")
+    if type(v) is not int:
+        object.__setattr__(obj, key, int(v))
+
+
+def _num(obj, table: str, key: str, lo: float | None = None, hi: float | None = None, *,
+         lo_open: bool = False, hi_open: bool = False) -> None:
+    """Check that field ``key`` of ``obj`` is a finite real number in the given range."""
+    v = getattr(obj, key)
+    ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+    if ok and lo is not None:
+        ok = v > lo if lo_open else v >= lo
+    if ok and hi is not None:
+        ok = v < hi if hi_open else v <= hi
+    want = "a finite number"
+    if lo is not None and hi is not None:
+        want += f" in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+    elif lo is not None:
+        want += f" {'>' if lo_open else '>='} {lo:g}"
+    elif hi is not None:
+        want += f" {'<' if hi_open else '<='} {hi:g}"
+    _check(ok, f"{table}.{key}: expected {want}, got {_show(v)}")
+    if not isinstance(v, (int, float)):
+        object.__setattr__(obj, key, float(v))
+
+
+def _bool(obj, table: str, key: str) -> None:
+    v = getattr(obj, key)
+    _check(isinstance(v, bool), f"{table}.{key}: expected true or false, got {_show(v)}")
+
+
+def _str(obj, table: str, key: str, choices=None, empty: bool = True) -> None:
+    v = getattr(obj, key)
+    if choices is not None:
+        _check(isinstance(v, str) and v in choices,
+               f"{table}.{key}: expected one of {', '.join(choices)}, got {_show(v)}")
+    else:
+        _check(isinstance(v, str) and (empty or v != ""),
+               f"{table}.{key}: expected a {'' if empty else 'non-empty '}string, got {_show(v)}")
 
 
 @dataclass(frozen=True)
@@ -80,6 +127,10 @@ class VehicleConfig:
 
     plant: str = "rexrov2"
     model: str = "rexrov2"
+
+    def __post_init__(self):
+        _str(self, "vehicle", "plant", empty=False)
+        _str(self, "vehicle", "model", empty=False)
 
 
 @dataclass(frozen=True)
@@ -90,9 +141,8 @@ class SimConfig:
     substeps: int = 2
 
     def __post_init__(self):
-        _check(self.dt > 0, f"sim.dt must be > 0, got {self.dt}")
-        _check(isinstance(self.substeps, int) and self.substeps >= 1,
-               f"sim.substeps must be an integer >= 1, got {self.substeps!r}")
+        _num(self, "sim", "dt", 0, MAX_DT, lo_open=True)
+        _int(self, "sim", "substeps", 1, MAX_SUBSTEPS)
 
 
 @dataclass(frozen=True)
@@ -113,25 +163,21 @@ class PolicyConfig:
     #                           PD of this natural frequency [rad/s] (uuvpid.train.pd_start)
 
     def __post_init__(self):
-        _check(self.P_kind in P_KINDS,
-               f"policy.P_kind must be one of {', '.join(P_KINDS)}, got {self.P_kind!r}")
-        _check(self.parameterization in PARAMETERIZATIONS,
-               f"policy.parameterization must be one of {', '.join(PARAMETERIZATIONS)}, "
-               f"got {self.parameterization!r}")
-        _check(isinstance(self.residual_base, str), "policy.residual_base must be a string")
-        _check(not isinstance(self.start_omega, bool) and isinstance(self.start_omega, (int, float))
-               and 0 <= self.start_omega < 100,
-               f"policy.start_omega: expected a number in [0, 100) rad/s, got {self.start_omega!r}")
+        t = "policy"
+        _str(self, t, "alpha_mode", tuple(ALPHA_MODES))
+        for k in ("input_scaling", "positive_actions", "deterministic", "certified"):
+            _bool(self, t, k)
+        _int(self, t, "P_seed", 0)
+        _num(self, t, "P_max_cond", 1)
+        _str(self, t, "P_kind", P_KINDS)
+        _str(self, t, "parameterization", PARAMETERIZATIONS)
+        _str(self, t, "residual_base")
+        _num(self, t, "start_omega", 0, 100, hi_open=True)
         _check(self.certified is not True or self.P_kind != "uniform",
                "policy.certified needs P_kind = 'orthogonal' or 'identity' (with the paper's "
                "U(0, 1) P, Lambda > 0 does not make sym(P diag(Lambda) P^-1) positive definite)")
         _check(self.parameterization == "residual" or not self.residual_base,
                "policy.residual_base is only used with parameterization = 'residual'")
-        _check(self.alpha_mode in ALPHA_MODES,
-               f"policy.alpha_mode must be one of {sorted(ALPHA_MODES)}, got {self.alpha_mode!r}")
-        for k in ("input_scaling", "positive_actions", "deterministic", "certified"):
-            _check(isinstance(getattr(self, k), bool), f"policy.{k} must be true or false")
-        _check(self.P_max_cond >= 1, f"policy.P_max_cond must be >= 1, got {self.P_max_cond}")
 
 
 @dataclass(frozen=True)
@@ -149,15 +195,16 @@ class TrainConfig:
     fixed_episodes: bool = False  # the same training episodes every epoch (a fixed training set)
 
     def __post_init__(self):
+        t = "train"
+        _int(self, t, "epochs", 1, MAX_EPOCHS)
+        _int(self, t, "steps", 1, MAX_STEPS)
+        _str(self, t, "scenario", empty=False)
+        _int(self, t, "validation_episodes", 1, MAX_EPISODES)
+        _bool(self, t, "common_random_numbers")
+        _int(self, t, "episodes_per_candidate", 1, MAX_EPISODES_PER_CANDIDATE)
         object.__setattr__(self, "scenarios", _str_tuple(self.scenarios, "train.scenarios"))
-        for k in ("epochs", "steps", "validation_episodes", "episodes_per_candidate"):
-            v = getattr(self, k)
-            _check(_is_int(v) and v >= 1, f"train.{k}: expected an integer >= 1, got {v!r}")
-        _check(_is_int(self.validation_every) and self.validation_every >= 0,
-               f"train.validation_every: expected an integer >= 0, got {self.validation_every!r}")
-        for k in ("common_random_numbers", "fixed_episodes"):
-            _check(isinstance(getattr(self, k), bool), f"train.{k} must be true or false")
-        _check(isinstance(self.scenario, str), f"train.scenario must be a string, got {self.scenario!r}")
+        _int(self, t, "validation_every", 0, MAX_EPOCHS)
+        _bool(self, t, "fixed_episodes")
 
     @property
     def scenario_mix(self) -> tuple:
@@ -172,13 +219,12 @@ class OptimizerConfig:
     name: str = "cem"
 
     def __post_init__(self):
-        _check(self.name in OPTIMIZERS,
-               f"optimizer.name must be one of {', '.join(OPTIMIZERS)}, got {self.name!r}")
+        _str(self, "optimizer", "name", OPTIMIZERS)
 
 
 def _str_tuple(v, field_name: str) -> tuple:
     _check(isinstance(v, (list, tuple)) and all(isinstance(x, str) for x in v),
-           f"{field_name}: expected a list of names, got {v!r}")
+           f"{field_name}: expected a list of names (e.g. [\"nominal\"]), got {_show(v)}")
     return tuple(v)
 
 
@@ -194,17 +240,17 @@ class EvalConfig:
     floor_horizon: int = 400  # its horizon [control steps]
 
     def __post_init__(self):
+        t = "evaluate"
+        _int(self, t, "episodes", 1, MAX_EPISODES)
+        _int(self, t, "steps", 10, MAX_STEPS)
         object.__setattr__(self, "scenarios", _str_tuple(self.scenarios, "evaluate.scenarios"))
         object.__setattr__(self, "controllers", _str_tuple(self.controllers, "evaluate.controllers"))
-        _check(isinstance(self.episodes, int) and self.episodes >= 1, f"evaluate.episodes must be >= 1, got {self.episodes!r}")
-        _check(isinstance(self.steps, int) and self.steps >= 10, f"evaluate.steps must be >= 10, got {self.steps!r}")
-        _check(len(self.scenarios) >= 1, "evaluate.scenarios must not be empty")
+        _check(len(self.scenarios) >= 1, "evaluate.scenarios: must not be empty")
         bad = [c for c in self.controllers if c not in CONTROLLERS]
         _check(not bad, f"evaluate.controllers: unknown controller(s) {bad}; choose from {list(CONTROLLERS)}")
-        _check("naive" in self.controllers, "evaluate.controllers must include 'naive' (the baseline)")
-        _check(isinstance(self.floor, bool), "evaluate.floor must be true or false")
-        _check(_is_int(self.floor_horizon) and self.floor_horizon >= 1,
-               f"evaluate.floor_horizon: expected an integer >= 1, got {self.floor_horizon!r}")
+        _check("naive" in self.controllers, "evaluate.controllers: must include 'naive' (the baseline)")
+        _bool(self, t, "floor")
+        _int(self, t, "floor_horizon", 1, MAX_STEPS)
 
 
 @dataclass(frozen=True)
@@ -225,7 +271,16 @@ class Config:
     variants: dict = field(default_factory=dict)  # {variant: nested overrides of its config}
 
     def __post_init__(self):
-        _check(_is_int(self.seed) and self.seed >= 0, f"seed: expected an integer >= 0, got {self.seed!r}")
+        _check(isinstance(self.name, str) and self.name != "",
+               f"name: expected a non-empty string, got {_show(self.name)}")
+        _check(_is_int(self.seed) and self.seed >= 0, f"seed: expected an integer >= 0, got {_show(self.seed)}")
+        object.__setattr__(self, "seed", int(self.seed))
+        for k, cls in (("vehicle", VehicleConfig), ("sim", SimConfig), ("policy", PolicyConfig),
+                       ("train", TrainConfig), ("evaluate", EvalConfig), ("optimizer", OptimizerConfig),
+                       ("cem", CEMConfig), ("cmaes", CMAESConfig)):
+            _check(isinstance(getattr(self, k), cls), f"[{k}]: expected a {cls.__name__}")
+        _check(isinstance(self.scenarios, dict) and all(isinstance(v, Scenario) for v in self.scenarios.values()),
+               "[scenarios]: expected a table of scenarios")
         for s in (self.train.scenario, *self.train.scenarios, *self.evaluate.scenarios):
             _check(s in self.scenarios, f"unknown scenario {s!r}; defined: {', '.join(self.scenarios)}")
         # an option the chosen optimiser would ignore is an error, not a silent no-op
@@ -278,7 +333,11 @@ class Config:
         """The config a trained variant uses: this one with the variant's switches applied."""
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; choose from {', '.join(VARIANTS)}")
-        d = _merge(self.to_dict(), VARIANTS[variant])
+        d = self.to_dict()
+        # what a variant IS comes from the variant, never from the config it is derived from
+        # (a saved variant config.toml must not make `lb` a residual)
+        d["policy"].update(parameterization="network", residual_base="")
+        d = _merge(d, VARIANTS[variant])
         d = _merge(d, self.variants.get(variant, {}))
         d.pop("variants", None)
         try:
@@ -317,7 +376,7 @@ def _sub(cls, d, table: str):
         raise ValueError(f"[{table}]: unknown key(s): {', '.join(unknown)}")
     try:
         return cls(**d)
-    except TypeError as exc:
+    except TypeError as exc:  # not expected after the checks above; still one line naming the table
         raise ValueError(f"[{table}]: {exc}") from None
 
 
@@ -334,26 +393,59 @@ def presets() -> list[str]:
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
 
 
+def read_toml(path: str | Path, what: str) -> dict:
+    """The table of a TOML file; every failure (missing, a directory, unreadable, not UTF-8, not
+    TOML) is one ValueError naming the file."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{what} {str(p)!r} is a directory, not a TOML file")
+    if not p.exists():
+        raise ValueError(f"{what} {str(p)!r}: no such file")
+    try:
+        text = p.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise ValueError(f"{what} {p}: cannot read it ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{what} {p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{what} {p}: invalid TOML: {exc}") from None
+
+
 def _read(name_or_path: str | Path) -> tuple[dict, str]:
     s = str(name_or_path)
     if s in presets():
         return tomllib.loads((resources.files("uuvpid") / "presets" / f"{s}.toml").read_text()), s
     p = Path(s)
-    if not p.is_file():
+    if not p.exists():
         raise ValueError(f"config {s!r}: not a preset ({', '.join(presets())}) and no such file")
-    try:
-        return tomllib.loads(p.read_text()), str(p)
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"config {s}: invalid TOML: {exc}") from None
+    return read_toml(p, "config"), str(p)
 
 
 def _raw(name_or_path, depth: int = 0) -> dict:
     d, src = _read(name_or_path)
     if "preset" in d:
         _check(depth < 5, f"config {src}: preset chain too deep")
+        _check(isinstance(d["preset"], str) and d["preset"] != "",
+               f"config {src}: preset: expected a preset name or a file, got {_show(d['preset'])}")
         base = _raw(d.pop("preset"), depth + 1)
         d = _merge(base, d)
     return d
+
+
+def _prefixed(table: str, cls, msg: str) -> str:
+    """``msg`` of a table's validation with the table in front: ``table.field ...`` when it starts
+    with a field name, else ``table: ...``."""
+    if msg.startswith((f"{table}.", f"{table}:")):
+        return msg
+    short = table.rsplit(".", 1)[-1]
+    if msg.startswith(f"{short}."):  # the class's own prefix (e.g. "cmaes.sigma0: ...")
+        return f"{table}.{msg[len(short) + 1:]}"
+    head = re.match(r"[A-Za-z_][A-Za-z0-9_]*", msg)
+    if head and head.group(0) in {f.name for f in fields(cls)}:
+        return f"{table}.{msg}"
+    return f"{table}: {msg}"
 
 
 def config_from_dict(d: dict, check_variants: bool = True) -> Config:
@@ -378,18 +470,20 @@ def config_from_dict(d: dict, check_variants: bool = True) -> Config:
             _check(isinstance(d[k], dict), f"[{k}] must be a table")
             try:
                 kw[k] = cls.from_dict(d[k])
-            except ValueError as exc:
-                raise ValueError(f"[{k}]: {exc}") from None
+            except (TypeError, ValueError) as exc:
+                raise ValueError(_prefixed(k, cls, str(exc))) from None
     if "variants" in d:
         kw["variants"] = d["variants"]
     scen = dict(SCENARIOS)
+    _check(isinstance(d.get("scenarios", {}), dict), "[scenarios] must be a table of scenario tables")
     for name, sd in d.get("scenarios", {}).items():
         _check(isinstance(sd, dict), f"[scenarios.{name}] must be a table")
         sd = {k: v for k, v in sd.items() if k != "name"}
         try:
             scen[name] = Scenario.from_dict(sd, base=replace(SCENARIOS.get(name, Scenario()), name=name))
         except ValueError as exc:
-            raise ValueError(f"[scenarios.{name}]: {exc}") from None
+            msg = re.sub(r"^(scenario( '[^']*')?: )+", "", str(exc))
+            raise ValueError(_prefixed(f"scenarios.{name}", Scenario, msg)) from None
     kw["scenarios"] = scen
     cfg = Config(**kw)
     if check_variants:
@@ -398,12 +492,23 @@ def config_from_dict(d: dict, check_variants: bool = True) -> Config:
     return cfg
 
 
-def load_config(name_or_path: str | Path = "paper", overrides: dict | None = None) -> Config:
-    """Load a preset or TOML file (following ``preset = ...``), then apply nested ``overrides``."""
+def load_config(name_or_path: str | Path = "paper", overrides: dict | None = None, *,
+                check_variants: bool = True) -> Config:
+    """Load a preset or TOML file (following ``preset = ...``), then apply nested ``overrides``.
+
+    ``check_variants=False`` skips building the configs of the variants it would train (see
+    `config_from_dict`): for a variant's own resolved ``config.toml`` in a run directory.
+    """
     d = _raw(name_or_path)
     if overrides:
         d = _merge(d, overrides)
-    return config_from_dict(d)
+    src = str(name_or_path)
+    try:
+        return config_from_dict(d, check_variants=check_variants)
+    except ValueError as exc:
+        if src in presets() or str(exc).startswith("config "):
+            raise
+        raise ValueError(f"config {src}: {exc}") from None
 
 
 # ---------------------------------------------------------------------------------------------

@@ -255,6 +255,9 @@ def state_derivative(vehicle, eta, nu, tau, current=None) -> tuple[np.ndarray, n
     -------
     eta_dot, nu_dot : ndarray, shape (..., 6)
     """
+    from .vehicle import load_vehicle
+
+    vehicle = load_vehicle(vehicle)  # a Vehicle, a built-in name or a TOML path, like elsewhere
     e, lead = as_batch(eta, 6, "eta")
     shape = lead
     v, _ = as_batch(np.broadcast_to(nu, shape + (6,)), 6, "nu")

@@ -139,10 +139,14 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
             from .floor import thrust_floor
 
             fl = thrust_floor(plant, ep, steps=T, dt=config.sim.dt, horizon=config.evaluate.floor_horizon)
+            ok = np.isfinite(fl.mse)  # NaN: the QP solver gave up on that episode
+            nan_or = lambda x: float(x) if np.isfinite(x) else None  # noqa: E731
             metrics[sname]["floor"] = {
-                "mse": float(np.mean(fl.mse)), "mse_std": float(np.std(fl.mse)),
-                "mse_per_episode": [float(x) for x in fl.mse], "horizon": int(fl.horizon),
-                "saturated_pct": float(np.mean(fl.saturated_pct)), "episodes": int(E), "steps": int(T),
+                "mse": nan_or(np.mean(fl.mse[ok])) if ok.any() else None,
+                "mse_std": nan_or(np.std(fl.mse[ok])) if ok.any() else None,
+                "mse_per_episode": [nan_or(x) for x in fl.mse], "horizon": int(fl.horizon),
+                "saturated_pct": nan_or(np.mean(fl.saturated_pct[ok])) if ok.any() else None,
+                "unsolved": int(np.sum(~ok)), "episodes": int(E), "steps": int(T),
                 "note": "idealised thrust-limited bound (open loop, linearised at rest), not a controller"}
         add_paired_statistics(metrics[sname])
     bar.close()
@@ -208,9 +212,12 @@ def merge_results(a: EvalResult, metrics: dict, series: dict) -> EvalResult:
 
 def load_timeseries(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
     """Read ``timeseries.npz`` back into ``{"scenario__controller": {field: array}}``."""
+    from .artifacts import load_npz
+
     out: dict[str, dict[str, np.ndarray]] = {}
-    with np.load(path) as z:
-        for key in z.files:
-            pair, field = key.rsplit("__", 1)
-            out.setdefault(pair, {})[field] = z[key]
+    for key, arr in load_npz(path, "uuvpid time series").items():
+        pair, sep, field = key.rpartition("__")
+        if not sep:
+            raise ValueError(f"{path}: not a uuvpid time series (key {key!r})")
+        out.setdefault(pair, {})[field] = arr
     return out

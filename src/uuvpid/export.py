@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .artifacts import find_policy, load_policy
+from .artifacts import atomic_write_bytes, atomic_write_text, find_policy, load_npz, load_policy
 from .control import ConstantGains, LBPolicy, LyapunovPID
 from .lyapunov import CERT_FLOOR, EPS_MAX, EPS_MIN
 from .policy import DEFAULT_INPUT_SCALE, N_HIDDEN, N_IN, N_OUT, SIGMA_MIN
@@ -23,7 +23,8 @@ from .runtime import BUNDLE_FORMAT, BUNDLE_VERSION, bundle_hash
 from .simulator import CONTROL_DT
 from .vehicle import load_vehicle
 
-__all__ = ["bundle_from_controller", "export_bundle", "export_onnx", "find_policy"]
+__all__ = ["bundle_from_controller", "bundle_of_policy", "export_bundle", "export_onnx", "find_policy",
+           "onnx_available"]
 
 LAYERS = [{"name": "hidden1", "in": N_IN, "out": N_HIDDEN, "activation": "sigmoid"},
           {"name": "hidden2", "in": N_HIDDEN, "out": N_HIDDEN, "activation": "sigmoid"},
@@ -49,6 +50,8 @@ def bundle_from_controller(controller, model="rexrov2", dt: float = CONTROL_DT,
         a = np.asarray(controller.action(), dtype=float)
         if a.ndim != 1:
             raise ValueError("export one parameter set (shape (19,)), not a population")
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(np.asarray(controller.P, dtype=float)))):
+            raise ValueError(f"cannot export {controller.name!r}: its parameters or P contain NaN or inf")
         P = np.asarray(controller.P, dtype=float)
         Pi = np.linalg.inv(P)
         M = np.stack([P @ np.diag(a[6 * k:6 * k + 6]) @ Pi for k in range(3)])
@@ -58,6 +61,10 @@ def bundle_from_controller(controller, model="rexrov2", dt: float = CONTROL_DT,
         w = np.asarray(controller.weights, dtype=float)
         if w.ndim != 1:
             raise ValueError("export one policy (weights of shape (2918,)), not a population")
+        for k, a in (("weights", w), ("P", controller.P), ("offset", controller.offset),
+                     ("offset_scale", controller.offset_scale)):
+            if a is not None and not np.all(np.isfinite(np.asarray(a, dtype=float))):
+                raise ValueError(f"cannot export {controller.name!r}: its {k} contain NaN or inf")
         b["controller"] = {"kind": "policy", "name": controller.name}
         b["policy"] = {"layers": LAYERS, "weights": w.tolist(),
                        "input": "x = [p = J^-T M nu (6), eta (6), I = sum dt e (6)], times input_scale",
@@ -76,6 +83,9 @@ def bundle_from_controller(controller, model="rexrov2", dt: float = CONTROL_DT,
                          "action_scale": (np.ones(19) if controller.offset_scale is None
                                           else np.asarray(controller.offset_scale, float)).tolist()}
     elif isinstance(controller, LyapunovPID):
+        if not (np.all(np.isfinite(np.asarray(controller.M, dtype=float)))
+                and np.isfinite(float(controller.eps))):
+            raise ValueError(f"cannot export {controller.name!r}: its M or eps contain NaN or inf")
         b["controller"] = {"kind": "fixed", "name": controller.name,
                            "M": np.asarray(controller.M).tolist(), "eps": controller.eps}
         b["gain_map"] = {"alpha_mode": controller.alpha_mode, "eps_clip": [EPS_MIN, EPS_MAX],
@@ -92,16 +102,33 @@ def export_bundle(source: str | Path, out: str | Path, variant: str = "lb",
     out = Path(out)
     if out.exists() and not overwrite:
         raise ValueError(f"{out} already exists (pass --overwrite to replace it)")
+    if out.is_dir():
+        raise ValueError(f"{out} is a directory, not a bundle file name")
+    bundle = bundle_of_policy(source, variant=variant, deterministic=deterministic)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out, json.dumps(bundle, indent=1) + "\n")
+    return out
+
+
+def bundle_of_policy(source: str | Path, variant: str = "lb", deterministic: bool = False) -> dict:
+    """The bundle dict of the policy in ``source`` (a run directory or policy.npz); writes nothing."""
     path = find_policy(source, variant)
     pol = load_policy(path, deterministic=deterministic, variant=variant)
-    with np.load(path, allow_pickle=False) as z:
-        model = str(z["model"]) if "model" in z.files else "rexrov2"
+    z = load_npz(path, "uuvpid policy file")
+    try:
+        model = str(z["model"]) if "model" in z else "rexrov2"
         prov = {"policy_file": str(path), "config_hash": str(z["config_hash"]),
                 "variant": str(z["variant"]), "selected": str(z["selected"])}
-    bundle = bundle_from_controller(pol, model=model, provenance=prov)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(bundle, indent=1) + "\n")
-    return out
+    except KeyError as exc:
+        raise ValueError(f"{path}: not a uuvpid policy file (missing field {exc})") from None
+    return bundle_from_controller(pol, model=model, provenance=prov)
+
+
+def onnx_available() -> bool:
+    """True if the optional extra ``export`` (the ``onnx`` package) is installed."""
+    import importlib.util
+
+    return importlib.util.find_spec("onnx") is not None
 
 
 def export_onnx(policy: LBPolicy, out: str | Path) -> Path:
@@ -117,6 +144,12 @@ def export_onnx(policy: LBPolicy, out: str | Path) -> Path:
         raise ValueError("ONNX export needs the optional extra: pip install 'uuvpid[export]'") from None
     from .policy import unflatten
 
+    if not isinstance(policy, LBPolicy):
+        raise ValueError("ONNX export needs a policy network (an LBPolicy), not "
+                         f"{getattr(policy, 'name', type(policy).__name__)!r}")
+    w = np.asarray(policy.weights, dtype=float)
+    if w.ndim != 1 or not np.all(np.isfinite(w)):
+        raise ValueError("ONNX export needs one finite weight vector of shape (2918,)")
     W1, b1, W2, b2, Wm, bm, Ws, bs = unflatten(np.asarray(policy.weights))
     scale = DEFAULT_INPUT_SCALE if policy.input_scaling else np.ones(N_IN)
     W1 = W1 * scale[None, :]
@@ -143,5 +176,5 @@ def export_onnx(policy: LBPolicy, out: str | Path) -> Path:
     model = helper.make_model(graph, producer_name="uuvpid", opset_imports=[helper.make_opsetid("", 17)])
     onnx.checker.check_model(model)
     out = Path(out)
-    onnx.save(model, str(out))
+    atomic_write_bytes(out, model.SerializeToString())
     return out

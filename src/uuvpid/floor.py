@@ -220,7 +220,7 @@ def _solve_qp(P, A, n_eq: int, n_box: int, beq: np.ndarray):
                                     settings)
     sol = solver.solve()
     if str(sol.status) not in ("Solved", "AlmostSolved"):
-        raise RuntimeError(f"thrust floor: the QP solver stopped with status {sol.status}")
+        return None, math.nan, math.nan  # e.g. a vehicle whose forces at rest dwarf its thrust
     return np.asarray(sol.x), float(sol.obj_val), float(sol.obj_val_dual)
 
 
@@ -254,6 +254,8 @@ def thrust_floor(vehicle, episodes, steps: int | None = None, dt: float = 0.05,
     Returns
     -------
     FloorResult
+        Episodes whose QP the solver could not solve (e.g. a vehicle whose forces at rest dwarf
+        its thrust) have NaN entries.
 
     Raises
     ------
@@ -308,6 +310,9 @@ def thrust_floor(vehicle, episodes, steps: int | None = None, dt: float = 0.05,
         beq = c[e] @ Cd.T  # (H, 12): x_{k+1} - Ad x_k - Bs u_k = Cd c_k, with Ad x_0 in the first
         beq[0] += Ad @ x0[e]
         z, _, dual = _solve_qp(P, Aqp, n_eq, n_box, beq.ravel())
+        if z is None:  # the solver gave up: no floor for this episode (NaN), the others go on
+            thrust[e], lower[e] = np.nan, np.nan
+            continue
         thrust[e] = np.clip(z[12 * H:].reshape(H, n), -1.0, 1.0) * fmax
         lower[e] = max(dual, 0.0)  # sum e2 at the dual point: a certified lower bound
     # the reported trajectory: the discrete model under the returned thrust, all episodes at once

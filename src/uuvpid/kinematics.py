@@ -19,7 +19,7 @@ import numpy as np
 from . import _numba_cache  # noqa: F401  (before any kernel is compiled)
 from numba import njit
 
-__all__ = ["euler_rate_matrix", "euler_rate_matrix_inv", "jacobian", "jacobian_inv", "rotation", "wrap"]
+__all__ = ["POSE_COS_MIN", "check_pose", "euler_rate_matrix", "euler_rate_matrix_inv", "jacobian", "jacobian_inv", "rotation", "wrap"]
 
 _TWO_PI = 2.0 * math.pi
 _COS_MIN = 1e-9  # guards 1/cos(theta) at theta = +-90 deg, where T is singular
@@ -188,14 +188,55 @@ def _jacobian_many(eta, out, inverse):
             _jacobian(eta[n], out[n])
 
 
+def _brief(x, n: int = 60) -> str:
+    r = repr(x)
+    return r if len(r) <= n else r[:n - 3] + "..."
+
+
+def broadcast(x, shape: tuple, name: str) -> np.ndarray:
+    """``np.broadcast_to(x, shape)`` whose error names the argument."""
+    try:
+        return np.broadcast_to(np.asarray(x, dtype=float), shape)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name}: expected numbers broadcastable to shape {shape}, got "
+                         f"{_brief(x)}") from None
+
+
 def as_batch(x, last: int, name: str) -> tuple[np.ndarray, tuple[int, ...]]:
     """Check ``x[..., last]``, reject NaN, return it as contiguous float64 (N, last) and the lead shape."""
-    a = np.asarray(x, dtype=float)
+    if isinstance(x, (str, bytes)):
+        raise ValueError(f"{name}: expected numbers of shape (..., {last}), got {_brief(x)}")
+    try:
+        a = np.asarray(x, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name}: expected numbers of shape (..., {last}), got {_brief(x)}") from None
     if a.ndim == 0 or a.shape[-1] != last:
         raise ValueError(f"{name}: expected shape (..., {last}), got {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{name}: contains NaN or inf")
     return np.ascontiguousarray(a.reshape(-1, last)), a.shape[:-1]
+
+
+POSE_COS_MIN = 1e-3  # |cos(pitch)| below this (within ~0.057 deg of +-90 deg) is refused as a pose
+
+
+def check_pose(eta, name: str = "eta0") -> tuple[np.ndarray, tuple[int, ...]]:
+    """The pose guard: ``eta`` (..., 6) finite, pitch not within ~0.06 deg of +-90 deg.
+
+    At pitch = +-90 deg the zyx Euler angles are singular (T(Theta) has 1/cos(theta)), so a
+    simulation cannot start there. Returns ``as_batch(eta, 6, name)``; raises one ValueError
+    naming ``name`` otherwise.
+    """
+    if isinstance(eta, (str, bytes)):
+        raise ValueError(f"{name}: expected 6 numbers (x, y, z, phi, theta, psi), got {_brief(eta)}")
+    try:
+        e, lead = as_batch(eta, 6, name)
+    except (TypeError, OverflowError):
+        raise ValueError(f"{name}: expected numbers of shape (..., 6), got {_brief(eta)}") from None
+    if np.any(np.abs(np.cos(e[:, 4])) < POSE_COS_MIN):
+        raise ValueError(f"{name}: pitch within 0.06 deg of +-90 deg, where the Euler angles are "
+                         "singular")
+    return e, lead
 
 
 def wrap(angle):

@@ -139,8 +139,10 @@ def add_paired_statistics(per_scenario: dict, reference: str = "naive") -> dict:
                 "better_episodes": int(np.sum(r < 1)), "episodes": int(r.size)}
             if not both.all():
                 m[f"paired_vs_{reference}"]["skipped_diverged"] = int(np.sum(~both))
-        if floor is not None and c not in NON_CONTROLLER_KEYS and floor.get("mse", 0) > 0:
-            m["mse_over_floor"] = float(m["mse"] / floor["mse"])
+        fmse, cmse = (floor or {}).get("mse"), m.get("mse")
+        if (c not in NON_CONTROLLER_KEYS and isinstance(fmse, float) and fmse > 0
+                and isinstance(cmse, (int, float)) and np.isfinite(cmse)):
+            m["mse_over_floor"] = float(cmse / fmse)
     return per_scenario
 
 

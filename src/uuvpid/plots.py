@@ -25,74 +25,25 @@ controllers at 100 % parameter stability) stay distinguishable.
 
 from __future__ import annotations
 
-import csv
+import json
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from . import registry as _registry
 from .metrics import controllers_of
 
 __all__ = ["CONTROLLER_COLORS", "FIGURE_DPI", "controller_color", "controller_label",
-           "figure_names", "plot_errors", "plot_mse", "plot_run", "plot_stability",
-           "plot_training_curves", "read_train_logs", "scenario_title"]
+           "check_run", "figure_names", "plot_errors", "plot_mse", "plot_run", "plot_stability",
+           "plot_training_curves", "read_metrics", "read_timeseries", "read_train_logs",
+           "scenario_title"]
 
 FIGURE_DPI = 110
 
-CONTROLLER_COLORS = {
-    "naive": "#1f77b4",              # blue, as in the paper
-    "lb": "#ff7f0e",                 # orange, as in the paper
-    "lb_constrained": "#2ca02c",     # green
-    "naive_alpha_paper": "#9467bd",  # purple
-    "lb_scaled": "#d62728",          # red
-    "lb_alpha_paper": "#8c564b",     # brown
-    "lb_constrained_orth": "#17becf",  # cyan
-    "lb_crn": "#e377c2",             # pink
-    "lb_improved": "#000000",        # black
-    "lb_deterministic": "#ff7f0e",   # lb's orange, drawn dashed
-    "lb_certified": "#8c564b",       # brown
-    "constant": "#bcbd22",           # olive
-    "constant_certified": "#2ca02c",  # green
-    "residual_certified": "#d62728",  # red
-    "tuned": "#000000",              # black
-    "drl_sac": "#bcbd22",            # olive
-    "drl_ppo": "#7f7f7f",            # grey
-}
-_EXTRA_COLORS = ("#e377c2", "#17becf", "#bcbd22", "#7f7f7f", "#000000")
-_LINESTYLES = {
-    "naive": "-",
-    "lb": "-",
-    "lb_constrained": "--",
-    "naive_alpha_paper": (0, (1.5, 1.5)),
-    "lb_scaled": "-.",
-    "lb_alpha_paper": (0, (6, 2, 1.5, 2)),
-    "lb_deterministic": (0, (4, 2)),
-    "lb_certified": "--",
-    "constant": (0, (1.5, 1.5)),
-    "residual_certified": "--",
-    "tuned": (0, (5, 2)),
-}
-_LINEWIDTHS = {"naive": 2.6, "lb": 2.0, "tuned": 2.2}
-_LABELS = {
-    "naive": "naive PID",
-    "lb": "LB PID",
-    "lb_constrained": "LB PID, positive actions",
-    "naive_alpha_paper": "naive PID, paper's alpha",
-    "lb_scaled": "LB PID, scaled inputs",
-    "lb_alpha_paper": "LB PID, paper's alpha",
-    "lb_constrained_orth": "LB PID, positive actions, orthogonal P",
-    "lb_crn": "LB PID, common random numbers in training",
-    "lb_improved": "LB PID, all improvements",
-    "lb_deterministic": "LB PID, mean action (no sampling)",
-    "lb_certified": "LB PID, certified map",
-    "constant": "constant gains (CMA-ES)",
-    "constant_certified": "certified constant gains (CMA-ES)",
-    "residual_certified": "certified residual policy (CMA-ES)",
-    "tuned": "tuned PID (best certified)",
-    "drl_sac": "PID tuned by SAC (DRL baseline)",
-    "drl_ppo": "PID tuned by PPO (DRL baseline)",
-}
+# colours, labels and line styles come from the controller registry (uuvpid.registry)
+CONTROLLER_COLORS = {c: s.color for c, s in _registry.CONTROLLERS.items()}
 _SCENARIO_TITLES = {
     "nominal": "nominal (no disturbance)",
     "sensor_noise": "sensor noise (noisy position and orientation feedback)",
@@ -103,14 +54,12 @@ _DOF_COLORS = ("#d62728", "#2ca02c", "#1f77b4")  # x/phi red, y/theta green, z/p
 
 def controller_color(name: str) -> str:
     """The fixed colour of a controller (unknown names get a stable colour from their hash)."""
-    if name in CONTROLLER_COLORS:
-        return CONTROLLER_COLORS[name]
-    return _EXTRA_COLORS[sum(map(ord, name)) % len(_EXTRA_COLORS)]
+    return _registry.spec(name).color
 
 
 def controller_label(name: str) -> str:
     """A readable legend label for a controller name."""
-    return _LABELS.get(name, name)
+    return _registry.spec(name).label
 
 
 def scenario_title(name: str) -> str:
@@ -119,14 +68,16 @@ def scenario_title(name: str) -> str:
 
 
 def _style(name: str) -> dict:
-    return {"color": controller_color(name), "linestyle": _LINESTYLES.get(name, "-"),
-            "linewidth": _LINEWIDTHS.get(name, 1.6), "label": controller_label(name)}
+    s = _registry.spec(name)
+    return {"color": s.color, "linestyle": s.linestyle, "linewidth": s.linewidth, "label": s.label}
 
 
-def _order(names) -> list[str]:
-    """Controllers in a stable order: the known ones first (naive, lb, ...), then the rest."""
-    known = [c for c in CONTROLLER_COLORS if c in names]
-    return known + sorted(c for c in names if c not in CONTROLLER_COLORS)
+def order_controllers(names) -> list[str]:
+    """Controllers in a stable order: the registered ones first (naive, lb, ...), then the rest."""
+    return _registry.order(names)
+
+
+_order = order_controllers  # the old private name, kept for callers outside this module
 
 
 def _new_figure(figsize, nrows: int = 1, sharex: bool = True):
@@ -167,9 +118,10 @@ def read_train_logs(train_dir: str | Path) -> dict[str, dict[str, np.ndarray]]:
     root = Path(train_dir)
     if not root.is_dir():
         return out
+    from .artifacts import read_csv_rows
+
     for log in sorted(root.glob("*/train_log.csv")):
-        with open(log, newline="") as f:
-            rows = list(csv.DictReader(f))
+        rows = read_csv_rows(log, "training log")
         if not rows:
             continue
         try:  # an empty cell (e.g. an epoch whose validation cost was not scored) reads as NaN
@@ -476,6 +428,64 @@ def _run_dt_and_steps(run: Path) -> tuple[float, int | None]:
     return 0.05, None
 
 
+def read_metrics(path: str | Path) -> dict:
+    """``metrics.json`` of a run: {scenario: {controller: {metric: value}}}, checked.
+
+    A damaged file, or one that is not a non-empty table of scenarios each naming at least one
+    controller (``[]``, ``{}``), is one ValueError naming it.
+    """
+    from .artifacts import load_json
+
+    m = load_json(path, "metrics file")
+    if not isinstance(m, dict) or not m:
+        raise ValueError(f"{path}: expected a non-empty table {{scenario: {{controller: metrics}}}}, "
+                         f"got {json.dumps(m)[:40]}")
+    for s, per in m.items():
+        if not isinstance(per, dict) or not controllers_of(per):
+            raise ValueError(f"{path}: scenario {s!r}: expected a table of controllers, got "
+                             f"{json.dumps(per)[:40]}")
+        for c, v in per.items():
+            if not isinstance(v, dict):
+                raise ValueError(f"{path}: {s}.{c}: expected a table of metrics, got {json.dumps(v)[:40]}")
+    return m
+
+
+def read_timeseries(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
+    """``timeseries.npz`` of a run as {"scenario__controller": {field: array}}; damaged: ValueError."""
+    from .artifacts import load_npz
+
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for key, a in load_npz(path, "timeseries file").items():
+        pair, sep, fld = key.rpartition("__")
+        if not sep or not pair or not fld:
+            raise ValueError(f"{path}: not a uuvpid timeseries file (array {key!r} is not "
+                             "scenario__controller__field)")
+        out.setdefault(pair, {})[fld] = a
+    for pair, d in out.items():
+        if "eta" not in d or d["eta"].ndim != 3 or d["eta"].shape[-1] != 6:
+            raise ValueError(f"{path}: {pair}: expected eta of shape (episodes, steps, 6)")
+    return out
+
+
+def check_run(run_dir: str | Path) -> None:
+    """Read everything `plot_run` and the report read, so that a damaged file fails before any
+    figure is written: ``metrics.json``, ``timeseries.npz``, ``run.json``, ``train/*/train_log.csv``."""
+    run = Path(run_dir)
+    if not (run / "metrics.json").is_file():
+        raise ValueError(f"{run}: no metrics.json (not an evaluated run directory)")
+    if not (run / "timeseries.npz").is_file():
+        raise ValueError(f"{run}: no timeseries.npz (not an evaluated run directory)")
+    read_metrics(run / "metrics.json")
+    read_timeseries(run / "timeseries.npz")
+    if (run / "run.json").exists():
+        from .artifacts import load_json
+
+        info = load_json(run / "run.json", "run facts file")
+        if not isinstance(info, dict):
+            raise ValueError(f"{run / 'run.json'}: expected a table of run facts")
+    read_train_logs(run / "train")
+
+
 def plot_run(run_dir: str | Path, *, dpi: int = FIGURE_DPI) -> list[Path]:
     """Draw every figure of a run directory into ``run_dir/figures/`` (PNG).
 
@@ -487,26 +497,23 @@ def plot_run(run_dir: str | Path, *, dpi: int = FIGURE_DPI) -> list[Path]:
     list of Path
         The PNG files written, training curve first, then per scenario: MSE, stability, errors.
     """
-    import json
-
-    from .evaluate import load_timeseries
-
     run = Path(run_dir)
     mpath, tpath = run / "metrics.json", run / "timeseries.npz"
     if not mpath.is_file():
         raise ValueError(f"{run}: no metrics.json (not an evaluated run directory)")
     if not tpath.is_file():
         raise ValueError(f"{run}: no timeseries.npz (not an evaluated run directory)")
-    metrics = json.loads(mpath.read_text())
-    ts = load_timeseries(tpath)
+    metrics = read_metrics(mpath)
+    ts = read_timeseries(tpath)
     dt, train_steps = _run_dt_and_steps(run)
     figdir = run / "figures"
     figdir.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
+    from .artifacts import atomic_savefig
 
-    def save(fig, name: str) -> None:
+    def save(fig, name: str) -> None:  # a complete PNG or none: temporary name, then a rename
         p = figdir / name
-        fig.savefig(p, dpi=dpi)
+        atomic_savefig(fig, p, dpi=dpi)
         written.append(p)
 
     logs = read_train_logs(run / "train")

@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from .metrics import RIGOROUS_TOL, controllers_of
-from .plots import _order, controller_label, figure_names, read_train_logs, scenario_title
+from .plots import controller_label, figure_names, read_train_logs, scenario_title
+from .registry import order as _order
 
 __all__ = ["Claim", "GAP_PP", "NOT_REPRODUCED", "NOT_TESTABLE", "REPRODUCED", "SIMILAR_PP",
            "evaluate_claims", "write_report"]
@@ -709,5 +710,7 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
     L += ["## Files", ""] + [f"- `{k}{'/' if (run / k).is_dir() else ''}`: {v}" for k, v in files.items()
                              if (run / k).exists()] + ["- `report.md`: this report", ""]
     out = run / "report.md"
-    out.write_text("\n".join(L))
+    from .artifacts import atomic_write_text
+
+    atomic_write_text(out, "\n".join(L))
     return out

@@ -98,12 +98,24 @@ class Controller:
     """A trained LB-PID (or the naive PID) from a bundle, stepped one measurement at a time."""
 
     def __init__(self, bundle: dict):
+        if not isinstance(bundle, dict):
+            raise ValueError(f"not a {BUNDLE_FORMAT} bundle (expected a JSON object, got "
+                             f"{type(bundle).__name__})")
         if bundle.get("format") != BUNDLE_FORMAT:
             raise ValueError(f"not a {BUNDLE_FORMAT} bundle (format = {bundle.get('format')!r})")
         if bundle.get("version") != BUNDLE_VERSION:
             raise ValueError(f"bundle version {bundle.get('version')!r} is not supported (expected {BUNDLE_VERSION})")
-        if "sha256" in bundle and bundle["sha256"] != bundle_hash(bundle):
+        if "sha256" not in bundle:  # mandatory: a bundle without it cannot be checked
+            raise ValueError("bundle has no sha256: it cannot be checked (re-export it with uuvpid export)")
+        if bundle["sha256"] != bundle_hash(bundle):
             raise ValueError("bundle hash mismatch: the file was modified or corrupted")
+        try:
+            self._load(bundle)
+        except (KeyError, TypeError, IndexError, AttributeError) as exc:
+            raise ValueError(f"malformed bundle ({type(exc).__name__}: {exc})") from None
+        self.reset()
+
+    def _load(self, bundle: dict) -> None:
         self.bundle = bundle
         m = bundle["model"]
         self.M = np.array(m["M"], dtype=float)
@@ -140,15 +152,23 @@ class Controller:
             self.sigma_min = float(pol["sigma_min"])
             self.P = np.array(g["P"], dtype=float)
             self.P_inv = np.linalg.inv(self.P)
-        self.reset()
 
     @classmethod
     def from_bundle(cls, path: str | Path) -> "Controller":
         """Load a controller bundle (JSON) written by `uuvpid export`."""
+        p = Path(path)
+        if p.is_dir():
+            raise ValueError(f"{p}: is a directory, not a controller bundle")
         try:
-            return cls(json.loads(Path(path).read_text()))
-        except (OSError, json.JSONDecodeError, KeyError) as exc:
-            raise ValueError(f"{path}: cannot read the controller bundle ({exc})") from None
+            bundle = json.loads(p.read_bytes().decode("utf-8"))
+        except OSError as exc:
+            raise ValueError(f"{p}: cannot read the controller bundle ({exc.strerror or exc})") from None
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise ValueError(f"{p}: not a readable controller bundle ({type(exc).__name__}: {exc})") from None
+        try:
+            return cls(bundle)
+        except ValueError as exc:
+            raise ValueError(f"{p}: {exc}") from None
 
     def reset(self) -> None:
         """Start a new episode: the integral of the error is set to zero."""

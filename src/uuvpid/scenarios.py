@@ -38,17 +38,35 @@ class GaussMarkov:
     def __post_init__(self):
         for k in ("mean", "mu", "sigma", "lo", "hi"):
             v = getattr(self, k)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
-                raise ValueError(f"{k} must be a number, got {v!r}")
+            # the bounds may be infinite (no clipping); the mean, rate and noise may not
+            finite = k not in ("lo", "hi")
+            if not _is_real(v) or v != v or (finite and not math.isfinite(v)):
+                raise ValueError(f"{k}: expected a {'finite ' if finite else ''}number, got {v!r}")
             object.__setattr__(self, k, float(v))
         if self.mu < 0 or self.sigma < 0:
             raise ValueError(f"mu and sigma must be >= 0, got mu={self.mu}, sigma={self.sigma}")
         if self.lo > self.hi:
             raise ValueError(f"lo must be <= hi, got lo={self.lo}, hi={self.hi}")
         if self.init_range is not None:
-            object.__setattr__(self, "init_range", tuple(float(x) for x in self.init_range))
-            if len(self.init_range) != 2 or self.init_range[0] > self.init_range[1]:
-                raise ValueError(f"init_range must be [low, high], got {self.init_range}")
+            r = self.init_range
+            if (not isinstance(r, (list, tuple)) or len(r) != 2
+                    or not all(_is_real(x) and math.isfinite(x) for x in r) or r[0] > r[1]):
+                raise ValueError(f"init_range: expected [low, high], two finite numbers with "
+                                 f"low <= high, got {r!r}")
+            object.__setattr__(self, "init_range", (float(r[0]), float(r[1])))
+
+
+def _is_real(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def _is_count(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+# Initial roll and pitch are drawn from U(-init_roll_pitch, init_roll_pitch): at most this, so that
+# no episode starts near pitch = +-90 deg, where the Euler angles are singular.
+MAX_INIT_ROLL_PITCH = 1.5  # rad (86 deg)
 
 
 def gauss_markov(process: GaussMarkov, x0: np.ndarray, xi: np.ndarray, dt: float) -> np.ndarray:
@@ -110,10 +128,13 @@ class Scenario:
             elif f.name.startswith("current_"):
                 if not isinstance(v, GaussMarkov):
                     raise ValueError(f"scenario {self.name!r}: {f.name} must be a table")
-            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v >= 0):
+            elif not _is_real(v) or not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"scenario {self.name!r}: {f.name} must be a finite number >= 0, got {v!r}")
             else:
                 object.__setattr__(self, f.name, float(v))
+        if self.init_roll_pitch > MAX_INIT_ROLL_PITCH:
+            raise ValueError(f"scenario {self.name!r}: init_roll_pitch must be <= {MAX_INIT_ROLL_PITCH} "
+                             f"rad (pitch +-90 deg is singular), got {self.init_roll_pitch}")
 
     @property
     def has_current(self) -> bool:
@@ -140,8 +161,11 @@ class Scenario:
                     raise ValueError(f"scenario: {k}: unknown key(s): {', '.join(bad)}")
                 try:
                     kw[k] = replace(getattr(base, k), **v)
-                except ValueError as exc:
-                    raise ValueError(f"scenario: {k}: {exc}") from None
+                except (TypeError, ValueError) as exc:
+                    msg = str(exc)
+                    field = msg.split(":", 1)[0]
+                    raise ValueError(f"scenario: {k}.{msg}" if field in {f.name for f in fields(GaussMarkov)}
+                                     else f"scenario: {k}: {msg}") from None
             else:
                 kw[k] = v
         try:
@@ -174,6 +198,8 @@ def get_scenario(name_or_scenario: "str | Scenario") -> Scenario:
     """A built-in scenario by name (``nominal``, ``sensor_noise``, ``actuator_noise_current``)."""
     if isinstance(name_or_scenario, Scenario):
         return name_or_scenario
+    if not isinstance(name_or_scenario, str):
+        raise ValueError(f"scenario: expected a name or a Scenario, got {name_or_scenario!r}")
     try:
         return SCENARIOS[name_or_scenario]
     except KeyError:
@@ -228,8 +254,21 @@ def sample_episodes(scenario: "str | Scenario", n: int, steps: int, n_thrusters:
     ``eta0`` (n, 6) overrides the random initial poses.
     """
     sc = get_scenario(scenario)
-    if n < 1 or steps < 1:
-        raise ValueError(f"need n >= 1 and steps >= 1, got n={n}, steps={steps}")
+    if not _is_count(n) or n < 1:
+        raise ValueError(f"n: expected an integer >= 1, got {n!r}")
+    if not _is_count(steps) or steps < 1:
+        raise ValueError(f"steps: expected an integer >= 1, got {steps!r}")
+    if not _is_real(dt) or not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt: expected a finite number > 0, got {dt!r}")
+    n, steps = int(n), int(steps)
+    if eta0 is not None:
+        from .kinematics import check_pose
+
+        e, _ = check_pose(eta0, "eta0")
+        try:
+            eta0 = np.broadcast_to(e.reshape(np.shape(eta0)), (n, 6))
+        except ValueError:
+            raise ValueError(f"eta0: expected shape (6,) or ({n}, 6), got {np.shape(eta0)}") from None
     T = steps
     e0 = np.empty((n, 6))
     sensor = np.zeros((n, T + 1, 6))

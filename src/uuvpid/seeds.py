@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .artifacts import atomic_write_text
 from .config import Config
 from .evaluate import evaluate, pick_tuned
 from .metrics import METRIC_KEYS, NON_CONTROLLER_KEYS
@@ -55,7 +56,8 @@ def _plot(summary: dict, per_seed: dict, scenario: str, path: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from .plots import _order, controller_color, controller_label, scenario_title
+    from .plots import controller_color, controller_label, scenario_title
+    from .registry import order as _order
 
     per = summary[scenario]
     names = _order(list(per))
@@ -117,13 +119,13 @@ def seed_study(config: Config, seeds, out_dir: str | Path, progress: bool = Fals
         _plot(summary, per_seed, sc, out / "figures" / f"seeds_{sc}.png")
     result = {"seeds": seeds, "evaluation_seed": config.seed, "config_hash": config.hash(),
               "wall_s": round(time.perf_counter() - t0, 2), "summary": summary, "per_seed": per_seed}
-    (out / "seeds.json").write_text(json.dumps(result, indent=2) + "\n")
+    atomic_write_text(out / "seeds.json", json.dumps(result, indent=2) + "\n")
     _write_md(out, result)
     return result
 
 
 def _write_md(out: Path, result: dict) -> None:
-    from .plots import _order
+    from .registry import order as _order
 
     L = [f"# Training-seed study: {len(result['seeds'])} seeds ({', '.join(map(str, result['seeds']))})",
          "", "Every LB variant trained once per seed; all evaluated on the same episodes (evaluation "
@@ -138,4 +140,4 @@ def _write_md(out: Path, result: dict) -> None:
             L.append(f"| `{c}` | {cell('mse', '.3g')} | {cell('state_stability_pct', '.1f')} | "
                      f"{cell('param_stability_paper_pct', '.1f')} | {cell('param_stability_rigorous_pct', '.1f')} |")
         L += ["", f"![{sc}](figures/seeds_{sc}.png)", ""]
-    (out / "seeds.md").write_text("\n".join(L) + "\n")
+    atomic_write_text(out / "seeds.md", "\n".join(L) + "\n")

@@ -13,12 +13,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import math
+import numbers
+
 import numpy as np
 from . import _numba_cache  # noqa: F401  (before any kernel is compiled)
 from numba import njit, prange
 
 from .dynamics import _rhs
-from .kinematics import as_batch
+from .kinematics import as_batch, broadcast, check_pose
 from .thrusters import _command, _lag, _wrench
 from .vehicle import Vehicle, load_vehicle
 
@@ -124,16 +127,37 @@ class Trajectory:
             return extras[name]
         raise AttributeError(name)
 
-    def save_npz(self, path: str | Path) -> None:
-        """Write all arrays to an .npz file."""
-        np.savez_compressed(path, t=self.t, eta=self.eta, nu=self.nu, **self.extras)
+    def save_npz(self, path: str | Path) -> Path:
+        """Write all arrays to an .npz file, atomically; returns the path written.
+
+        As with ``np.savez``, ``.npz`` is appended to a name without it (`uuvpid.artifacts.npz_path`).
+        """
+        from .artifacts import atomic_savez, npz_path
+
+        return atomic_savez(npz_path(path), compressed=True, t=self.t, eta=self.eta, nu=self.nu,
+                            **self.extras)
 
     @classmethod
     def load_npz(cls, path: str | Path) -> "Trajectory":
-        """Read a file written by `save_npz`."""
-        with np.load(path) as z:
-            d = {k: z[k] for k in z.files}
-        return cls(t=d.pop("t"), eta=d.pop("eta"), nu=d.pop("nu"), extras=d)
+        """Read a file written by `save_npz` (a damaged file is one ValueError naming it)."""
+        from .artifacts import load_npz
+
+        d = load_npz(path, "trajectory file")
+        try:
+            return cls(t=d.pop("t"), eta=d.pop("eta"), nu=d.pop("nu"), extras=d)
+        except KeyError as exc:
+            raise ValueError(f"{path}: not a trajectory file (missing {exc})") from None
+
+
+MAX_OPEN_LOOP_SAMPLES = 10_000_000  # steps of simulate_open_loop (its output is (..., n + 1, 6))
+
+
+def _finite_real(x) -> bool:
+    return isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _count(x) -> bool:
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool)
 
 
 def simulate_open_loop(vehicle, eta0, nu0, wrench, duration: float, dt: float) -> Trajectory:
@@ -155,14 +179,18 @@ def simulate_open_loop(vehicle, eta0, nu0, wrench, duration: float, dt: float) -
         Samples at t = 0, dt, ..., duration; ``eta``, ``nu`` of shape (..., T, 6).
     """
     v = load_vehicle(vehicle)
-    if not dt > 0 or not duration >= 0:
-        raise ValueError(f"dt must be > 0 and duration >= 0, got dt={dt}, duration={duration}")
+    if not _finite_real(dt) or not dt > 0:
+        raise ValueError(f"dt: expected a finite number > 0, got {dt!r}")
+    if not _finite_real(duration) or not duration >= 0:
+        raise ValueError(f"duration: expected a finite number >= 0, got {duration!r}")
     n = int(round(duration / dt))
     if abs(n * dt - duration) > 1e-9 * max(1.0, duration):
         raise ValueError(f"duration ({duration}) must be a multiple of dt ({dt})")
-    e, lead = as_batch(eta0, 6, "eta0")
-    nu, _ = as_batch(np.broadcast_to(nu0, lead + (6,)), 6, "nu0")
-    tau, _ = as_batch(np.broadcast_to(wrench, lead + (6,)), 6, "wrench")
+    if n > MAX_OPEN_LOOP_SAMPLES:
+        raise ValueError(f"duration / dt = {n} steps: at most {MAX_OPEN_LOOP_SAMPLES} are sampled")
+    e, lead = check_pose(eta0, "eta0")
+    nu, _ = as_batch(broadcast(nu0, lead + (6,), "nu0"), 6, "nu0")
+    tau, _ = as_batch(broadcast(wrench, lead + (6,), "wrench"), 6, "wrench")
     out_e = np.empty((e.shape[0], n + 1, 6))
     out_n = np.empty_like(out_e)
     _open_loop(v.kernel(), e, nu.copy(), tau.copy(), n, float(dt), out_e, out_n)
@@ -192,10 +220,12 @@ class BatchSimulator:
                  scenario="nominal", *, dt: float = CONTROL_DT, substeps: int = DEFAULT_SUBSTEPS):
         from .scenarios import get_scenario
 
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        if substeps < 1:
-            raise ValueError(f"substeps must be >= 1, got {substeps}")
+        if not _count(batch_size) or batch_size < 1:
+            raise ValueError(f"batch_size: expected an integer >= 1, got {batch_size!r}")
+        if not _count(substeps) or substeps < 1:
+            raise ValueError(f"substeps: expected an integer >= 1, got {substeps!r}")
+        if not _finite_real(dt) or not dt > 0:
+            raise ValueError(f"dt: expected a finite number > 0, got {dt!r}")
         self.vehicle = load_vehicle(vehicle)
         if self.vehicle.n_thrusters == 0:
             raise ValueError(f"vehicle {self.vehicle.name!r} has no thrusters: BatchSimulator sends "
@@ -212,15 +242,39 @@ class BatchSimulator:
         """
         from .scenarios import sample_episodes
 
+        from .scenarios import Episodes
+
+        B = self.batch_size
+        if eta0 is not None:
+            e, _ = check_pose(eta0, "eta0")
+            eta0 = broadcast(e.reshape(np.shape(eta0)), (B, 6), "eta0")
+        if nu0 is not None:
+            nu0, _ = as_batch(broadcast(nu0, (B, 6), "nu0"), 6, "nu0")
         if episodes is None:
-            rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-            episodes = sample_episodes(self.scenario, self.batch_size, steps,
+            if not _count(steps) or steps < 1:
+                raise ValueError(f"steps: expected an integer >= 1, got {steps!r}")
+            if not (rng is None or isinstance(rng, np.random.Generator) or _count(rng)):
+                raise ValueError(f"rng: expected a numpy Generator, an integer seed or None, got {rng!r}")
+            try:
+                rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+            except ValueError as exc:  # a negative seed
+                raise ValueError(f"rng: {exc}") from None
+            episodes = sample_episodes(self.scenario, B, int(steps),
                                        self.vehicle.n_thrusters, rng, self.dt, eta0=eta0)
-        if episodes.batch != self.batch_size:
-            raise ValueError(f"episodes: batch {episodes.batch} != batch_size {self.batch_size}")
+        elif not isinstance(episodes, Episodes):
+            raise ValueError(f"episodes: expected an Episodes, got {type(episodes).__name__}")
+        elif eta0 is not None:
+            raise ValueError("eta0: give the initial poses in episodes.eta0, not both")
+        if episodes.batch != B:
+            raise ValueError(f"episodes: batch {episodes.batch} != batch_size {B}")
+        if episodes.actuator.shape[-1] != self.vehicle.n_thrusters:
+            raise ValueError(f"episodes: actuator noise for {episodes.actuator.shape[-1]} thrusters, "
+                             f"the vehicle has {self.vehicle.n_thrusters}")
+        check_pose(episodes.eta0, "episodes.eta0")
+        as_batch(episodes.nu0, 6, "episodes.nu0")
         self.episodes = episodes
         self.eta = episodes.eta0.copy()
-        self.nu = episodes.nu0.copy() if nu0 is None else np.broadcast_to(nu0, (self.batch_size, 6)).copy()
+        self.nu = episodes.nu0.copy() if nu0 is None else nu0.copy()
         self.omega = np.zeros((self.batch_size, self.vehicle.n_thrusters))
         self.k = 0
         return self.measure()
@@ -254,7 +308,12 @@ class BatchSimulator:
 
     def run(self, controller, steps: int | None = None) -> Trajectory:
         """Run ``controller`` for ``steps`` control steps from the current state; true states sampled."""
+        if self.episodes is None:
+            raise RuntimeError("call reset() first")
         steps = self.episodes.steps - self.k if steps is None else steps
+        if not _count(steps) or not 0 <= steps <= self.episodes.steps - self.k:
+            raise ValueError(f"steps: expected an integer from 0 to {self.episodes.steps - self.k} "
+                             f"(the rest of the episode), got {steps!r}")
         eta = np.empty((self.batch_size, steps + 1, 6))
         nu = np.empty_like(eta)
         eta[:, 0], nu[:, 0] = self.eta, self.nu

@@ -11,12 +11,11 @@ the lower validation cost, when the config compares ``tuned``; ``tuned.json`` sa
 from __future__ import annotations
 
 import json
-import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-from .artifacts import atomic_write_text
+from .artifacts import atomic_write_bytes, atomic_write_text
 from .config import Config
 
 __all__ = ["reproduce"]
@@ -53,8 +52,20 @@ def reproduce(config: Config, out: str | Path, *, overwrite: bool = False, progr
     from .train import train
 
     t0 = time.perf_counter()
+    if not isinstance(config, Config):
+        raise ValueError(f"config: expected a uuvpid.config.Config, got {type(config).__name__}")
+    if baseline is not None:  # checked before hours of training, not after
+        from .baseline import ALGORITHMS, _sb3
+
+        if baseline not in ALGORITHMS:
+            raise ValueError(f"baseline: expected one of {', '.join(ALGORITHMS)}, got {baseline!r}")
+        if isinstance(baseline_steps, bool) or not isinstance(baseline_steps, int) or baseline_steps < 1:
+            raise ValueError(f"baseline_steps: expected an integer >= 1, got {baseline_steps!r}")
+        _sb3()
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"output directory {out} exists and is not a directory")
+    if out.exists() and any(out.iterdir()) and not overwrite:
         raise ValueError(f"output directory {out} already exists and is not empty "
                          "(choose another --out, or pass --overwrite)")
     out.mkdir(parents=True, exist_ok=True)
@@ -79,7 +90,7 @@ def reproduce(config: Config, out: str | Path, *, overwrite: bool = False, progr
         pols["tuned"] = pols[best]
         tdir = out / "train" / "tuned"
         tdir.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(out / "train" / best / "policy.npz", tdir / "policy.npz")
+        atomic_write_bytes(tdir / "policy.npz", (out / "train" / best / "policy.npz").read_bytes())
         atomic_write_text(tdir / "tuned.json", json.dumps(
             {"variant": best, "validation_cost": {v: val_cost[v] for v in val_cost if v in
                                                   ("constant_certified", "residual_certified")}},

@@ -231,16 +231,26 @@ def _load_checkpoint(path: Path, config: Config, opt):
         key = str(d.pop("resume_key"))
         wall = float(d.pop("wall_s"))
         rows = json.loads(str(d.pop("log_json")))
-        best = (float(d.pop("val_best_cost")), d.pop("val_best_x"), int(d.pop("val_best_epoch")))
-    except (KeyError, ValueError) as exc:
+        best = (float(d.pop("val_best_cost")), np.asarray(d.pop("val_best_x"), dtype=float),
+                int(d.pop("val_best_epoch")))
+        if not math.isfinite(wall) or wall < 0:
+            raise ValueError(f"wall_s = {wall}")
+        if not isinstance(rows, list) or not all(isinstance(r, dict) and set(LOG_COLUMNS) <= set(r)
+                                                 for r in rows):
+            raise ValueError("log_json is not a list of log rows")
+        if [r["epoch"] for r in rows] != list(range(1, len(rows) + 1)):
+            raise ValueError("the log's epochs are not 1, 2, ...")
+        if best[1].ndim != 1 or best[1].size not in (0, opt.dim):
+            raise ValueError(f"val_best_x has shape {best[1].shape}")
+    except (KeyError, ValueError, TypeError, IndexError, RecursionError) as exc:
         raise RunDirError(f"{path}: not a uuvpid training checkpoint ({exc})") from None
     if key != _resume_key(config):
         raise RunDirError(f"{path}: the checkpoint was made with a different configuration "
                           "(only train.epochs may change on --resume)")
     try:
         opt.load_state_dict(d)
-    except (KeyError, ValueError) as exc:
-        raise RunDirError(f"{path}: cannot restore the optimiser ({exc})") from None
+    except (KeyError, ValueError, TypeError, IndexError, AttributeError) as exc:
+        raise RunDirError(f"{path}: cannot restore the optimiser ({type(exc).__name__}: {exc})") from None
     return wall, rows, (best[0], best[1] if best[1].size else None, best[2])
 
 
@@ -267,6 +277,13 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
         A residual variant's constant solution (a trained ``constant_certified``, or its policy
         file / run directory).
     """
+    if not isinstance(config, Config):
+        raise ValueError(f"config: expected a uuvpid.config.Config, got {type(config).__name__}")
+    if stop_after is not None and (isinstance(stop_after, bool) or not isinstance(stop_after, int)
+                                   or stop_after < 0):
+        raise ValueError(f"stop_after: expected an integer >= 0, got {stop_after!r}")
+    if resume and out_dir is None:
+        raise RunDirError("resume needs the run directory (out_dir)")
     config = config.for_variant(variant)
     pc = config.policy
     plant = load_vehicle(config.vehicle.plant)
@@ -350,6 +367,10 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
                       dt=config.sim.dt, substeps=config.sim.substeps)
         c = np.where(np.isfinite(res.cost), res.cost, np.inf)
         cost = c if K == 1 else c.reshape(N, K).mean(axis=1)
+        if not np.any(np.isfinite(cost)):  # nothing to rank: the set-up, not the search, is broken
+            raise ValueError(f"training {variant}: every candidate of epoch {epoch} failed (cost inf "
+                             "or NaN): the closed loop diverges for all of them; check [sim], the "
+                             "scenarios and the vehicles")
         opt.tell(X, cost)
         elite = np.sort(cost)[:n_elites]
         vcost = None  # an empty cell: not scored at this epoch

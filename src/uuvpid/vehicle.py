@@ -176,27 +176,44 @@ class Vehicle:
 # Loading and validation
 
 
+MAX_ABS = 1e12  # no vehicle parameter is this large in SI units; larger ones overflow the model
+
+
 def _scalar(d: dict, key: str, where: str, positive: bool = True) -> float:
     v = d[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ValueError(f"{where}{key}: expected a number, got {v!r}")
-    v = float(v)
-    if not np.isfinite(v) or (positive and v <= 0):
-        raise ValueError(f"{where}{key}: must be a finite positive number, got {v}")
+    try:
+        v = float(v)
+    except OverflowError:
+        raise ValueError(f"{where}{key}: must be a finite positive number, got {v}") from None
+    if not np.isfinite(v) or (positive and v <= 0) or abs(v) > MAX_ABS:
+        raise ValueError(f"{where}{key}: must be a finite positive number below {MAX_ABS:g}, got {v}")
     return v
 
 
 def _array(d: dict, key: str, shapes: tuple[tuple[int, ...], ...], where: str = "") -> np.ndarray:
+    raw = d[key]
+    if isinstance(raw, (str, bytes, bool)) or _has_bool(raw):
+        raise ValueError(f"{where}{key}: expected an array of numbers, got {raw!r}")
     try:
-        a = np.array(d[key], dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{where}{key}: expected an array of numbers, got {d[key]!r}") from None
+        a = np.array(raw, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{where}{key}: expected an array of numbers, got {raw!r}") from None
     if a.shape not in shapes:
         want = " or ".join(str(s) for s in shapes)
         raise ValueError(f"{where}{key}: expected shape {want}, got {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{where}{key}: contains a non-finite value")
+    if np.any(np.abs(a) > MAX_ABS):
+        raise ValueError(f"{where}{key}: contains a value beyond +-{MAX_ABS:g}")
     return a
+
+
+def _has_bool(x) -> bool:
+    if isinstance(x, bool):
+        return True
+    return isinstance(x, (list, tuple)) and any(_has_bool(y) for y in x)
 
 
 def _check_keys(d: dict, required: tuple, optional: tuple, where: str) -> None:
@@ -220,6 +237,8 @@ def _spd(A: np.ndarray, field: str, semi: bool = False) -> None:
 def vehicle_from_dict(d: dict, source: str = "vehicle") -> Vehicle:
     """Build and validate a `Vehicle` from a dict in the TOML layout; raises ValueError naming the field."""
     where = f"{source}: "
+    if not isinstance(d, dict):
+        raise ValueError(f"{source}: expected a table of vehicle data")
     _check_keys(d, _REQUIRED, _OPTIONAL, where)
     if not isinstance(d["name"], str) or not d["name"]:
         raise ValueError(f"{where}name: expected a non-empty string")
@@ -238,6 +257,12 @@ def vehicle_from_dict(d: dict, source: str = "vehicle") -> Vehicle:
     if np.any((np.diag(Dl) if Dl.ndim == 2 else Dl) < 0):
         raise ValueError(f"{where}linear_damping: coefficients must be >= 0 (dissipative)")
     Dl = np.diag(Dl) if Dl.ndim == 1 else Dl
+    # D_l dissipates energy only if nu^T D_l nu >= 0 for every nu: its symmetric part must be PSD
+    # (negative off-diagonal terms are fine as long as they keep it so)
+    lmin = np.linalg.eigvalsh(0.5 * (Dl + Dl.T)).min()
+    if lmin < -1e-9 * max(1.0, np.abs(Dl).max()):
+        raise ValueError(f"{where}linear_damping: its symmetric part must be positive semi-definite "
+                         f"(dissipative); smallest eigenvalue {lmin:.6g}")
     Dq = _array(d, "quadratic_damping", ((6,),), where)
     if np.any(Dq < 0):
         raise ValueError(f"{where}quadratic_damping: coefficients must be >= 0 (dissipative)")
@@ -261,7 +286,12 @@ def vehicle_from_dict(d: dict, source: str = "vehicle") -> Vehicle:
     v = Vehicle(name=d["name"], mass=mass, gravity=gravity, density=density, volume=volume,
                 inertia=inertia, cog=cog, cob=cob, M_a=Ma, D_lin=Dl, D_quad=Dq,
                 thrusters=tuple(thrusters))
+    if not np.all(np.isfinite(v.M)):
+        raise ValueError(f"{where}mass matrix M_RB + M_A: not finite (mass, inertia or cog too large)")
     _spd(v.M, f"{where}mass matrix M_RB + M_A")
+    if not np.isfinite(np.linalg.cond(v.M)) or np.linalg.cond(v.M) > 1e14:
+        raise ValueError(f"{where}mass matrix M_RB + M_A: numerically singular "
+                         f"(condition number {np.linalg.cond(v.M):.3g})")
     if thrusters and np.linalg.matrix_rank(v.allocation) < 6:
         raise ValueError(f"{where}thrusters: the allocation matrix has rank "
                          f"{np.linalg.matrix_rank(v.allocation)} < 6 (not fully actuated)")
@@ -290,10 +320,18 @@ def load_vehicle(name_or_path: str | Path | Vehicle = "rexrov2") -> Vehicle:
         source = s
     else:
         path = Path(s)
+        if path.is_dir():
+            raise ValueError(f"vehicle {s!r} is a directory, not a vehicle TOML file")
         if not path.is_file():
             raise ValueError(f"unknown vehicle {s!r}: not a built-in ({', '.join(builtin_vehicles())}) "
                              "and no such file")
-        text, source = path.read_text(), str(path)
+        source = str(path)
+        try:
+            text = path.read_bytes().decode("utf-8")
+        except OSError as exc:
+            raise ValueError(f"{source}: cannot read the vehicle file ({exc.strerror or exc})") from None
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{source}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -1,0 +1,46 @@
+"""Every registered controller is known everywhere it must be: config, evaluation, figures."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from uuvpid import registry
+from uuvpid.config import CONTROLLERS, VARIANTS, load_config
+from uuvpid.evaluate import make_controller
+from uuvpid.plots import controller_color, controller_label
+
+
+@pytest.mark.parametrize("name", list(registry.CONTROLLERS))
+def test_registered_controller_conforms(name):
+    s = registry.spec(name)
+    assert s.name == name and s.label and re.fullmatch(r"#[0-9a-f]{6}", s.color)
+    assert s.kind in ("fixed", "trained", "derived", "external")
+    assert controller_label(name) == s.label and controller_color(name) == s.color
+    if s.kind != "external":
+        assert name in CONTROLLERS
+    if s.trained:
+        assert name in VARIANTS
+        cfg = load_config("paper").for_variant(name)  # the overrides resolve to a valid config
+        assert cfg.policy.parameterization in ("network", "constant", "residual")
+    if s.kind == "fixed":
+        assert make_controller(name, {}).kernel(2).member.shape == (2,)
+
+
+def test_tables_derive_from_the_registry():
+    assert tuple(VARIANTS) == registry.controller_names("trained")
+    assert set(CONTROLLERS) == set(registry.controller_names()) - set(registry.controller_names("external"))
+    assert registry.order(["tuned", "zzz", "naive", "lb"]) == ["naive", "lb", "tuned", "zzz"]
+    assert registry.spec("zzz").kind == "external"  # unknown names get a generic record
+
+
+def test_registry_loads_without_numba():
+    import subprocess
+    import sys
+
+    code = ("import sys, uuvpid.registry; "
+            "sys.exit(1 if any(m.startswith('numba') for m in sys.modules) else 0)")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+    assert np.isfinite(1.0)
