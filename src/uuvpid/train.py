@@ -289,8 +289,8 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
     plant = load_vehicle(config.vehicle.plant)
     model = load_vehicle(config.vehicle.model)
     if pc.parameterization == "residual" and base is None:
-        raise ValueError(f"variant {variant!r} corrects a constant solution: pass base= (a trained "
-                         f"{pc.residual_base!r} or its run directory)")
+        raise ValueError(f"variant {variant!r} corrects a constant solution: give it with --base "
+                         f"RUN_DIR (Python: base=...), a trained {pc.residual_base!r} or its run directory")
     if base is not None and not isinstance(base, ConstantGains):
         base = load_policy(base, variant=pc.residual_base or "constant_certified")
         if not isinstance(base, ConstantGains):
