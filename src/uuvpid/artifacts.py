@@ -17,6 +17,7 @@ variants existed lack the newer keys and load as the network parameterisation.
 from __future__ import annotations
 
 import csv
+import contextlib
 import io
 import json
 import math
@@ -39,19 +40,27 @@ class RunDirError(ValueError):
     """The run directory cannot be used (exists, or is not a resumable run)."""
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
-    path = Path(path)
+@contextlib.contextmanager
+def _atomic_file(path: Path):
+    """A binary file object that becomes ``path`` only when the block completes: a temporary file
+    in the same folder, flushed to disk, then renamed over ``path`` (removed on any error)."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            yield f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+    path = Path(path)
+    with _atomic_file(path) as f:
+        f.write(data)
     return path
 
 
@@ -71,16 +80,8 @@ def atomic_savefig(fig, path: str | Path, **kw) -> Path:
     """``fig.savefig(path)`` through a temporary file in the same folder and a rename."""
     path = Path(path)
     fmt = kw.pop("format", None) or path.suffix.lstrip(".") or "png"
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format=fmt, **kw)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with _atomic_file(path) as f:
+        fig.savefig(f, format=fmt, **kw)
     return path
 
 
