@@ -189,3 +189,43 @@ def test_tuned_preset_end_to_end_cli(tmp_path, capsys):
     assert main(["export", str(out), "--out", str(tmp_path / "c.json"), "--quiet"]) == 0
     bundle = json.loads((tmp_path / "c.json").read_text())
     assert bundle["provenance"]["variant"] == tuned_variant
+
+
+def test_common_episodes_are_exactly_the_same_k_for_every_candidate(monkeypatch):
+    """With common random numbers each candidate's K rows are the K episodes, in the same order."""
+    import uuvpid.train as tr
+
+    seen = []
+    real = tr.rollout
+
+    def spy(plant, kernel, episodes, **kw):
+        seen.append((episodes, np.asarray(kernel.member)))
+        return real(plant, kernel, episodes, **kw)
+
+    monkeypatch.setattr(tr, "rollout", spy)
+    cfg = _tiny(1)
+    vc = cfg.for_variant("constant_certified")
+    K = vc.train.episodes_per_candidate
+    train(cfg, "constant_certified")
+    ep, member = next((e, m) for e, m in seen if e.batch > K and m.max() > 0)  # a training epoch
+    N = member.max() + 1
+    for n in range(N):
+        rows = np.flatnonzero(member == n)
+        assert rows.size == K
+        np.testing.assert_array_equal(ep.eta0[rows], ep.eta0[np.flatnonzero(member == 0)])
+    assert len({tuple(np.round(x, 12)) for x in ep.eta0[:K]}) == K  # K distinct episodes
+
+
+def test_resume_with_per_variant_budgets_through_the_cli(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('preset = "tuned"\n[variants.constant_certified.train]\nepochs = 3\n'
+                   'episodes_per_candidate = 2\nvalidation_every = 2\nvalidation_episodes = 2\nsteps = 30\n')
+    out = tmp_path / "run"
+    args = ["train", "--config", str(cfg), "--variant", "constant_certified", "--out", str(out), "--quiet"]
+    assert main(args + ["--epochs", "1"]) == 0
+    assert main(["train", "--variant", "constant_certified", "--out", str(out), "--quiet",
+                 "--resume", "--epochs", "3"]) == 0
+    c = load_config(out / "config.toml")
+    assert c.train.episodes_per_candidate == 2 and c.train.epochs == 3
+    rows = (out / "train_log.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 3

@@ -68,6 +68,8 @@ def _config(args, overrides: dict | None = None, path=None):
         ov["seed"] = args.seed
     if getattr(args, "epochs", None) is not None:
         ov.setdefault("train", {})["epochs"] = args.epochs
+        if getattr(args, "variant", None):  # wins over a per-variant budget of the config too
+            ov.setdefault("variants", {}).setdefault(args.variant, {})["train"] = {"epochs": args.epochs}
     if getattr(args, "episodes", None) is not None:
         ov.setdefault("evaluate", {})["episodes"] = args.episodes
     if getattr(args, "steps", None) is not None and args.command == "evaluate":

@@ -269,6 +269,7 @@ class Config:
     optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
     cmaes: CMAESConfig = field(default_factory=CMAESConfig)
     variants: dict = field(default_factory=dict)  # {variant: nested overrides of its config}
+    variant: str = ""  # set on a config resolved for one trained variant (by `for_variant`)
 
     def __post_init__(self):
         _check(isinstance(self.name, str) and self.name != "",
@@ -290,6 +291,13 @@ class Config:
         else:
             _check(self.cem == CEMConfig(),
                    f"[cem] options are set but optimizer.name = {self.optimizer.name!r} ignores them")
+        _check(self.variant == "" or self.variant in VARIANTS,
+               f"variant: unknown variant {self.variant!r}; choose from {', '.join(VARIANTS)}")
+        _check(not (self.policy.certified and self.policy.alpha_mode == "paper"),
+               "policy.certified needs alpha_mode = 'corrected' (the paper's alpha breaks c4)")
+        _check(not (self.policy.parameterization == "constant" and self.optimizer.name == "cem"),
+               "policy.parameterization = 'constant' needs optimizer.name = 'cmaes' (CEM starts at "
+               "cem.init_mean and would ignore policy.start_omega)")
         _check(self.policy.parameterization != "residual" or self.policy.residual_base,
                "policy.residual_base: a residual policy needs the variant or policy it corrects")
         _check(isinstance(self.variants, dict), "[variants] must be a table")
@@ -315,6 +323,8 @@ class Config:
         d["scenarios"] = {k: v.to_dict() for k, v in self.scenarios.items()}
         if self.variants:
             d["variants"] = self.variants
+        if self.variant:
+            d["variant"] = self.variant
         return d
 
     def to_toml(self) -> str:
@@ -333,6 +343,8 @@ class Config:
         """The config a trained variant uses: this one with the variant's switches applied."""
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; choose from {', '.join(VARIANTS)}")
+        if self.variant == variant:  # already resolved (e.g. a run's own config.toml): as it is
+            return self
         d = self.to_dict()
         # what a variant IS comes from the variant, never from the config it is derived from
         # (a saved variant config.toml must not make `lb` a residual)
@@ -340,6 +352,7 @@ class Config:
         d = _merge(d, VARIANTS[variant])
         d = _merge(d, self.variants.get(variant, {}))
         d.pop("variants", None)
+        d["variant"] = variant
         try:
             return config_from_dict(d, check_variants=False)
         except ValueError as exc:
@@ -460,7 +473,7 @@ def config_from_dict(d: dict, check_variants: bool = True) -> Config:
     unknown = sorted(set(d) - known)
     if unknown:
         raise ValueError(f"config: unknown top-level key(s): {', '.join(unknown)}")
-    kw = {k: d[k] for k in ("name", "seed") if k in d}
+    kw = {k: d[k] for k in ("name", "seed", "variant") if k in d}
     for k, cls in (("vehicle", VehicleConfig), ("sim", SimConfig), ("policy", PolicyConfig),
                    ("train", TrainConfig), ("evaluate", EvalConfig), ("optimizer", OptimizerConfig)):
         if k in d:

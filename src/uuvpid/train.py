@@ -148,9 +148,10 @@ def parameterization(config: Config, base=None) -> Parameterization:
     if pc.parameterization == "residual":
         if not isinstance(base, ConstantGains):
             raise ValueError("a residual policy needs the constant solution it corrects (base=...)")
-        if base.certified != pc.certified or not np.array_equal(base.P, P):
-            raise ValueError(f"residual base {base.name!r}: its map (certified = {base.certified}, "
-                             "P) differs from the residual's")
+        if (base.certified, base.positive_actions, base.alpha_mode) != (
+                pc.certified, pc.positive_actions, pc.alpha_mode) or not np.array_equal(base.P, P):
+            raise ValueError(f"residual base {base.name!r}: its map (certified, positive actions, "
+                             "alpha mode or P) differs from the residual's")
         off = np.asarray(base.params, dtype=float)
         # the network's output is a correction relative to the base's size: in the linear range of
         # the softplus, Lambda = Lambda0 + scale * mu, so mu ~ 0.1 means ~10 % of Lambda0
@@ -198,18 +199,29 @@ def _repeat_episodes(ep: Episodes, reps: int) -> Episodes:
                        ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current", "action_noise")})
 
 
-def draw_episodes(config: Config, n: int, rng: np.random.Generator, n_thrusters: int) -> Episodes:
-    """``n`` training-distribution episodes: episode j from scenario ``mix[j % len(mix)]``."""
+def draw_episodes(config: Config, n: int, rng: np.random.Generator, n_thrusters: int,
+                  per_candidate: int | None = None) -> Episodes:
+    """``n`` training-distribution episodes from the scenario mix.
+
+    Episode j is from scenario ``mix[(j % per_candidate) % len(mix)]``: with ``per_candidate = K``
+    (rows j K .. j K + K - 1 belong to one candidate) every candidate gets the same mix of
+    scenarios; without it, ``mix[j % len(mix)]``.
+    """
     mix = config.train.scenario_mix
     if len(mix) == 1:
         return sample_episodes(config.scenario(mix[0]), n, config.train.steps, n_thrusters, rng,
                                config.sim.dt)
+    which = [(j % per_candidate if per_candidate else j) % len(mix) for j in range(n)]
     parts = []
-    for j, g in enumerate(rng.spawn(len(mix))):
-        count = len(range(j, n, len(mix)))
-        parts.append(sample_episodes(config.scenario(mix[j]), count, config.train.steps, n_thrusters,
+    for s, g in enumerate(rng.spawn(len(mix))):
+        count = which.count(s)
+        parts.append(sample_episodes(config.scenario(mix[s]), count, config.train.steps, n_thrusters,
                                      g, config.sim.dt) if count else None)
-    order = [(j % len(mix), j // len(mix)) for j in range(n)]
+    seen = [0] * len(mix)
+    order = []
+    for s in which:
+        order.append((s, seen[s]))
+        seen[s] += 1
     return Episodes(**{k: np.stack([getattr(parts[s], k)[i] for s, i in order]) for k in
                        ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current", "action_noise")})
 
@@ -285,6 +297,7 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
     if resume and out_dir is None:
         raise RunDirError("resume needs the run directory (out_dir)")
     config = config.for_variant(variant)
+    config = config.replace(variants={})  # folded in already (a resolved config may carry them)
     pc = config.policy
     plant = load_vehicle(config.vehicle.plant)
     model = load_vehicle(config.vehicle.model)
@@ -355,14 +368,11 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
         X = opt.ask()
         rng = _episode_rng(ep_ss, 0 if tr.fixed_episodes else epoch)
         if tr.common_random_numbers:  # one draw of K episodes, shared by every candidate
+            # N copies of the K episodes one after another: candidate n (member = row // K) runs
+            # rows n K .. n K + K - 1, i.e. exactly the K episodes, in the same order as every other
             ep = _stack_episodes(draw_episodes(config, K, rng, plant.n_thrusters), N)
-            if K > 1:  # rows candidate-major: candidate n runs rows n K .. n K + K - 1
-                ep = Episodes(**{k: getattr(ep, k).reshape((K, N) + getattr(ep, k).shape[1:])
-                                 .swapaxes(0, 1).reshape((N * K,) + getattr(ep, k).shape[1:])
-                                 for k in ("eta0", "nu0", "sensor", "sensor_nu", "actuator",
-                                           "current", "action_noise")})
         else:
-            ep = draw_episodes(config, N * K, rng, plant.n_thrusters)
+            ep = draw_episodes(config, N * K, rng, plant.n_thrusters, per_candidate=K)
         res = rollout(plant, space.build(X, variant).kernel(N * K, member), ep, model=model, log=0,
                       dt=config.sim.dt, substeps=config.sim.substeps)
         c = np.where(np.isfinite(res.cost), res.cost, np.inf)
@@ -374,7 +384,7 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
         opt.tell(X, cost)
         elite = np.sort(cost)[:n_elites]
         vcost = None  # an empty cell: not scored at this epoch
-        if every and (epoch % every == 0 or epoch == epochs):
+        if every and (epoch % every == 0 or epoch == tr.epochs):  # an interruption scores nothing extra
             best, vcost = score(epoch, best)
         rows.append({"epoch": epoch, "best_cost": float(cost.min()),
                      "elite_mean_cost": float(elite.mean()),
