@@ -188,7 +188,8 @@ def test_reproduce_training_outputs(quick_run):
         # the policy records the config it was trained with: the run's, with the variant's switches
         with np.load(out / "train" / v / "policy.npz") as z:
             assert str(z["config_hash"]) == cfg.for_variant(v).hash()
-    assert cfg.for_variant("lb").hash() == cfg.hash()
+    # the paper's variant changes nothing but the mark of the variant it was resolved for
+    assert cfg.for_variant("lb").replace(variant="").hash() == cfg.hash()
 
 
 def test_reproduce_report_names_everything_and_links_existing_figures(quick_run):
