@@ -572,3 +572,9 @@ def test_random_edits_of_the_presets_load_or_raise_value_error(tmp_path, preset,
     p = tmp_path / f"{preset}-edited.toml"
     p.write_text(_dump(d))
     _must_load_or_value_error(load_config, p)
+
+
+def test_eta0_accepts_a_negative_first_value_without_equals(tmp_path, capsys):
+    from uuvpid.cli import main
+
+    assert main(["simulate", "--eta0", "-1,0,0,0,0,0", "--steps", "20", "--quiet"]) == 0

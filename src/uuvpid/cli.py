@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import shutil
 import sys
 import time
@@ -635,6 +636,12 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code (2 for an input error; argparse exits with 2 itself)."""
     parser = _parser()
+    src, argv = list(sys.argv[1:] if argv is None else argv), []
+    while src:  # accept "--eta0 -1,0,..." (argparse would take "-1,0,..." for an option)
+        a = src.pop(0)
+        if a == "--eta0" and src and re.fullmatch(r"-[0-9.].*", src[0]):
+            a = f"--eta0={src.pop(0)}"
+        argv.append(a)
     args = parser.parse_args(argv)
     try:
         return args.func(args)
