@@ -153,6 +153,22 @@ def read_csv_rows(path: str | Path, what: str = "CSV file") -> list[dict]:
     return rows
 
 
+def check_out_dir(path: str | Path, overwrite: bool = False) -> None:
+    """Refuse an output directory that is a file, or exists non-empty without ``overwrite``, or
+    whose first existing ancestor is not a directory (checked before anything is written)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise RunDirError(f"output directory {path} exists and is not a directory")
+    if path.exists() and any(path.iterdir()) and not overwrite:
+        raise RunDirError(f"output directory {path} already exists and is not empty "
+                          "(choose another --out, or pass --overwrite)")
+    for parent in path.parents:  # the first existing ancestor must be a directory
+        if parent.exists():
+            if not parent.is_dir():
+                raise RunDirError(f"cannot create {path}: {parent} is not a directory")
+            break
+
+
 def prepare_run_dir(out: Path, overwrite: bool = False, resume: bool = False) -> None:
     """Create ``out``; refuse an existing non-empty one unless overwrite/resume says otherwise."""
     if out.exists() and not out.is_dir():

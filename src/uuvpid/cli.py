@@ -84,16 +84,9 @@ def _config(args, overrides: dict | None = None, path=None):
 
 def _check_out_dir(path: Path, overwrite: bool) -> None:
     """Refuse an output directory that is a file, or exists non-empty without --overwrite."""
-    if path.exists() and not path.is_dir():
-        raise UsageError(f"output directory {path} exists and is not a directory")
-    if path.exists() and any(path.iterdir()) and not overwrite:
-        raise UsageError(f"output directory {path} already exists and is not empty "
-                         "(choose another --out, or pass --overwrite)")
-    for parent in path.parents:  # the first existing ancestor must be a directory
-        if parent.exists():
-            if not parent.is_dir():
-                raise UsageError(f"cannot create {path}: {parent} is not a directory")
-            break
+    from .artifacts import check_out_dir
+
+    check_out_dir(path, overwrite)
 
 
 def _snapshot(path: Path) -> dict:

@@ -109,7 +109,7 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
     # the same stream for every scenario (a fresh SeedSequence each: spawning advances it), the one
     # the first scenario always had: the initial states, drawn first in each episode's child
     # stream, are the same in all scenarios, which differ only by their disturbances
-    metrics, series = {}, {}
+    metrics, series, floors = {}, {}, {}
     n_runs = n_diverged = 0
     bar = tqdm(total=len(scenarios) * len(ctrls), desc="evaluate", disable=not progress, leave=False)
     for sname in scenarios:
@@ -138,7 +138,13 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
         if config.evaluate.floor:
             from .floor import thrust_floor
 
-            fl = thrust_floor(plant, ep, steps=T, dt=config.sim.dt, horizon=config.evaluate.floor_horizon)
+            # the floor sees only the initial state and the current: scenarios that share both
+            # (nominal and sensor noise) share their floor, solved once
+            key = (ep.eta0.tobytes(), ep.nu0.tobytes(), ep.current.tobytes())
+            if key not in floors:
+                floors[key] = thrust_floor(plant, ep, steps=T, dt=config.sim.dt,
+                                           horizon=config.evaluate.floor_horizon)
+            fl = floors[key]
             ok = np.isfinite(fl.mse)  # NaN: the QP solver gave up on that episode
             nan_or = lambda x: float(x) if np.isfinite(x) else None  # noqa: E731
             metrics[sname]["floor"] = {

@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from .artifacts import atomic_write_bytes, atomic_write_text
+from .artifacts import atomic_write_bytes, atomic_write_text, check_out_dir
 from .config import Config
 
 __all__ = ["reproduce"]
@@ -63,11 +63,7 @@ def reproduce(config: Config, out: str | Path, *, overwrite: bool = False, progr
             raise ValueError(f"baseline_steps: expected an integer >= 1, got {baseline_steps!r}")
         _sb3()
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"output directory {out} exists and is not a directory")
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise ValueError(f"output directory {out} already exists and is not empty "
-                         "(choose another --out, or pass --overwrite)")
+    check_out_dir(out, overwrite)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "config.toml", config.to_toml())
     pols, train_wall, val_cost = {}, {}, {}

@@ -35,7 +35,7 @@ import io
 import json
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +46,7 @@ from .artifacts import (RunDirError, atomic_savez, atomic_write_text, load_npz, 
 from .closed_loop import rollout
 from .config import Config, PolicyConfig
 from .control import ConstantGains, LBPolicy
-from .lyapunov import N_ACTION, NAIVE_EPS, certified_raw, make_P as _make_P
+from .lyapunov import N_ACTION, NAIVE_EPS, make_P as _make_P
 from .optim import make_optimizer
 from .policy import N_WEIGHTS
 from .scenarios import Episodes, sample_episodes
@@ -187,16 +187,12 @@ def _episode_rng(ep_ss: np.random.SeedSequence, epoch: int) -> np.random.Generat
                                                         spawn_key=ep_ss.spawn_key + (epoch,)))
 
 
+_EPISODE_FIELDS = tuple(f.name for f in fields(Episodes))
+
+
 def _stack_episodes(ep: Episodes, reps: int) -> Episodes:
     """``reps`` copies of the episodes one after another (batch reps * B)."""
-    return Episodes(**{k: np.concatenate([getattr(ep, k)] * reps) for k in
-                       ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current", "action_noise")})
-
-
-def _repeat_episodes(ep: Episodes, reps: int) -> Episodes:
-    """Each episode ``reps`` times in a row (batch B * reps; rows b * reps .. b * reps + reps - 1)."""
-    return Episodes(**{k: np.repeat(getattr(ep, k), reps, axis=0) for k in
-                       ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current", "action_noise")})
+    return Episodes(**{k: np.concatenate([getattr(ep, k)] * reps) for k in _EPISODE_FIELDS})
 
 
 def draw_episodes(config: Config, n: int, rng: np.random.Generator, n_thrusters: int,
@@ -222,8 +218,7 @@ def draw_episodes(config: Config, n: int, rng: np.random.Generator, n_thrusters:
     for s in which:
         order.append((s, seen[s]))
         seen[s] += 1
-    return Episodes(**{k: np.stack([getattr(parts[s], k)[i] for s, i in order]) for k in
-                       ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current", "action_noise")})
+    return Episodes(**{k: np.stack([getattr(parts[s], k)[i] for s, i in order]) for k in _EPISODE_FIELDS})
 
 
 def _save_checkpoint(path: Path, opt, key: str, wall: float, rows, best) -> None:
