@@ -29,12 +29,12 @@ def main(argv=None) -> int:
 
     import reference_scalar as ref
     from uuvpid import load_vehicle
-    from uuvpid.closed_loop import rollout
-    from uuvpid.control import PD, NaivePID
-    from uuvpid.dynamics import restoring_forces
-    from uuvpid.kinematics import jacobian, wrap
-    from uuvpid.scenarios import sample_episodes
-    from uuvpid.simulator import DEFAULT_SUBSTEPS
+    from uuvpid.control.closed_loop import rollout
+    from uuvpid.control.controllers import PD, LyapunovPID
+    from uuvpid.physics.dynamics import restoring_forces
+    from uuvpid.physics.kinematics import jacobian, wrap
+    from uuvpid.physics.scenarios import sample_episodes
+    from uuvpid.physics.simulator import DEFAULT_SUBSTEPS
 
     v = load_vehicle("rexrov2")
     pd = PD()
@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     out["scalar_reference"] = {"control_steps_per_s": 1.0 / t_ref}
     print(f"scalar reference (python loops): {1.0 / t_ref:12,.0f} control steps/s")
 
-    for ctrl_name, ctrl in (("pd", pd), ("naive", NaivePID())):
+    for ctrl_name, ctrl in (("pd", pd), ("naive", LyapunovPID.naive())):
         for B in (1, 25, 1000):
             ep = sample_episodes("nominal", B, args.steps, v.n_thrusters, rng)
             k = ctrl.kernel(B)

@@ -24,7 +24,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from uuvpid.config import load_config
-    from uuvpid.train import train
+    from uuvpid.learning.train import train
 
     cfg = load_config("paper")
     cfg = replace(cfg, train=replace(cfg.train, epochs=args.epochs))

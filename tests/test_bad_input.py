@@ -33,14 +33,14 @@ from uuvpid.config import MAX_STEPS, load_config
 
 @pytest.fixture(scope="module")
 def made(tmp_path_factory):
-    from uuvpid.evaluate import evaluate
-    from uuvpid.train import train
+    from uuvpid.study.evaluate import evaluate
+    from uuvpid.learning.train import train
 
     root = tmp_path_factory.mktemp("made")
     cfg = load_config("quick", {"train": {"epochs": 2}})
     train(cfg, "lb", root / "run", stop_after=1)  # 1 of 2 epochs: a resumable run
     ecfg = load_config("quick", {"evaluate": {"episodes": 2, "steps": 20, "floor": False}})
-    pol = uuvpid.train.load_policy(root / "run")
+    pol = uuvpid.learning.train.load_policy(root / "run")
     evaluate(ecfg, {"lb": pol}, root / "ev", controllers=["naive", "lb"], scenarios=["nominal"])
     (root / "ev" / "train" / "lb").mkdir(parents=True)
     shutil.copy(root / "run" / "train_log.csv", root / "ev" / "train" / "lb" / "train_log.csv")
@@ -125,7 +125,7 @@ def test_training_where_every_candidate_fails_is_an_error_and_leaves_nothing(wor
 
 
 def test_train_api_raises_when_every_candidate_fails():
-    from uuvpid.train import train
+    from uuvpid.learning.train import train
 
     cfg = load_config("quick", {"train": {"epochs": 1, "validation_episodes": 2, "steps": 20},
                                 "scenarios": {"nominal": {"init_position": 1e200}}})
@@ -313,8 +313,8 @@ def test_policy_with_nan_weights_is_refused(work, capsys):
     z["weights"] = np.full(2918, np.nan)
     np.savez(work / "nan.npz", **z)
     _bad(capsys, work, ["export", work / "nan.npz", "--out", work / "b.json"], "nan.npz", "NaN")
-    from uuvpid.control import LBPolicy
-    from uuvpid.export import bundle_from_controller
+    from uuvpid.control.controllers import LBPolicy
+    from uuvpid.interop.export import bundle_from_controller
 
     with pytest.raises(ValueError, match="NaN"):
         bundle_from_controller(LBPolicy(weights=np.full(2918, np.nan), P=np.eye(6)))
@@ -353,7 +353,7 @@ def test_evaluate_into_an_existing_run_is_refused(work, capsys):
 
 
 def test_pose_guard():
-    from uuvpid.kinematics import check_pose
+    from uuvpid.physics.kinematics import check_pose
 
     e, lead = check_pose(np.zeros((2, 3, 6)))
     assert e.shape == (6, 6) and lead == (2, 3)
@@ -425,11 +425,11 @@ def test_undecodable_and_directory_paths_name_the_file(tmp_path):
 
 
 def test_bundle_without_sha256_is_refused(tmp_path):
-    from uuvpid.control import NaivePID
-    from uuvpid.export import bundle_from_controller
-    from uuvpid.runtime import Controller
+    from uuvpid.control.controllers import LyapunovPID
+    from uuvpid.interop.export import bundle_from_controller
+    from uuvpid.interop.runtime import Controller
 
-    b = bundle_from_controller(NaivePID())
+    b = bundle_from_controller(LyapunovPID.naive())
     Controller(b)
     b.pop("sha256")
     with pytest.raises(ValueError, match="sha256"):
@@ -438,13 +438,13 @@ def test_bundle_without_sha256_is_refused(tmp_path):
     p.write_text(json.dumps(b))
     with pytest.raises(ValueError, match="b.json"):
         Controller.from_bundle(p)
-    p.write_text(json.dumps(bundle_from_controller(NaivePID()))[:100])
+    p.write_text(json.dumps(bundle_from_controller(LyapunovPID.naive()))[:100])
     with pytest.raises(ValueError, match="b.json"):
         Controller.from_bundle(p)
 
 
 def test_indefinite_linear_damping_is_refused():
-    from uuvpid.vehicle import vehicle_from_dict
+    from uuvpid.physics.vehicle import vehicle_from_dict
 
     d = uuvpid.load_vehicle("rexrov2").to_dict()
     D = np.array(d["linear_damping"], dtype=float)
@@ -555,7 +555,7 @@ _SETTINGS = settings(max_examples=60, deadline=None, derandomize=True,
 @given(data=st.data())
 def test_random_edits_of_the_vehicle_file_load_or_raise_value_error(tmp_path, data):
     d = data.draw(_edited(_VEHICLE))
-    from uuvpid.vehicle import vehicle_from_dict
+    from uuvpid.physics.vehicle import vehicle_from_dict
 
     _must_load_or_value_error(vehicle_from_dict, d)
     p = tmp_path / "v.toml"

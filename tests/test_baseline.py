@@ -11,8 +11,8 @@ pytest.importorskip("stable_baselines3")
 
 from uuvpid.cli import main  # noqa: E402
 from uuvpid.config import load_config  # noqa: E402
-from uuvpid.evaluate import evaluate, load_timeseries  # noqa: E402
-from uuvpid.metrics import METRIC_KEYS  # noqa: E402
+from uuvpid.study.evaluate import evaluate, load_timeseries  # noqa: E402
+from uuvpid.study.metrics import METRIC_KEYS  # noqa: E402
 
 
 @pytest.mark.parametrize("algo", ["ppo", "sac"])

@@ -1,4 +1,4 @@
-"""Tests for the Cross-Entropy Method optimiser (uuvpid.optim.cem)."""
+"""Tests for the Cross-Entropy Method optimiser (uuvpid.learning.optim.cem)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from uuvpid.optim import CEM, CEMConfig, CEMResult
+from uuvpid.learning.optim import CEM, CEMConfig, CEMResult
 
 
 def _run(f, dim, config, seed):

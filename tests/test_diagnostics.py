@@ -6,25 +6,25 @@ from scipy.integrate import solve_ivp
 
 import uuvpid
 from uuvpid import load_vehicle
-from uuvpid.closed_loop import rollout
+from uuvpid.control.closed_loop import rollout
 from uuvpid.config import load_config
-from uuvpid.control import LBPolicy, NaivePID
-from uuvpid.dynamics import state_derivative
-from uuvpid.kinematics import rotation
-from uuvpid.lyapunov import gains_from_action, naive_gains, random_P
-from uuvpid.scenarios import Scenario, sample_episodes
-from uuvpid.vehicle import vehicle_from_dict
+from uuvpid.control.controllers import LBPolicy, LyapunovPID
+from uuvpid.physics.dynamics import state_derivative
+from uuvpid.physics.kinematics import rotation
+from uuvpid.control.lyapunov import gains_from_action, naive_gains, random_P
+from uuvpid.physics.scenarios import Scenario, sample_episodes
+from uuvpid.physics.vehicle import vehicle_from_dict
 
 
 def test_lmin_P_and_Q_regression_values():
     """docs/lyapunov.md §7-§8: naive gains, rexrov2-simple, eta = 0: lmin(P) = 1.66e-4, lmin(Q) = 236."""
     v = load_vehicle("rexrov2-simple")
     ep = sample_episodes("nominal", 1, 3, v.n_thrusters, np.random.default_rng(0), eta0=np.zeros((1, 6)))
-    r = rollout(v, NaivePID().kernel(1), ep, log=2)
+    r = rollout(v, LyapunovPID.naive().kernel(1), ep, log=2)
     assert r.lmin_PQ[0, 0, 0] == pytest.approx(1.66e-4, rel=0.01)
     assert r.lmin_PQ[0, 0, 1] == pytest.approx(236, rel=0.01)
     # with the paper's alpha (1.00001) Q is indefinite at eta = 0 (lmin(Q) = -792 at alpha = 1)
-    rp = rollout(v, NaivePID("paper").kernel(1), ep, log=2)
+    rp = rollout(v, LyapunovPID.naive("paper").kernel(1), ep, log=2)
     assert rp.lmin_PQ[0, 0, 1] < -500
 
 
@@ -115,7 +115,7 @@ def test_closed_loop_rejects_a_singular_initial_pitch_and_a_vehicle_without_thru
 def test_policies_load_from_a_reproduce_style_run_dir(tmp_path):
     from dataclasses import replace
 
-    from uuvpid.train import load_policy, train
+    from uuvpid.learning.train import load_policy, train
 
     cfg = load_config("quick")
     cfg = replace(cfg, train=replace(cfg.train, epochs=2))
@@ -129,7 +129,7 @@ def test_policies_load_from_a_reproduce_style_run_dir(tmp_path):
 def test_resume_with_fewer_epochs_than_done_is_refused(tmp_path):
     from dataclasses import replace
 
-    from uuvpid.train import RunDirError, train
+    from uuvpid.learning.train import RunDirError, train
 
     cfg = load_config("quick")
     train(replace(cfg, train=replace(cfg.train, epochs=3)), "lb", tmp_path / "r")

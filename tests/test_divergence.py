@@ -13,23 +13,23 @@ import pytest
 
 import uuvpid
 from uuvpid.cli import main
-from uuvpid.closed_loop import (
+from uuvpid.control.closed_loop import (
     ANGLE_MAX,
     PITCH_MAX,
     POSITION_MAX,
     VELOCITY_MAX,
     LoopStepper,
     rollout,
-    simulate_closed_loop,
     state_within_bounds,
 )
+from uuvpid.control.simulate import simulate_closed_loop
 from uuvpid.config import load_config
-from uuvpid.control import ActionPID, LBPolicy, NaivePID
-from uuvpid.evaluate import evaluate, load_timeseries
-from uuvpid.lyapunov import make_P
-from uuvpid.metrics import add_paired_statistics, episode_metrics, summarize
-from uuvpid.policy import N_WEIGHTS
-from uuvpid.scenarios import Episodes, sample_episodes
+from uuvpid.control.controllers import ActionPID, LBPolicy, LyapunovPID
+from uuvpid.study.evaluate import evaluate, load_timeseries
+from uuvpid.control.lyapunov import make_P
+from uuvpid.study.metrics import add_paired_statistics, episode_metrics, summarize
+from uuvpid.control.policy import N_WEIGHTS
+from uuvpid.physics.scenarios import Episodes, sample_episodes
 
 REXROV2_TOML = Path(uuvpid.__file__).parent / "data" / "vehicles" / "rexrov2.toml"
 LOG_FIELDS = ("eta", "nu", "tau_cmd", "action", "alpha", "V", "V_dot", "V_next", "margins",
@@ -123,7 +123,7 @@ def test_mixed_batch_others_are_bit_identical_to_running_alone(controller):
     nu0[1] = 100.0  # blows up on the first period
     nu0[3, 0] = np.nan  # not finite from the start: stops at step 0
     ep = replace(ep, nu0=nu0)
-    ctrl = (NaivePID() if controller == "naive" else
+    ctrl = (LyapunovPID.naive() if controller == "naive" else
             LBPolicy(np.random.default_rng(0).normal(0, 0.2, N_WEIGHTS), make_P("uniform", 0)))
     r = rollout(plant, ctrl.kernel(B), ep, log=2)
     assert r.diverged.tolist() == [False, True, False, True]
@@ -152,7 +152,7 @@ def test_the_bounds_compiled_and_numpy_agree(dof, value):
     x[1, dof] = value
     ep = replace(ep, eta0=x[:, :6].copy(), nu0=x[:, 6:].copy())
     assert state_within_bounds(x[:, :6], x[:, 6:]).tolist() == [True, False]
-    r = rollout(plant, NaivePID().kernel(2), ep, log=2)
+    r = rollout(plant, LyapunovPID.naive().kernel(2), ep, log=2)
     assert r.diverged_step.tolist() == [-1, 0]
     assert np.all(np.isnan(r.eta[1])) and np.isfinite(r.cost[0]) and r.cost[1] == np.inf
 
@@ -282,7 +282,7 @@ def test_cli_simulate_records_the_divergence(vehicles, tmp_path, capsys):
 
 @pytest.mark.parametrize("action_mode", ["gains", "wrench"])
 def test_env_terminates_on_divergence(vehicles, action_mode):
-    from uuvpid.envs import NONFINITE_REWARD, RexROV2SetpointEnv
+    from uuvpid.interop.envs import NONFINITE_REWARD, RexROV2SetpointEnv
 
     env = RexROV2SetpointEnv(vehicle=str(vehicles["huge_volume"]), action_mode=action_mode,
                              episode_steps=20)
@@ -299,7 +299,7 @@ def test_env_terminates_on_divergence(vehicles, action_mode):
 
 
 def test_vector_env_terminates_only_the_diverging_row(vehicles):
-    from uuvpid.envs import RexROV2SetpointVectorEnv
+    from uuvpid.interop.envs import RexROV2SetpointVectorEnv
 
     venv = RexROV2SetpointVectorEnv(num_envs=3, episode_steps=20)
     venv.reset(seed=0)

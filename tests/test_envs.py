@@ -14,13 +14,13 @@ from gymnasium.utils import seeding  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
 
-import uuvpid.envs as E  # noqa: E402
-from uuvpid.closed_loop import LoopStepper  # noqa: E402
-from uuvpid.control import ActionPID  # noqa: E402
-from uuvpid.kinematics import wrap  # noqa: E402
-from uuvpid.policy import DEFAULT_INPUT_SCALE  # noqa: E402
-from uuvpid.scenarios import sample_episodes  # noqa: E402
-from uuvpid.simulator import BatchSimulator  # noqa: E402
+import uuvpid.interop.envs as E  # noqa: E402
+from uuvpid.control.closed_loop import LoopStepper  # noqa: E402
+from uuvpid.control.controllers import ActionPID  # noqa: E402
+from uuvpid.physics.kinematics import wrap  # noqa: E402
+from uuvpid.control.policy import DEFAULT_INPUT_SCALE  # noqa: E402
+from uuvpid.physics.scenarios import sample_episodes  # noqa: E402
+from uuvpid.physics.simulator import BatchSimulator  # noqa: E402
 
 # check_env's advice on unbounded observation boxes and a non-[-1, 1] gains box: by design
 EXPECTED_WARNINGS = ("Box observation space minimum value is -infinity",

@@ -27,12 +27,12 @@ import pytest
 import uuvpid
 from uuvpid.cli import main
 from uuvpid.config import load_config
-from uuvpid.evaluate import evaluate, load_timeseries
-from uuvpid.metrics import METRIC_KEYS, episode_metrics, running_pct, squared_error, summarize, controllers_of
-from uuvpid.plots import figure_names
-from uuvpid.report import NOT_REPRODUCED, NOT_TESTABLE, REPRODUCED
-from uuvpid.scenarios import SCENARIOS, sample_episodes
-from uuvpid.train import LOG_COLUMNS, load_policy
+from uuvpid.study.evaluate import evaluate, load_timeseries
+from uuvpid.study.metrics import METRIC_KEYS, episode_metrics, running_pct, squared_error, summarize, controllers_of
+from uuvpid.study.plots import figure_names
+from uuvpid.study.report import NOT_REPRODUCED, NOT_TESTABLE, REPRODUCED
+from uuvpid.physics.scenarios import SCENARIOS, sample_episodes
+from uuvpid.learning.train import LOG_COLUMNS, load_policy
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 ALL_KEYS = {*METRIC_KEYS, *(f"{k}_std" for k in METRIC_KEYS), "episodes", "steps", "mse_per_episode"}
@@ -280,7 +280,7 @@ def _small_config(**evaluate):
 
 
 def test_evaluate_controllers_share_initial_states_and_noise(quick_run, monkeypatch):
-    import uuvpid.evaluate as ev
+    import uuvpid.study.evaluate as ev
 
     seen = []
     real = ev.rollout

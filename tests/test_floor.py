@@ -1,4 +1,4 @@
-"""The thrust-limited floor (uuvpid.floor): linearisation, discretisation, optimality, sanity."""
+"""The thrust-limited floor (uuvpid.study.floor): linearisation, discretisation, optimality, sanity."""
 
 from dataclasses import replace
 
@@ -7,13 +7,13 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import lsq_linear
 
-from uuvpid.closed_loop import rollout
-from uuvpid.control import NaivePID
-from uuvpid.dynamics import state_derivative
-from uuvpid.floor import discretize, linearize_at_rest, thrust_floor
-from uuvpid.metrics import episode_metrics
-from uuvpid.scenarios import SCENARIOS, sample_episodes
-from uuvpid.vehicle import load_vehicle, vehicle_from_dict
+from uuvpid.control.closed_loop import rollout
+from uuvpid.control.controllers import LyapunovPID
+from uuvpid.physics.dynamics import state_derivative
+from uuvpid.study.floor import discretize, linearize_at_rest, thrust_floor
+from uuvpid.study.metrics import episode_metrics
+from uuvpid.physics.scenarios import SCENARIOS, sample_episodes
+from uuvpid.physics.vehicle import load_vehicle, vehicle_from_dict
 
 DT = 0.05
 
@@ -174,7 +174,7 @@ def test_clarabel_qp_matches_scipy_bvls_on_the_dense_problem():
 def test_floor_is_below_the_naive_pid_per_episode():
     v = load_vehicle("rexrov2")
     ep = _episodes("nominal", 3, 200)
-    r = rollout(v, NaivePID().kernel(3), ep, log=1)
+    r = rollout(v, LyapunovPID.naive().kernel(3), ep, log=1)
     pid = episode_metrics(r.eta)["mse"]
     fl = thrust_floor(v, ep)
     assert np.all(fl.mse < pid), (fl.mse, pid)

@@ -16,14 +16,14 @@ import pytest
 
 import reference_scalar as ref
 from uuvpid import load_vehicle, simulate_closed_loop
-from uuvpid.closed_loop import rollout
-from uuvpid.control import NaivePID
-from uuvpid.dynamics import state_derivative
-from uuvpid.lyapunov import (constraint_margins, gains_from_action, lyapunov_derivative,
+from uuvpid.control.closed_loop import rollout
+from uuvpid.control.controllers import LyapunovPID
+from uuvpid.physics.dynamics import state_derivative
+from uuvpid.control.lyapunov import (constraint_margins, gains_from_action, lyapunov_derivative,
                              lyapunov_function, mass_matrix_ned, mass_matrix_ned_derivatives,
                              naive_gains, naive_matrices, random_P)
-from uuvpid.scenarios import sample_episodes
-from uuvpid.simulator import CONTROL_DT
+from uuvpid.physics.scenarios import sample_episodes
+from uuvpid.physics.simulator import CONTROL_DT
 
 DT = CONTROL_DT
 SIMPLE_DIAG_M = np.array([2562.87, 3062.87, 5362.87, 1025.39, 1594.20, 891.23])
@@ -444,7 +444,7 @@ def naive_runs(rexrov2):
     out = {}
     for k, sc in enumerate(("nominal", "sensor_noise", "actuator_noise_current")):
         ep = sample_episodes(sc, 4, 400, rexrov2.n_thrusters, np.random.default_rng(100 + k))
-        out[sc] = rollout(rexrov2, NaivePID().kernel(4), ep, log=2)
+        out[sc] = rollout(rexrov2, LyapunovPID.naive().kernel(4), ep, log=2)
     return out
 
 
@@ -460,7 +460,7 @@ def test_naive_passes_both_parameter_checks_everywhere(naive_runs, scenario):
 
 def test_naive_paper_alpha_fails_c4(rexrov2):
     ep = sample_episodes("nominal", 2, 50, rexrov2.n_thrusters, np.random.default_rng(1))
-    r = rollout(rexrov2, NaivePID("paper").kernel(2), ep, log=2)
+    r = rollout(rexrov2, LyapunovPID.naive("paper").kernel(2), ep, log=2)
     assert r.paper_ok.all()  # Lambda and eps are positive ...
     assert not r.rigorous_ok.any()  # ... but alpha = 1 + eps violates constraint 4
     assert np.all(r.margins[..., 3] < 0)
@@ -469,7 +469,7 @@ def test_naive_paper_alpha_fails_c4(rexrov2):
 def test_naive_converges_to_setpoint(rexrov2):
     ep = sample_episodes("nominal", 4, 1200, rexrov2.n_thrusters, np.random.default_rng(21))
     assert np.abs(ep.eta0[:, :3]).max() > 0.5  # genuinely displaced starts
-    r = rollout(rexrov2, NaivePID().kernel(4), ep, log=2)
+    r = rollout(rexrov2, LyapunovPID.naive().kernel(4), ep, log=2)
     final = r.eta[:, -1]
     assert np.abs(final[:, :3]).max() < 0.05
     assert np.degrees(np.abs(wrap_np(final[:, 3:].ravel()))).max() < 1.0
@@ -484,13 +484,13 @@ def test_naive_converges_to_setpoint(rexrov2):
 
 def test_naive_converges_with_model_mismatch(rexrov2, simple):
     ep = sample_episodes("nominal", 4, 1200, rexrov2.n_thrusters, np.random.default_rng(22))
-    r = rollout(rexrov2, NaivePID().kernel(4), ep, model=simple, log=2)
+    r = rollout(rexrov2, LyapunovPID.naive().kernel(4), ep, model=simple, log=2)
     final = r.eta[:, -1]
     assert np.abs(final[:, :3]).max() < 0.05
     assert np.degrees(np.abs(wrap_np(final[:, 3:].ravel()))).max() < 1.0
     assert r.rigorous_ok.all()
     # the controller really used the simple model: its gains differ from the plant-model run
-    r2 = rollout(rexrov2, NaivePID().kernel(4), ep, log=1)
+    r2 = rollout(rexrov2, LyapunovPID.naive().kernel(4), ep, log=1)
     assert np.abs(r.tau_cmd[:, 0] - r2.tau_cmd[:, 0]).max() > 1.0
 
 
@@ -509,7 +509,7 @@ def test_control_law_first_step_matches_numpy(rexrov2):
     ep = sample_episodes("nominal", 3, 1, rexrov2.n_thrusters, rng)
     nu0 = rng.uniform(-0.3, 0.3, (3, 6))
     ep = dataclasses.replace(ep, nu0=nu0)
-    r = rollout(rexrov2, NaivePID().kernel(3), ep, log=1)
+    r = rollout(rexrov2, LyapunovPID.naive().kernel(3), ep, log=1)
     for b in range(3):
         eta0 = ep.eta0[b]
         g = naive_gains(rexrov2, eta0)
@@ -524,5 +524,5 @@ def test_control_law_angle_wrap(rexrov2):
     """A yaw of psi + 2 pi gives the same command (e uses wrapped angles)."""
     eta0 = np.array([[0.3, 0.2, -0.1, 0.05, 0.02, 0.4], [0.3, 0.2, -0.1, 0.05, 0.02, 0.4 + 2 * math.pi]])
     ep = sample_episodes("nominal", 2, 1, rexrov2.n_thrusters, np.random.default_rng(0), eta0=eta0)
-    r = rollout(rexrov2, NaivePID().kernel(2), ep, log=1)
+    r = rollout(rexrov2, LyapunovPID.naive().kernel(2), ep, log=1)
     np.testing.assert_allclose(r.tau_cmd[0, 0], r.tau_cmd[1, 0], rtol=1e-9, atol=1e-7)

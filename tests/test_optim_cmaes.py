@@ -1,4 +1,4 @@
-"""Tests for the CMA-ES wrapper (uuvpid.optim.cmaes) and the Optimizer protocol."""
+"""Tests for the CMA-ES wrapper (uuvpid.learning.optim.cmaes) and the Optimizer protocol."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import cma
 import numpy as np
 import pytest
 
-from uuvpid.optim import (
+from uuvpid.learning.optim import (
     CEM,
     CMAES,
     CEMConfig,

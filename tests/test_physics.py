@@ -16,13 +16,13 @@ from scipy.integrate import simpson, solve_ivp
 
 import reference_scalar as ref
 from uuvpid import BatchSimulator, load_vehicle, simulate_open_loop
-from uuvpid.dynamics import coriolis_matrix, damping_matrix, restoring_forces, state_derivative
-from uuvpid.kinematics import (euler_rate_matrix, euler_rate_matrix_inv, jacobian, jacobian_inv,
+from uuvpid.physics.dynamics import coriolis_matrix, damping_matrix, restoring_forces, state_derivative
+from uuvpid.physics.kinematics import (euler_rate_matrix, euler_rate_matrix_inv, jacobian, jacobian_inv,
                                rotation, wrap)
-from uuvpid.scenarios import GaussMarkov, gauss_markov
-from uuvpid.simulator import CONTROL_DT, DEFAULT_SUBSTEPS
-from uuvpid.thrusters import allocate, rotor_speed, thrust
-from uuvpid.vehicle import vehicle_from_dict
+from uuvpid.physics.scenarios import GaussMarkov, gauss_markov
+from uuvpid.physics.simulator import CONTROL_DT, DEFAULT_SUBSTEPS
+from uuvpid.physics.thrusters import allocate, rotor_speed, thrust
+from uuvpid.physics.vehicle import vehicle_from_dict
 
 H_DEFAULT = CONTROL_DT / DEFAULT_SUBSTEPS
 T6 = np.diag([1.0, -1.0, -1.0, 1.0, -1.0, -1.0])  # FLU <-> FRD body flip (6-vectors)

@@ -19,15 +19,15 @@ from scipy.special import expit
 import reference_scalar as ref
 from uuvpid import load_vehicle
 from uuvpid.cli import main
-from uuvpid.closed_loop import rollout
+from uuvpid.control.closed_loop import rollout
 from uuvpid.config import config_from_dict, load_config, presets
-from uuvpid.control import LBPolicy
-from uuvpid.lyapunov import gains_from_action, random_P
-from uuvpid.policy import (DEFAULT_INPUT_SCALE, N_WEIGHTS, flatten, forward, sample_actions,
+from uuvpid.control.controllers import LBPolicy
+from uuvpid.control.lyapunov import gains_from_action, random_P
+from uuvpid.control.policy import (DEFAULT_INPUT_SCALE, N_WEIGHTS, flatten, forward, sample_actions,
                            unflatten)
-from uuvpid.scenarios import sample_episodes
-from uuvpid.simulator import CONTROL_DT
-from uuvpid.train import LOG_COLUMNS, RunDirError, load_policy, train
+from uuvpid.physics.scenarios import sample_episodes
+from uuvpid.physics.simulator import CONTROL_DT
+from uuvpid.learning.train import LOG_COLUMNS, RunDirError, load_policy, train
 
 SHAPES = [(32, 18), (32,), (32, 32), (32,), (19, 32), (19,), (19, 32), (19,)]
 HEADER = "epoch,best_cost,elite_mean_cost,population_mean_cost,validation_cost,wall_s"

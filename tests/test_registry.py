@@ -9,8 +9,8 @@ import pytest
 
 from uuvpid import registry
 from uuvpid.config import CONTROLLERS, VARIANTS, load_config
-from uuvpid.evaluate import make_controller
-from uuvpid.plots import controller_color, controller_label
+from uuvpid.study.evaluate import make_controller
+from uuvpid.study.plots import controller_color, controller_label
 
 
 @pytest.mark.parametrize("name", list(registry.CONTROLLERS))
@@ -40,7 +40,7 @@ def test_registry_loads_without_numba():
     import subprocess
     import sys
 
-    code = ("import sys, uuvpid.registry; "
+    code = ("import sys, uuvpid.control.registry; "
             "sys.exit(1 if any(m.startswith('numba') for m in sys.modules) else 0)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
     assert np.isfinite(1.0)

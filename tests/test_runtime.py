@@ -9,21 +9,21 @@ import pytest
 
 from uuvpid import load_vehicle
 from uuvpid.cli import main
-from uuvpid.closed_loop import rollout
-from uuvpid.control import LBPolicy, NaivePID
-from uuvpid.export import bundle_from_controller, export_onnx
-from uuvpid.lyapunov import random_P
-from uuvpid.policy import forward
-from uuvpid.runtime import Controller
-from uuvpid.scenarios import sample_episodes
+from uuvpid.control.closed_loop import rollout
+from uuvpid.control.controllers import LBPolicy, LyapunovPID
+from uuvpid.interop.export import bundle_from_controller, export_onnx
+from uuvpid.control.lyapunov import random_P
+from uuvpid.control.policy import forward
+from uuvpid.interop.runtime import Controller
+from uuvpid.physics.scenarios import sample_episodes
 
 PLANT = load_vehicle("rexrov2")
 P = random_P(np.random.default_rng(0))
 W = np.random.default_rng(1).standard_normal(2918) * 0.3
 
 CONTROLLERS = {
-    "naive": NaivePID(),
-    "naive_alpha_paper": NaivePID("paper"),
+    "naive": LyapunovPID.naive(),
+    "naive_alpha_paper": LyapunovPID.naive("paper"),
     "lb": LBPolicy(W, P),
     "lb_positive_scaled": LBPolicy(W, P, positive_actions=True, input_scaling=True),
     "lb_alpha_paper": LBPolicy(W, P, alpha_mode="paper"),
@@ -61,7 +61,7 @@ def test_runtime_with_a_mismatched_model():
 
 
 def test_forces_are_the_saturated_allocation():
-    rt = Controller(bundle_from_controller(NaivePID(), "rexrov2"))
+    rt = Controller(bundle_from_controller(LyapunovPID.naive(), "rexrov2"))
     f, info = rt.step(np.array([20.0, -20.0, 10.0, 0.2, -0.2, 2.0]), np.zeros(6))
     expect = np.clip(PLANT.allocation_pinv @ info["tau"], -1540, 1540)
     np.testing.assert_allclose(f, expect, rtol=1e-14)
@@ -69,7 +69,7 @@ def test_forces_are_the_saturated_allocation():
 
 
 def test_reset_clears_the_integral():
-    rt = Controller(bundle_from_controller(NaivePID(), "rexrov2"))
+    rt = Controller(bundle_from_controller(LyapunovPID.naive(), "rexrov2"))
     eta = np.array([1.0, 0, 0, 0, 0, 0])
     f1, _ = rt.step(eta, np.zeros(6))
     rt.step(eta, np.zeros(6))
@@ -111,11 +111,11 @@ def test_bundle_is_self_describing_and_tamper_evident(tmp_path):
 
 
 def test_runtime_imports_numpy_only():
-    code = ("import sys, uuvpid.runtime; "
+    code = ("import sys, uuvpid.interop.runtime; "
             "bad = [m for m in ('numba', 'scipy', 'matplotlib', 'tqdm') if m in sys.modules]; "
             "print(','.join(bad))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "", f"uuvpid.runtime pulled in {out.stdout.strip()}"
+    assert out.stdout.strip() == "", f"uuvpid.interop.runtime pulled in {out.stdout.strip()}"
 
 
 def test_export_cli(tmp_path, capsys):
@@ -144,7 +144,7 @@ def test_onnx_export_matches_the_policy(tmp_path):
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     x = np.random.default_rng(3).standard_normal((7, 18)) * np.r_[[1e3] * 6, [1.0] * 6, [10.0] * 6]
     mu, sigma = sess.run(["mu", "sigma"], {"x": x})
-    from uuvpid.policy import DEFAULT_INPUT_SCALE
+    from uuvpid.control.policy import DEFAULT_INPUT_SCALE
 
     mu_ref, sigma_ref = forward(W, x * DEFAULT_INPUT_SCALE)
     np.testing.assert_allclose(mu, mu_ref, rtol=1e-10, atol=1e-12)

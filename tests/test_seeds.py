@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from uuvpid.cli import main
-from uuvpid.seeds import summarize_seeds
+from uuvpid.study.seeds import summarize_seeds
 
 
 def test_summarize_seeds_known_answer():

@@ -13,13 +13,13 @@ import uuvpid
 from uuvpid import lyapunov
 from uuvpid.artifacts import load_policy
 from uuvpid.cli import main
-from uuvpid.closed_loop import rollout
+from uuvpid.control.closed_loop import rollout
 from uuvpid.config import load_config
-from uuvpid.control import ConstantGains, LBPolicy
-from uuvpid.lyapunov import CERT_EPS_MIN, CERT_LAMBDA_MIN, make_P
-from uuvpid.policy import N_WEIGHTS
-from uuvpid.scenarios import SCENARIOS, sample_episodes
-from uuvpid.train import constant_params, naive_start, train
+from uuvpid.control.controllers import ConstantGains, LBPolicy
+from uuvpid.control.lyapunov import CERT_EPS_MIN, CERT_LAMBDA_MIN, make_P
+from uuvpid.control.policy import N_WEIGHTS
+from uuvpid.physics.scenarios import SCENARIOS, sample_episodes
+from uuvpid.learning.train import constant_params, naive_start, train
 
 # the smallest c4 margin the certified construction guarantees (docs/tuning.md §2)
 C4_BOUND = (1 - math.exp(-CERT_EPS_MIN)) * CERT_LAMBDA_MIN / 2
@@ -147,7 +147,7 @@ def test_policy_files_round_trip(tmp_path):
 
 
 def test_scenarios_share_initial_states_and_floor_is_reported():
-    from uuvpid.evaluate import evaluate
+    from uuvpid.study.evaluate import evaluate
 
     cfg = load_config("paper", {"evaluate": {"episodes": 3, "steps": 60, "controllers": ["naive"],
                                              "floor_horizon": 40}})
@@ -193,7 +193,7 @@ def test_tuned_preset_end_to_end_cli(tmp_path, capsys):
 
 def test_common_episodes_are_exactly_the_same_k_for_every_candidate(monkeypatch):
     """With common random numbers each candidate's K rows are the K episodes, in the same order."""
-    import uuvpid.train as tr
+    import uuvpid.learning.train as tr
 
     seen = []
     real = tr.rollout

@@ -10,7 +10,7 @@ import pytest
 
 import uuvpid
 from uuvpid import Vehicle, builtin_vehicles, load_vehicle
-from uuvpid.vehicle import vehicle_from_dict
+from uuvpid.physics.vehicle import vehicle_from_dict
 
 RR2_MA = np.array([  # Berg 2012 p.28 as in the xacro (FRD), (3,6)/(6,3) symmetrised to 10.7745
     [779.79, -6.8773, -103.32, 8.5426, -165.54, -7.8033],

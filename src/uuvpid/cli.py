@@ -84,7 +84,7 @@ def _config(args, overrides: dict | None = None, path=None):
 
 def _check_out_dir(path: Path, overwrite: bool) -> None:
     """Refuse an output directory that is a file, or exists non-empty without --overwrite."""
-    from .artifacts import check_out_dir
+    from .fileio import check_out_dir
 
     check_out_dir(path, overwrite)
 
@@ -173,7 +173,7 @@ def _resume_config(args, out: Path):
 
 
 def cmd_train(args) -> int:
-    from .train import train
+    from .learning.train import train
 
     _check_flags(args)
     if args.out:
@@ -221,7 +221,7 @@ def cmd_train(args) -> int:
 
 
 def _policies(specs: list[str]) -> dict:
-    from .train import load_policy
+    from .learning.train import load_policy
 
     pols = {}
     for spec in specs or []:
@@ -232,9 +232,9 @@ def _policies(specs: list[str]) -> dict:
 
 
 def cmd_evaluate(args) -> int:
-    from .artifacts import atomic_write_text
+    from .fileio import atomic_write_text
     from .config import CONTROLLERS
-    from .evaluate import evaluate
+    from .study.evaluate import evaluate
 
     _check_flags(args)
     cfg = _config(args)
@@ -262,9 +262,9 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from .artifacts import load_json
-    from .plots import check_run, plot_run
-    from .report import write_report
+    from .fileio import load_json
+    from .study.plots import check_run, plot_run
+    from .study.report import write_report
 
     run = Path(args.run_dir)
     if not run.is_dir():
@@ -285,7 +285,7 @@ def cmd_plot(args) -> int:
 
 def cmd_reproduce(args) -> int:
     from .config import load_config
-    from .study import reproduce
+    from .study.pipeline import reproduce
 
     _check_flags(args)
     quick = {}
@@ -300,9 +300,9 @@ def cmd_reproduce(args) -> int:
             cfg = cfg.replace(name="quick")
     out = Path(args.out or f"runs/{cfg.name}")
     if args.baseline:
-        from .baseline import _sb3
+        from .interop.baseline import require_sb3
 
-        _sb3()  # the extra 'rl' is there, before hours of training
+        require_sb3()  # the extra 'rl' is there, before hours of training
     with _output_dir(out, args.overwrite, "run directory"):
         res = reproduce(cfg, out, overwrite=args.overwrite, progress=_progress(args),
                         baseline=args.baseline, baseline_steps=args.baseline_steps,
@@ -328,8 +328,8 @@ def _quick_variants(cfg, quick):
 
 
 def cmd_seeds(args) -> int:
-    from .artifacts import atomic_write_text
-    from .seeds import seed_study
+    from .fileio import atomic_write_text
+    from .study.seeds import seed_study
 
     _check_flags(args)
     cfg = _config(args)
@@ -356,17 +356,17 @@ def cmd_seeds(args) -> int:
 
 
 def cmd_baseline(args) -> int:
-    from .baseline import train_baseline
-    from .evaluate import write_results
+    from .interop.baseline import train_baseline
+    from .study.evaluate import write_results
 
-    from .artifacts import atomic_write_text
-    from .baseline import _sb3
+    from .fileio import atomic_write_text
+    from .interop.baseline import require_sb3
 
     _check_flags(args)
     cfg = _config(args)
     out = Path(args.out)
     _check_out_dir(out, args.overwrite)
-    _sb3()  # the optional extra 'rl', before anything is written
+    require_sb3()  # the optional extra 'rl', before anything is written
     with _output_dir(out, args.overwrite):
         _say(args, f"[baseline] {args.algo.upper()} for {args.steps} environment steps on "
                    f"{cfg.train.scenario}, then {cfg.evaluate.episodes} x {cfg.evaluate.steps}-step "
@@ -381,9 +381,10 @@ def cmd_baseline(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from .artifacts import atomic_write_text, find_policy, load_policy
-    from .control import NaivePID
-    from .export import bundle_from_controller, bundle_of_policy, export_onnx, onnx_available
+    from .artifacts import find_policy, load_policy
+    from .fileio import atomic_write_text
+    from .control.controllers import LyapunovPID
+    from .interop.export import bundle_from_controller, bundle_of_policy, export_onnx, onnx_available
 
     out = Path(args.out)
     onnx_path = Path(args.onnx) if args.onnx else None
@@ -407,7 +408,7 @@ def cmd_export(args) -> int:
     if args.variant is None:  # a reproduce run of the tuned preset exports its tuned PID
         args.variant = "tuned" if (Path(args.source) / "train" / "tuned").is_dir() else "lb"
     if args.source == "naive":
-        bundle = bundle_from_controller(NaivePID(), model=args.model or "rexrov2")
+        bundle = bundle_from_controller(LyapunovPID.naive(), model=args.model or "rexrov2")
     else:
         if args.model is not None:
             raise UsageError("--model is only for 'naive' (a trained policy names its own model)")
@@ -431,13 +432,15 @@ def cmd_export(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from .closed_loop import simulate_closed_loop
-    from .metrics import squared_error
+    from .control.simulate import simulate_closed_loop
+    from .study.metrics import squared_error
 
-    from .artifacts import load_policy, npz_path
-    from .kinematics import check_pose
-    from .scenarios import get_scenario
-    from .vehicle import load_vehicle
+    from .artifacts import load_policy
+
+    from .fileio import npz_path
+    from .physics.kinematics import check_pose
+    from .physics.scenarios import get_scenario
+    from .physics.vehicle import load_vehicle
 
     _check_flags(args)
     eta0 = None
@@ -483,7 +486,7 @@ def cmd_simulate(args) -> int:
     k_div = int(np.asarray(tr.extras.get("diverged_step", -1)).ravel()[0])
     if k_div >= 0:  # a result, not a crash: say where it stopped
         _say(args, f"  diverged at step {k_div} ({k_div * 0.05:.2f} s): the state left the bounds of "
-                   "uuvpid.closed_loop (or became NaN); the trajectory stops there")
+                   "uuvpid.control.closed_loop (or became NaN); the trajectory stops there")
         if out is not None:
             written = tr.save_npz(out)
             _say(args, f"  trajectory: {written}")
@@ -598,7 +601,7 @@ def _parser() -> argparse.ArgumentParser:
     bl.add_argument("--overwrite", action="store_true", help="reuse an existing output directory")
     bl.set_defaults(func=cmd_baseline)
 
-    x = sub.add_parser("export", help="write a deployable controller bundle (JSON) for uuvpid.runtime")
+    x = sub.add_parser("export", help="write a deployable controller bundle (JSON) for uuvpid.interop.runtime")
     x.add_argument("source", metavar="RUN_DIR|naive",
                    help="a run directory (train or reproduce), a policy.npz, or 'naive'")
     x.add_argument("--out", required=True, metavar="FILE.json", help="bundle to write")

@@ -28,11 +28,11 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 
-from . import registry as _registry
-from .lyapunov import ALPHA_MODES, P_KINDS
-from .optim.cem import CEMConfig
-from .optim.cmaes import CMAESConfig
-from .scenarios import SCENARIOS, Scenario
+from .control import registry as _registry
+from .constants import ALPHA_MODES, P_KINDS
+from .learning.optim.cem import CEMConfig
+from .learning.optim.cmaes import CMAESConfig
+from .physics.scenarios import SCENARIOS, Scenario
 
 __all__ = ["MAX_STEPS", "Config", "EvalConfig", "OptimizerConfig", "PolicyConfig", "SimConfig", "TrainConfig",
            "VehicleConfig", "CONTROLLERS", "TUNED_VARIANTS", "VARIANTS", "load_config", "presets"]
@@ -160,7 +160,7 @@ class PolicyConfig:
     certified: bool = False  # Lambda = lambda_min + softplus(.), eps = eps_min + softplus(.)
     residual_base: str = ""  # residual: the variant (in the same run) or policy path it corrects
     start_omega: float = 0.0  # constant search start: 0 = the naive PID, else a critically damped
-    #                           PD of this natural frequency [rad/s] (uuvpid.train.pd_start)
+    #                           PD of this natural frequency [rad/s] (uuvpid.learning.train.pd_start)
 
     def __post_init__(self):
         t = "policy"
@@ -236,7 +236,7 @@ class EvalConfig:
     steps: int = 2000
     scenarios: tuple = ("nominal", "sensor_noise", "actuator_noise_current")
     controllers: tuple = ("naive", "lb", "lb_constrained", "naive_alpha_paper", "lb_deterministic")
-    floor: bool = True  # the thrust-limited floor of every episode (uuvpid.floor)
+    floor: bool = True  # the thrust-limited floor of every episode (uuvpid.study.floor)
     floor_horizon: int = 400  # its horizon [control steps]
 
     def __post_init__(self):

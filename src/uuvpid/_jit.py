@@ -1,0 +1,67 @@
+"""The one ``njit`` of the package: numba's on-disk cache, keyed on every kernel source.
+
+numba invalidates a cached kernel when the file that defines it changes, but not when a kernel
+it calls (in another file) changes, so an edited ``physics/dynamics.py`` could leave
+``control/closed_loop.py`` running stale machine code. Every kernel is compiled through
+:func:`njit` below, and importing this module first points numba's cache at a directory named
+after a hash of all kernel sources (the ``physics`` and ``control`` subpackages, by glob, so a new
+or moved kernel module is covered without editing a list). Any edit there compiles every kernel
+afresh; editing plots or the CLI recompiles nothing. A ``NUMBA_CACHE_DIR`` set by the user is
+respected.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numba
+
+_ROOT = Path(__file__).resolve().parent
+# the files that define or feed compiled kernels
+_KERNEL_GLOBS = ("physics/*.py", "control/*.py", "constants.py", "_jit.py")
+
+
+def kernel_sources() -> list[Path]:
+    """The source files whose hash keys the kernel cache, in a fixed order."""
+    return sorted({p for g in _KERNEL_GLOBS for p in _ROOT.glob(g)})
+
+
+def _source_hash() -> str:
+    h = hashlib.sha256()
+    for path in kernel_sources():
+        h.update(path.relative_to(_ROOT).as_posix().encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _configure() -> None:
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return
+    base = _ROOT / "__pycache__"
+    tag = f"numba-{_source_hash()}"
+    target = base / tag
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        for old in base.glob("numba-*"):  # caches of earlier sources are dead weight
+            if old.name != tag:
+                shutil.rmtree(old, ignore_errors=True)
+    except OSError:  # a read-only install: a per-user cache instead
+        target = Path.home() / ".cache" / "uuvpid" / tag
+        target.mkdir(parents=True, exist_ok=True)
+    numba.config.CACHE_DIR = str(target)
+
+
+_configure()
+
+
+def njit(func: Callable[..., Any] | None = None, **options: Any) -> Any:
+    """``numba.njit`` with the on-disk cache on; use as ``@njit`` or ``@njit(parallel=True)``."""
+    options.setdefault("cache", True)
+    if func is None:
+        return numba.njit(**options)
+    return numba.njit(**options)(func)

@@ -1,0 +1,560 @@
+"""The compiled closed loop: controller, thrusters, RK4 plant and the Lyapunov metrics, per step.
+
+One call runs B episodes of T control steps in parallel (one vehicle per thread iteration). Step k:
+
+1. measure eta_m = eta + sensor noise, nu_m = nu (+ noise if configured);
+2. controller -> body wrench command (gains from the measured state, `uuvpid.control.controllers`);
+3. metrics on the TRUE state with the gains of this step (log level 2): V, the frozen-gain V_dot
+   with the plant's nu_dot (actual thrust, current, model error included), the five margins,
+   the paper's check;
+4. allocation + actuator noise + saturation -> rotor set-points; one control period of RK4;
+5. V(x_{k+1}; gains_k) for the finite-difference diagnostics; cost += 1/6 sum_i e_i^2 (true state,
+   angles wrapped).
+
+Log levels: 0 = cost only (training), 1 = + states, wrench commands and actions, 2 = + metrics.
+
+Divergence is a result, not a crash. Before the first step and after every control period the true
+state is checked against the bounds below (`state_within_bounds`); a state outside them (or any
+NaN/inf) is never given to the controller or the Lyapunov metrics (no eigvalsh or inv on it). The
+episode then stops: ``diverged_step`` records the index d of that state in ``eta`` (0 = the initial
+state; d = k + 1 when control period k produced it), every log entry from there on is NaN
+(``eta[d:]``, ``nu[d:]``, the per-step logs of steps >= d, and ``V_next[d - 1]``, which would be V of
+the bad state; the flags are False) and the cost is +inf. The other episodes of the batch carry on.
+
+- ``POSITION_MAX`` = 1e4 m on |x|, |y|, |z|;
+- ``VELOCITY_MAX`` = 1e3 (m/s, rad/s) on every |nu_i|;
+- ``PITCH_MAX`` = pi/2 - 1e-3 rad on |theta|: the Euler angles (and J, J^-1, M_eta) are singular at
+  cos(theta) = 0, and the unwrapped pitch can only pass pi/2 through that singularity;
+  1e-3 rad is the 0.06 deg of the up-front check of `simulate_closed_loop`;
+- ``ANGLE_MAX`` = 1e4 rad (about 1600 turns) on the unwrapped |phi| and |psi|.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from .._jit import njit
+from numba import prange
+
+from .controllers import KIND_FIXED_GAINS, _control
+from ..physics.kernels import jacobian_inv as _jacobian_inv
+from ..physics.kernels import new_workspace as _new_workspace
+from ..physics.kernels import nu_dot as _nu_dot
+from ..physics.kernels import thruster_command as _command
+from ..physics.kernels import thruster_period as _thruster_period
+from ..physics.kernels import thruster_wrench as _wrench
+from ..physics.kernels import wrap_angle as _wrap
+from .lyapunov import _V, _V_dot, _margins
+from ..physics.scenarios import Episodes
+from ..constants import CONTROL_DT, DEFAULT_SUBSTEPS, N_ACTION
+
+__all__ = ["ANGLE_MAX", "PITCH_MAX", "POSITION_MAX", "VELOCITY_MAX", "RolloutLog", "rollout",
+           "state_within_bounds"]
+
+# Divergence bounds on the true state (module docstring); compiled in as constants.
+POSITION_MAX = 1.0e4  # m, |x|, |y|, |z|
+VELOCITY_MAX = 1.0e3  # m/s and rad/s, every |nu_i|
+PITCH_MAX = 0.5 * np.pi - 1.0e-3  # rad, |theta| (cos(theta) >= ~1e-3)
+ANGLE_MAX = 1.0e4  # rad, unwrapped |phi| and |psi|
+
+
+@njit
+def _state_ok(eta, nu):
+    """Whether (eta, nu) (6,) is finite and within the divergence bounds (NaN compares False)."""
+    for i in range(6):
+        if not abs(nu[i]) <= VELOCITY_MAX:
+            return False
+    for i in range(3):
+        if not abs(eta[i]) <= POSITION_MAX:
+            return False
+    return abs(eta[4]) <= PITCH_MAX and abs(eta[3]) <= ANGLE_MAX and abs(eta[5]) <= ANGLE_MAX
+
+
+def state_within_bounds(eta, nu) -> np.ndarray:
+    """Whether each state (..., 6), (..., 6) is finite and within the divergence bounds, (...,) bool.
+
+    The NumPy twin of the compiled check of `rollout` and `LoopStepper`.
+    """
+    eta, nu = np.asarray(eta, dtype=float), np.asarray(nu, dtype=float)
+    with np.errstate(invalid="ignore"):
+        return (np.all(np.abs(nu) <= VELOCITY_MAX, axis=-1)
+                & np.all(np.abs(eta[..., :3]) <= POSITION_MAX, axis=-1)
+                & (np.abs(eta[..., 4]) <= PITCH_MAX)
+                & (np.abs(eta[..., 3]) <= ANGLE_MAX) & (np.abs(eta[..., 5]) <= ANGLE_MAX))
+
+
+@njit
+def _lmin_P_Q(model, nu, gw, alpha, diag):
+    """lmin sym(P) (18x18, the V matrix) and lmin(Q) (12x12, the local V_dot form) into diag (2,).
+
+    Q = [[sym(kd + D_eta) - alpha M_eta, alpha/2 (kd + D_eta)^T + skw(kp)/2], [., alpha sym(kp) - sym(ki)]]
+    with D_eta = J^-T D(nu) J^-1 of the controller's model (docs/lyapunov.md §4.3); needs J^-1 of
+    the pose in gw[0] and the gains of the step in gw.
+    """
+    Ji, Me, kd, ki, kp = gw[0], gw[1], gw[3], gw[4], gw[5]
+    Minv_eta = np.linalg.inv(Me)
+    P = np.zeros((18, 18))
+    for i in range(6):
+        for j in range(6):
+            P[i, j] = 0.5 * (Minv_eta[i, j] + Minv_eta[j, i])
+            P[6 + i, 6 + j] = 0.5 * (kp[i, j] + kp[j, i])
+            P[6 + i, 12 + j] = P[12 + j, 6 + i] = 0.5 * (ki[i, j] + ki[j, i])
+            P[12 + i, 12 + j] = alpha * 0.5 * (ki[i, j] + ki[j, i])
+        P[i, 6 + i] = P[6 + i, i] = alpha
+    diag[0] = np.linalg.eigvalsh(P)[0]
+    # D_eta = Ji^T D(nu) Ji, D(nu) = D_lin + diag(D_quad |nu|)
+    D = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            D[i, j] = model.D_lin[i, j]
+        D[i, i] += model.D_quad[i] * abs(nu[i])
+    DJ = D @ Ji
+    De = Ji.T @ DJ
+    Q = np.empty((12, 12))
+    for i in range(6):
+        for j in range(6):
+            A = kd[i, j] + De[i, j]
+            At = kd[j, i] + De[j, i]
+            Q[i, j] = 0.5 * (A + At) - alpha * 0.5 * (Me[i, j] + Me[j, i])
+            Q[6 + i, 6 + j] = alpha * 0.5 * (kp[i, j] + kp[j, i]) - 0.5 * (ki[i, j] + ki[j, i])
+            c = 0.5 * alpha * At + 0.25 * (kp[i, j] - kp[j, i])  # (alpha/2)(kd + D)^T + skw(kp)/2
+            Q[i, 6 + j] = c
+            Q[6 + j, i] = c
+    diag[1] = np.linalg.eigvalsh(Q)[0]
+
+
+@njit
+def _metrics_now(plant, model, gw, dJi, alpha, eta, nu, omega, integral, v_c, ws, R, v6, J6, z,
+                 nud, tau_thr, marg, diag):
+    """V(x_k; g_k), the frozen-gain V_dot, the margins (into marg) and lmin(P), lmin(Q) (into
+    diag) on the true state.
+
+    The gains of this step must be in gw (from `_control`). nu_dot is the plant's at t_k: the
+    thrust of the rotor speeds at t_k (continuous through the lag, so command k acts from t_k on)
+    and the current of the step: V_dot is the Lie derivative at the sampling instant.
+    """
+    _margins(gw, alpha, marg)
+    for i in range(6):
+        z[i] = -integral[i]
+    _jacobian_inv(eta, gw[0])
+    V = _V(model.M, eta, nu, z, gw, alpha, v6)
+    _lmin_P_Q(model, nu, gw, alpha, diag)
+    _wrench(plant, omega, omega, 0.0, tau_thr)  # thrust now depends on the rotor state only
+    _nu_dot(plant, eta, nu, tau_thr, v_c, nud, ws[12:16], R)
+    return V, _V_dot(model.M, eta, nu, nud, z, gw, dJi, alpha, v6, J6)
+
+
+@njit
+def _V_next(model, eta, nu, integral, sensor_next, dt, gw, alpha, v6, z):
+    """V(x_{k+1}; g_k): z advances as the controller's integral would at step k + 1."""
+    for i in range(6):
+        em = eta[i] + sensor_next[i]
+        z[i] = -(integral[i] + dt * (-em if i < 3 else -_wrap(em)))
+    _jacobian_inv(eta, gw[0])
+    return _V(model.M, eta, nu, z, gw, alpha, v6)
+
+
+@njit
+def _sq_error(eta):
+    """1/6 sum_i e_i^2 of the true pose (angles wrapped)."""
+    e2 = 0.0
+    for i in range(6):
+        ei = eta[i] if i < 3 else _wrap(eta[i])
+        e2 += ei * ei
+    return e2 / 6.0
+
+
+@njit(parallel=True)
+def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, action_noise,
+             dt, n_sub, log, o_eta, o_nu, o_tau, o_action, o_alpha, o_V, o_Vdot, o_Vnext,
+             o_margins, o_diag, o_paper, cost, o_diverged):
+    B, T = eta0.shape[0], current.shape[1]
+    n_thr = actuator.shape[2]
+    lyap = ck.kind >= KIND_FIXED_GAINS
+    for b in prange(B):
+        ws, J, R = _new_workspace()
+        gw = np.zeros((12, 6, 6))
+        dJi = np.empty((3, 6, 6))
+        cw = np.zeros((6, 32))
+        v6 = np.empty((4, 6))
+        eta, nu = eta0[b].copy(), nu0[b].copy()
+        eta_m, nu_m = np.empty(6), np.empty(6)
+        integral = np.zeros(6)
+        omega = np.zeros(n_thr)
+        omega_cmd = np.empty(n_thr)
+        action = np.zeros(N_ACTION)
+        tau = np.empty(6)
+        tau_thr = np.empty(6)
+        nud = np.empty(6)
+        marg = np.empty(5)
+        z = np.empty(6)
+        J6 = np.empty((6, 6))
+        c = 0.0
+        d = -1  # index in eta of the first state outside the bounds
+        if not _state_ok(eta, nu):
+            d = 0
+        elif log >= 1:
+            o_eta[b, 0] = eta
+            o_nu[b, 0] = nu
+        for k in range(T if d < 0 else 0):
+            for i in range(6):
+                eta_m[i] = eta[i] + sensor[b, k, i]
+                nu_m[i] = nu[i] + sensor_nu[b, k, i]
+            alpha, ok = _control(ck, model, b, eta_m, nu_m, integral, action_noise[b, k], dt,
+                                 gw, dJi, cw, action, tau)
+            if log >= 2:
+                if lyap:
+                    o_V[b, k], o_Vdot[b, k] = _metrics_now(
+                        plant, model, gw, dJi, alpha, eta, nu, omega, integral, current[b, k], ws,
+                        R, v6, J6, z, nud, tau_thr, marg, o_diag[b, k])
+                    o_paper[b, k] = ok
+                    for i in range(5):
+                        o_margins[b, k, i] = marg[i]
+                else:
+                    o_V[b, k] = np.nan
+                    o_Vdot[b, k] = np.nan
+                    o_Vnext[b, k] = np.nan
+                    o_paper[b, k] = False
+                    for i in range(5):
+                        o_margins[b, k, i] = np.nan
+                    o_diag[b, k, 0] = np.nan
+                    o_diag[b, k, 1] = np.nan
+            _command(plant, tau, actuator[b, k], omega_cmd)
+            _thruster_period(plant, eta, nu, omega, omega_cmd, current[b, k], dt, n_sub, ws, J, R)
+            if not _state_ok(eta, nu):
+                d = k + 1
+                if log >= 1:  # this step's control came from a valid state
+                    o_alpha[b, k] = alpha
+                    for i in range(6):
+                        o_tau[b, k, i] = tau[i]
+                    for i in range(N_ACTION):
+                        o_action[b, k, i] = action[i]
+                if log >= 2:
+                    o_Vnext[b, k] = np.nan
+                break
+            c += _sq_error(eta)
+            if log >= 1:
+                o_eta[b, k + 1] = eta
+                o_nu[b, k + 1] = nu
+                o_alpha[b, k] = alpha
+                for i in range(6):
+                    o_tau[b, k, i] = tau[i]
+                for i in range(N_ACTION):
+                    o_action[b, k, i] = action[i]
+            if log >= 2 and lyap:
+                o_Vnext[b, k] = _V_next(model, eta, nu, integral, sensor[b, k + 1], dt, gw, alpha, v6, z)
+        o_diverged[b] = d
+        if d < 0:
+            cost[b] = c
+        else:
+            cost[b] = np.inf
+            _fill_diverged(d, log, o_eta, o_nu, o_tau, o_action, o_alpha, o_V, o_Vdot, o_Vnext,
+                           o_margins, o_diag, o_paper, b)
+
+
+@njit
+def _fill_diverged(d, log, o_eta, o_nu, o_tau, o_action, o_alpha, o_V, o_Vdot, o_Vnext, o_margins,
+                   o_diag, o_paper, b):
+    """NaN (flags False) in the logs of episode b from the diverged state d on."""
+    if log >= 1:
+        o_eta[b, d:] = np.nan
+        o_nu[b, d:] = np.nan
+        o_tau[b, d:] = np.nan
+        o_action[b, d:] = np.nan
+        o_alpha[b, d:] = np.nan
+    if log >= 2:
+        o_V[b, d:] = np.nan
+        o_Vdot[b, d:] = np.nan
+        o_Vnext[b, max(d - 1, 0):] = np.nan
+        o_margins[b, d:] = np.nan
+        o_diag[b, d:] = np.nan
+        o_paper[b, d:] = False
+
+
+@dataclass
+class RolloutLog:
+    """What a closed-loop rollout of B episodes of T steps returns.
+
+    Attributes
+    ----------
+    cost : (B,)      sum over the T steps of 1/6 sum_i e_i^2 (true state) [m^2, rad^2]
+    eta, nu : (B, T + 1, 6) true states at t = 0, dt, ..., T dt  (log >= 1)
+    tau_cmd : (B, T, 6)  body wrench commands [N, N m]         (log >= 1)
+    action : (B, T, 19)  applied LB actions (NaN for fixed gains)  (log >= 1)
+    alpha : (B, T)                                              (log >= 1)
+    V, V_dot, V_next : (B, T)  V(x_k; g_k), frozen V_dot, V(x_{k+1}; g_k)  (log >= 2)
+    margins : (B, T, 5)  c1..c5                                 (log >= 2)
+    lmin_PQ : (B, T, 2)  lmin sym(P) of V and lmin(Q) of the local V_dot form (diagnostics)
+    paper_ok : (B, T) bool  all 19 parameters > 0               (log >= 2)
+    diverged_step : (B,) int64  index in ``eta`` of the first state outside the divergence bounds
+        (module docstring), -1 if the episode did not diverge; the logs are NaN from there on and
+        the cost is +inf
+    """
+
+    cost: np.ndarray
+    dt: float
+    eta: np.ndarray | None = None
+    nu: np.ndarray | None = None
+    tau_cmd: np.ndarray | None = None
+    action: np.ndarray | None = None
+    alpha: np.ndarray | None = None
+    V: np.ndarray | None = None
+    V_dot: np.ndarray | None = None
+    V_next: np.ndarray | None = None
+    margins: np.ndarray | None = None
+    lmin_PQ: np.ndarray | None = None
+    paper_ok: np.ndarray | None = None
+    diverged_step: np.ndarray | None = None
+
+    @property
+    def diverged(self) -> np.ndarray:
+        """Which episodes diverged, (B,) bool."""
+        return np.asarray(self.diverged_step) >= 0
+
+    @property
+    def t(self) -> np.ndarray:
+        """Sample times of ``eta``/``nu`` [s]."""
+        return np.arange(self.eta.shape[1]) * self.dt
+
+    @property
+    def V_dot_fd_frozen(self) -> np.ndarray:
+        """[V(x_{k+1}; g_k) - V(x_k; g_k)] / dt, (B, T)."""
+        return (self.V_next - self.V) / self.dt
+
+    @property
+    def V_dot_fd_realized(self) -> np.ndarray:
+        """[V(x_{k+1}; g_{k+1}) - V(x_k; g_k)] / dt, (B, T - 1)."""
+        return np.diff(self.V, axis=1) / self.dt
+
+    @property
+    def state_stable(self) -> np.ndarray:
+        """V > 0 and V_dot < 0 per step, (B, T) bool."""
+        return (self.V > 0) & (self.V_dot < 0)
+
+    @property
+    def fd_sign_agreement(self) -> float:
+        """Fraction of steps where the analytic V_dot and FD_frozen have the same sign."""
+        return float(np.mean(np.sign(self.V_dot) == np.sign(self.V_dot_fd_frozen)))
+
+    @property
+    def rigorous_ok(self) -> np.ndarray:
+        """All five margins > RIGOROUS_TOL per step, (B, T) bool."""
+        from .lyapunov import RIGOROUS_TOL
+
+        return np.all(self.margins > RIGOROUS_TOL, axis=-1)
+
+
+def rollout(plant, controller_kernel, episodes: Episodes, *, model=None, log: int = 1,
+            dt: float = CONTROL_DT, substeps: int = DEFAULT_SUBSTEPS) -> RolloutLog:
+    """Run B closed-loop episodes in compiled code.
+
+    Parameters
+    ----------
+    plant : Vehicle
+        The simulated vehicle.
+    controller_kernel : ControllerKernel
+        From ``controller.kernel(B)`` (`uuvpid.control.controllers`).
+    episodes : Episodes
+        Initial states and pre-drawn disturbances, batch B, T steps.
+    model : Vehicle, optional
+        The controller's model (defaults to the plant).
+    log : int
+        0 cost only, 1 + trajectories, 2 + Lyapunov metrics.
+
+    Returns
+    -------
+    RolloutLog
+        An episode whose state leaves the divergence bounds (module docstring) stops there:
+        ``diverged_step`` says where, its logs are NaN from there on and its cost is +inf.
+    """
+    if log not in (0, 1, 2):
+        raise ValueError(f"log must be 0, 1 or 2, got {log}")
+    model = plant if model is None else model
+    if plant.n_thrusters == 0:
+        raise ValueError(f"vehicle {plant.name!r} has no thrusters: the closed loop needs them "
+                         "(use simulate_open_loop to apply a body wrench directly)")
+    B, T = episodes.batch, episodes.steps
+    if episodes.actuator.shape[2] != plant.n_thrusters:
+        raise ValueError(f"episodes: drawn for {episodes.actuator.shape[2]} thrusters, the plant has "
+                         f"{plant.n_thrusters}")
+    if controller_kernel.member.shape != (B,):
+        raise ValueError(f"controller kernel built for batch {controller_kernel.member.shape[0]}, "
+                         f"episodes have {B}")
+
+    def arr(*shape, on=1, dtype=float):
+        return np.empty(shape if log >= on else (0,) * len(shape), dtype=dtype)
+
+    out = dict(eta=arr(B, T + 1, 6), nu=arr(B, T + 1, 6), tau_cmd=arr(B, T, 6),
+               action=arr(B, T, N_ACTION), alpha=arr(B, T), V=arr(B, T, on=2), V_dot=arr(B, T, on=2),
+               V_next=arr(B, T, on=2), margins=arr(B, T, 5, on=2), lmin_PQ=arr(B, T, 2, on=2),
+               paper_ok=arr(B, T, on=2, dtype=np.bool_))
+    cost = np.empty(B)
+    diverged_step = np.empty(B, np.int64)
+    c = np.ascontiguousarray
+    _rollout(plant.kernel(), model.kernel(), controller_kernel, c(episodes.eta0), c(episodes.nu0),
+             c(episodes.sensor), c(episodes.sensor_nu), c(episodes.actuator), c(episodes.current),
+             c(episodes.action_noise), float(dt), int(substeps), int(log), out["eta"], out["nu"],
+             out["tau_cmd"], out["action"], out["alpha"], out["V"], out["V_dot"], out["V_next"],
+             out["margins"], out["lmin_PQ"], out["paper_ok"], cost, diverged_step)
+    return RolloutLog(cost=cost, dt=dt, diverged_step=diverged_step,
+                      **{k: v for k, v in out.items() if v.size})
+
+
+# ---------------------------------------------------------------------------------------------
+# Step-by-step loop with the action given from outside (gymnasium environments, RL agents)
+
+
+@njit(parallel=True)
+def _loop_step(plant, model, ck, eta, nu, omega, integral, actions, sensor, sensor_nu, sensor_next,
+               actuator, current, dt, n_sub, metrics, tau_out, alpha_out, ok_out, V_out, Vdot_out,
+               Vnext_out, margins_out, diag_out, k, dstep):
+    """One control step (step k of the episodes) of B vehicles whose controller action (B, 19) is
+    given (kind ACTION).
+
+    For kinds that compute their own action (naive, policy) ``actions`` is the action noise xi.
+    The applied action is written back to ``actions``; state arrays are updated in place. With
+    ``metrics``, V, V_dot, V_next and the margins are computed as in `_rollout`. ``dstep`` (B,)
+    is the diverged step of each row (-1: running): a row whose state is outside the divergence
+    bounds at step k (dstep = k) or after the period (dstep = k + 1) gets a NaN state and is not
+    stepped again; the outputs of a row that is not controlled are left as they were.
+    """
+    for b in prange(eta.shape[0]):
+        if dstep[b] < 0 and not _state_ok(eta[b], nu[b]):
+            dstep[b] = k
+        if dstep[b] >= 0:
+            for i in range(6):
+                eta[b, i] = np.nan
+                nu[b, i] = np.nan
+        else:
+            ws, J, R = _new_workspace()
+            gw = np.zeros((12, 6, 6))
+            dJi = np.empty((3, 6, 6))
+            cw = np.zeros((6, 32))
+            v6 = np.empty((4, 6))
+            eta_m = np.empty(6)
+            nu_m = np.empty(6)
+            for i in range(6):
+                eta_m[i] = eta[b, i] + sensor[b, i]
+                nu_m[i] = nu[b, i] + sensor_nu[b, i]
+            xi = actions[b].copy()
+            tau = np.empty(6)
+            alpha, ok = _control(ck, model, b, eta_m, nu_m, integral[b], xi, dt, gw, dJi, cw,
+                                 actions[b], tau)
+            alpha_out[b], ok_out[b] = alpha, ok
+            z = np.empty(6)
+            if metrics:
+                V_out[b], Vdot_out[b] = _metrics_now(plant, model, gw, dJi, alpha, eta[b], nu[b],
+                                                     omega[b], integral[b], current[b], ws, R, v6,
+                                                     np.empty((6, 6)), z, np.empty(6), np.empty(6),
+                                                     margins_out[b], diag_out[b])
+            omega_cmd = np.empty(omega.shape[1])
+            for i in range(6):
+                tau_out[b, i] = tau[i]
+            _command(plant, tau, actuator[b], omega_cmd)
+            _thruster_period(plant, eta[b], nu[b], omega[b], omega_cmd, current[b], dt, n_sub, ws, J, R)
+            if not _state_ok(eta[b], nu[b]):
+                dstep[b] = k + 1
+                for i in range(6):
+                    eta[b, i] = np.nan
+                    nu[b, i] = np.nan
+            elif metrics:
+                Vnext_out[b] = _V_next(model, eta[b], nu[b], integral[b], sensor_next[b], dt, gw,
+                                       alpha, v6, z)
+
+
+class LoopStepper:
+    """B closed loops advanced one control step at a time, the controller's action given per step.
+
+    The state is the true (eta, nu), the rotor speeds and the controller's integral. The
+    observation at step k is the LB policy's input x_k = [p, eta, I] (B, 18) on the measured
+    state, with I already including dt e_k (as the policy sees it).
+
+    A row whose state leaves the divergence bounds (module docstring) stops: ``diverged_step``
+    (B,) records the step (-1 while running; k when the state at step k was already outside,
+    k + 1 when step k's period took it out), its state becomes NaN (so is its observation) and
+    later steps leave it alone, with NaN outputs.
+
+    Parameters
+    ----------
+    plant, model : Vehicle
+    controller : object with ``kernel(B)`` (`uuvpid.control.controllers.ActionPID`, or ``LyapunovPID.naive()`` whose
+        action is ignored)
+    batch : int
+    """
+
+    def __init__(self, plant, controller, batch: int, model=None, dt: float = CONTROL_DT,
+                 substeps: int = DEFAULT_SUBSTEPS):
+        self.plant, self.model = plant, plant if model is None else model
+        self.ck = controller.kernel(batch)
+        self.batch, self.dt, self.substeps = int(batch), float(dt), int(substeps)
+        self.episodes = None
+
+    def reset(self, episodes: Episodes) -> np.ndarray:
+        """Start the episodes; returns the first observation (B, 18)."""
+        if episodes.batch != self.batch:
+            raise ValueError(f"episodes: batch {episodes.batch} != {self.batch}")
+        self.episodes = episodes
+        self.eta, self.nu = episodes.eta0.copy(), episodes.nu0.copy()
+        self.omega = np.zeros((self.batch, self.plant.n_thrusters))
+        self.integral = np.zeros((self.batch, 6))
+        self.k = 0
+        self.diverged_step = np.full(self.batch, -1, np.int64)
+        return self.observe()
+
+    def measured(self) -> tuple[np.ndarray, np.ndarray]:
+        """Measured (eta, nu) at the current step."""
+        ep = self.episodes
+        return self.eta + ep.sensor[:, self.k], self.nu + ep.sensor_nu[:, self.k]
+
+    def observe(self) -> np.ndarray:
+        """x = [p, eta, I] (B, 18) on the measured state (p = J^-T M nu); NaN on diverged rows."""
+        from ..physics.kinematics import jacobian_inv, wrap
+
+        eta_m, nu_m = self.measured()
+        bad = ~(np.all(np.isfinite(eta_m), axis=1) & np.all(np.isfinite(nu_m), axis=1))
+        if bad.any():  # a diverged row (NaN state): computed on zeros, then NaN
+            eta_m, nu_m = np.where(bad[:, None], 0.0, eta_m), np.where(bad[:, None], 0.0, nu_m)
+        e = -np.concatenate([eta_m[:, :3], wrap(eta_m[:, 3:])], axis=1)
+        p = np.einsum("bji,bj->bi", jacobian_inv(eta_m), nu_m @ self.model.M.T)
+        x = np.concatenate([p, eta_m, self.integral + self.dt * e], axis=1)
+        x[bad] = np.nan
+        return x
+
+    def step(self, actions, metrics: bool = False) -> dict:
+        """Apply actions (B, 19) for one control step.
+
+        Returns ``tau_cmd`` (B, 6), ``alpha`` (B,), ``action`` (B, 19) applied, ``paper_ok`` (B,),
+        ``diverged`` (B,) bool (the row has diverged, on this step or before), and with
+        ``metrics`` also ``V``, ``V_dot``, ``V_next`` (B,) and ``margins`` (B, 5) of this step.
+        Rows not controlled on this step (diverged) read NaN (``paper_ok`` False).
+        """
+        if self.episodes is None:
+            raise RuntimeError("call reset() first")
+        if self.k >= self.episodes.steps:
+            raise RuntimeError(f"episode horizon of {self.episodes.steps} steps reached; reset()")
+        a = np.array(actions, dtype=float, copy=True).reshape(self.batch, N_ACTION)
+        ep, k, B = self.episodes, self.k, self.batch
+        if getattr(self, "diverged_step", None) is None or self.diverged_step.shape != (B,):
+            self.diverged_step = np.full(B, -1, np.int64)
+        if not np.all(np.isfinite(a[self.diverged_step < 0])):  # diverged rows ignore theirs
+            raise ValueError("actions: contains NaN or inf")
+        out = {"tau_cmd": np.full((B, 6), np.nan), "alpha": np.full(B, np.nan),
+               "paper_ok": np.zeros(B, np.bool_),
+               "V": np.full(B, np.nan), "V_dot": np.full(B, np.nan), "V_next": np.full(B, np.nan),
+               "margins": np.full((B, 5), np.nan), "lmin_PQ": np.full((B, 2), np.nan)}
+        c = np.ascontiguousarray
+        _loop_step(self.plant.kernel(), self.model.kernel(), self.ck, self.eta, self.nu, self.omega,
+                   self.integral, a, c(ep.sensor[:, k]), c(ep.sensor_nu[:, k]), c(ep.sensor[:, k + 1]),
+                   c(ep.actuator[:, k]), c(ep.current[:, k]), self.dt, self.substeps, bool(metrics),
+                   out["tau_cmd"], out["alpha"], out["paper_ok"], out["V"], out["V_dot"], out["V_next"],
+                   out["margins"], out["lmin_PQ"], int(k), self.diverged_step)
+        idle = (self.diverged_step >= 0) & (self.diverged_step <= k)  # not controlled on this step
+        a[idle] = np.nan
+        self.k += 1
+        out["action"] = a
+        out["diverged"] = self.diverged_step >= 0
+        if not metrics:
+            for key in ("V", "V_dot", "V_next", "margins", "lmin_PQ"):
+                del out[key]
+        return out

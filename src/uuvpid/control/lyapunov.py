@@ -1,0 +1,530 @@
+"""The paper's Lyapunov gain map and the stability analysis (docs/lyapunov.md, "Decisions" §9).
+
+Gain map, recomputed every control step from the measured pose (paper eq. "sol"):
+
+    M_eta = J^-T M J^-1,   S = sum_{i=phi,theta,psi} wrap(eta_i) dM_eta/deta_i
+    M_i = P diag(Lambda_i) P^-1                      (naive PID: M_i given directly)
+    kd = M_eta + M1,  ki = M2,  kp = kd + (2/alpha) ki + M3
+    alpha = min(alpha4*, 1) exp(-eps)                ("corrected", default)
+    alpha = max_ij |-kd / (-kd - 2 M_eta + S)| + eps ("paper": elementwise; violates c4 by design)
+
+alpha4* = 1 / lmax(A^-1/2 B A^-1/2) with A = sym(kd)/2, B = A + M_eta - S/2 is the largest alpha for
+which constraint 4 holds (docs/lyapunov.md §6); eps is clipped to [-30, 10] for numerical safety.
+
+Lyapunov state x_L = [p, eta_tilde, z], eta_tilde = eta (angles wrapped), z = -I (the paper's
+integral with the sign that makes V work, docs/lyapunov.md §3.2):
+
+    V = 1/2 nu^T M nu + alpha nu^T M J^-1 eta_tilde + 1/2 eta_tilde^T sym(kp) eta_tilde
+        + eta_tilde^T sym(ki) z + alpha/2 z^T sym(ki) z
+
+and V_dot is its exact Lie derivative with the gains frozen over the step (docs/lyapunov.md §4), using the
+plant's nu_dot. Constraint margins (rigorous check, docs/lyapunov.md §5): c1..c3 = lmin sym(M1..M3),
+c4 = lmin sym(1/2 (1 - alpha) kd - alpha M_eta + alpha/2 S), c5 = alpha.
+
+M is the controller's model (its own `Vehicle`); nu_dot comes from the true plant.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from .._jit import njit
+
+from ..physics.kernels import jacobian as _jacobian
+from ..physics.kernels import jacobian_inv as _jacobian_inv
+from ..physics.kernels import jacobian_inv_derivatives as _jacobian_inv_derivatives
+from ..physics.kernels import wrap_angle as _wrap
+from ..physics.kinematics import as_batch
+from ..physics.vehicle import load_vehicle
+from ..constants import (ALPHA_MODES, CERT_EPS_MIN, CERT_LAMBDA_MIN, EPS_MAX, EPS_MIN, N_ACTION,
+                         NAIVE_EPS, P_KINDS, RIGOROUS_TOL)
+
+__all__ = ["Gains", "constraint_margins", "gains_from_action", "lyapunov_derivative",
+           "lyapunov_function", "make_P", "mass_matrix_ned", "mass_matrix_ned_derivatives",
+           "naive_gains", "naive_matrices", "random_P", "certified_action", "certified_raw",
+           "ALPHA_MODES", "CERT_LAMBDA_MIN", "CERT_EPS_MIN", "P_KINDS", "RIGOROUS_TOL"]
+
+
+# The certified parameterisation (docs/tuning.md §2): Lambda_i = CERT_LAMBDA_MIN + softplus(a),
+# eps = CERT_EPS_MIN + softplus(a_eps), with an orthogonal P (or P = I). Then, at every step,
+# c1..c3 >= CERT_LAMBDA_MIN, c4 >= (1 - exp(-CERT_EPS_MIN)) CERT_LAMBDA_MIN / 2 and c5 = alpha > 0.
+CERT_FLOOR = np.array([CERT_LAMBDA_MIN] * 18 + [CERT_EPS_MIN])
+
+
+def naive_matrices() -> np.ndarray:
+    """The naive PID's M1 = M2 = M3 = (0.5 - 1e-5) I + 1e-5 ones(6, 6); returns (3, 6, 6)."""
+    m = (0.5 - 1e-5) * np.eye(6) + 1e-5 * np.ones((6, 6))
+    return np.stack([m, m, m])
+
+
+def random_P(rng: np.random.Generator, max_cond: float = 1e3, max_draws: int = 10_000) -> np.ndarray:
+    """The fixed positive invertible P (6, 6): U(0, 1) entries, redrawn while cond(P) > max_cond."""
+    for _ in range(max_draws):
+        P = rng.uniform(0.0, 1.0, (6, 6))
+        if np.linalg.cond(P) <= max_cond:
+            return P
+    raise ValueError(f"P_max_cond = {max_cond:g}: no U(0, 1) matrix with a condition number that "
+                     f"small in {max_draws} draws (their median is ~40; use >= 100)")
+
+
+def make_P(kind: str = "uniform", seed: int = 0, max_cond: float = 1e3) -> np.ndarray:
+    """The gain map's fixed P (6, 6).
+
+    ``uniform`` (the paper's): U(0, 1) entries from ``default_rng(seed)``, redrawn while
+    cond(P) > max_cond. ``orthogonal``: a random orthogonal matrix (QR of a Gaussian, signs fixed),
+    for which P diag(Lambda) P^-1 is symmetric, so Lambda > 0 makes c1..c3 hold exactly.
+    ``identity``: P = I (M_i = diag(Lambda_i)).
+    """
+    if kind not in P_KINDS:
+        raise ValueError(f"P_kind must be one of {', '.join(P_KINDS)}, got {kind!r}")
+    if kind == "identity":
+        return np.eye(6)
+    rng = np.random.default_rng(seed)
+    if kind == "orthogonal":
+        Q, Rq = np.linalg.qr(rng.standard_normal((6, 6)))
+        return Q * np.sign(np.diag(Rq))
+    return random_P(rng, max_cond)
+
+
+def certified_action(raw) -> np.ndarray:
+    """The certified map (..., 19) -> (..., 19): CERT_FLOOR + softplus(raw), elementwise."""
+    return CERT_FLOOR + np.logaddexp(0.0, np.asarray(raw, dtype=float))
+
+
+def certified_raw(action) -> np.ndarray:
+    """Inverse of `certified_action`; parameters at or below the floor map to the floor + 1e-9."""
+    d = np.maximum(np.asarray(action, dtype=float) - CERT_FLOOR, 1e-9)
+    return d + np.log(-np.expm1(-d))  # log(exp(d) - 1), stable for small and large d
+
+
+# ---------------------------------------------------------------------------------------------
+# Small dense helpers (6x6, no allocation)
+
+
+@njit
+def _mm(A, B, out):
+    """out = A @ B."""
+    n, m, p = A.shape[0], A.shape[1], B.shape[1]
+    for i in range(n):
+        for j in range(p):
+            s = 0.0
+            for k in range(m):
+                s += A[i, k] * B[k, j]
+            out[i, j] = s
+
+
+@njit
+def _mtm(A, B, out):
+    """out = A^T @ B."""
+    n, m, p = A.shape[1], A.shape[0], B.shape[1]
+    for i in range(n):
+        for j in range(p):
+            s = 0.0
+            for k in range(m):
+                s += A[k, i] * B[k, j]
+            out[i, j] = s
+
+
+@njit
+def _quad(x, A, y):
+    """x^T A y."""
+    s = 0.0
+    for i in range(A.shape[0]):
+        r = 0.0
+        for j in range(A.shape[1]):
+            r += A[i, j] * y[j]
+        s += x[i] * r
+    return s
+
+
+@njit
+def _sym_quad(x, A, y):
+    """x^T sym(A) y."""
+    return 0.5 * (_quad(x, A, y) + _quad(y, A, x))
+
+
+@njit
+def _cholesky(A, L):
+    """Lower Cholesky factor of the symmetric part of A into L; False if not positive definite."""
+    n = A.shape[0]
+    for j in range(n):
+        s = 0.5 * (A[j, j] + A[j, j])
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False
+        L[j, j] = math.sqrt(s)
+        for i in range(j + 1, n):
+            s = 0.5 * (A[i, j] + A[j, i])
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+        for i in range(j):
+            L[i, j] = 0.0
+    return True
+
+
+@njit
+def _lmin_sym(A, tmp):
+    """Smallest eigenvalue of sym(A)."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            tmp[i, j] = 0.5 * (A[i, j] + A[j, i])
+    return np.linalg.eigvalsh(tmp)[0]
+
+
+# ---------------------------------------------------------------------------------------------
+# Gain map kernels. Workspace gw (12, 6, 6): 0 Ji, 1 M_eta, 2 S, 3 kd, 4 ki, 5 kp, 6-8 M1..M3,
+# 9-11 scratch; dJi (3, 6, 6).
+
+
+@njit
+def _mass_ned(M, eta, gw, dJi, with_S):
+    """M_eta (gw[1]) and, if with_S, S (gw[2]) at eta; J^-1 left in gw[0]."""
+    Ji, Me, S, tmp, X = gw[0], gw[1], gw[2], gw[9], gw[10]
+    _jacobian_inv(eta, Ji)
+    _mm(M, Ji, tmp)
+    _mtm(Ji, tmp, Me)
+    if with_S:
+        _jacobian_inv_derivatives(eta, dJi)
+        S[:, :] = 0.0
+        for a in range(3):
+            _mtm(dJi[a], tmp, X)  # dJi^T M Ji; dM_eta = X + X^T (M symmetric)
+            w = _wrap(eta[3 + a])
+            for i in range(6):
+                for j in range(6):
+                    S[i, j] += w * (X[i, j] + X[j, i])
+
+
+@njit
+def _alpha(gw, eps, mode):
+    """alpha from kd (gw[3]), M_eta (gw[1]), S (gw[2]) by the corrected or the paper formula."""
+    Me, S, kd, L, C = gw[1], gw[2], gw[3], gw[9], gw[10]
+    if mode == 1:  # paper: elementwise ratio, max-abs, + eps
+        a = 0.0
+        for i in range(6):
+            for j in range(6):
+                den = -kd[i, j] - 2.0 * Me[i, j] + S[i, j]
+                if den != 0.0:
+                    a = max(a, abs(-kd[i, j] / den))
+        a += eps
+        if abs(a) < 1e-12:  # keep 2 / alpha finite; c5 = alpha still reports the failure
+            a = 1e-12 if a >= 0.0 else -1e-12
+        return a
+    e = min(max(eps, EPS_MIN), EPS_MAX)
+    Bm = gw[11]
+    for i in range(6):
+        for j in range(6):
+            Bm[i, j] = 0.25 * (kd[i, j] + kd[j, i]) + 0.5 * (Me[i, j] + Me[j, i]) - 0.25 * (S[i, j] + S[j, i])
+    Am = C
+    for i in range(6):
+        for j in range(6):
+            Am[i, j] = 0.25 * (kd[i, j] + kd[j, i])
+    amax = 1.0
+    if _cholesky(Am, L):
+        # C = L^-1 Bm L^-T by two triangular solves; lmax(C) is the pencil's largest eigenvalue
+        for j in range(6):  # Y = L^-1 Bm  (column j)
+            for i in range(6):
+                s = Bm[i, j]
+                for k in range(i):
+                    s -= L[i, k] * C[k, j]
+                C[i, j] = s / L[i, i]
+        for i in range(6):  # C <- C L^-T, row i: solve L x = C[i]^T
+            for j in range(6):
+                s = C[i, j]
+                for k in range(j):
+                    s -= L[j, k] * Bm[i, k]
+                Bm[i, j] = s / L[j, j]
+        for i in range(6):
+            for j in range(6):
+                C[i, j] = 0.5 * (Bm[i, j] + Bm[j, i])
+        lmax = np.linalg.eigvalsh(C)[5]
+        if lmax > 1.0:
+            amax = 1.0 / lmax
+    return amax * math.exp(-e)
+
+
+@njit
+def _fill_from_lambda(P, Pinv, lam, out):
+    """out = P diag(lam) P^-1."""
+    for i in range(6):
+        for j in range(6):
+            s = 0.0
+            for k in range(6):
+                s += P[i, k] * lam[k] * Pinv[k, j]
+            out[i, j] = s
+
+
+@njit
+def _gains(M, eta, gw, dJi, eps, mode):
+    """kd, ki, kp (gw[3..5]) from M1..M3 already in gw[6..8]; returns alpha."""
+    _mass_ned(M, eta, gw, dJi, True)
+    Me, kd, ki, kp, M1, M2, M3 = gw[1], gw[3], gw[4], gw[5], gw[6], gw[7], gw[8]
+    for i in range(6):
+        for j in range(6):
+            kd[i, j] = Me[i, j] + M1[i, j]
+            ki[i, j] = M2[i, j]
+    alpha = _alpha(gw, eps, mode)
+    for i in range(6):
+        for j in range(6):
+            kp[i, j] = kd[i, j] + (2.0 / alpha) * ki[i, j] + M3[i, j]
+    return alpha
+
+
+@njit
+def _margins(gw, alpha, out):
+    """The five constraint margins c1..c5 into out (5,)."""
+    Me, S, kd, tmp, X = gw[1], gw[2], gw[3], gw[9], gw[10]
+    out[0] = _lmin_sym(gw[6], tmp)
+    out[1] = _lmin_sym(gw[7], tmp)
+    out[2] = _lmin_sym(gw[8], tmp)
+    for i in range(6):
+        for j in range(6):
+            X[i, j] = 0.5 * (1.0 - alpha) * kd[i, j] - alpha * Me[i, j] + 0.5 * alpha * S[i, j]
+    out[3] = _lmin_sym(X, tmp)
+    out[4] = alpha
+
+
+@njit
+def _error_state(eta, out):
+    """eta_tilde = eta - eta_d with eta_d = 0 and the angles wrapped."""
+    for i in range(3):
+        out[i] = eta[i]
+        out[3 + i] = _wrap(eta[3 + i])
+
+
+@njit
+def _V(M, eta, nu, z, gw, alpha, v6):
+    """V(x_L; gains) with kp, ki in gw[5], gw[4]; J^-1 must be in gw[0] for this eta."""
+    et, Mn = v6[0], v6[1]
+    _error_state(eta, et)
+    for i in range(6):
+        s = 0.0
+        for j in range(6):
+            s += M[i, j] * nu[j]
+        Mn[i] = s
+    kin = 0.0
+    for i in range(6):
+        kin += nu[i] * Mn[i]
+    cross = _quad(Mn, gw[0], et)  # nu^T M J^-1 eta_tilde
+    # sym() drops out of x^T A x; the mixed term needs it: et^T sym(ki) z
+    return (0.5 * kin + alpha * cross + 0.5 * _quad(et, gw[5], et) + _sym_quad(et, gw[4], z)
+            + 0.5 * alpha * _quad(z, gw[4], z))
+
+
+@njit
+def _V_dot(M, eta, nu, nu_dot, z, gw, dJi, alpha, v6, J):
+    """Frozen-gain Lie derivative of V (docs/lyapunov.md §4.1); needs J^-1 in gw[0], kp, ki set."""
+    et, Mn, Mnd, ed, Jd = v6[0], v6[1], v6[2], v6[3], gw[9]
+    _error_state(eta, et)
+    _jacobian(eta, J)
+    for i in range(6):
+        s = 0.0
+        sd = 0.0
+        se = 0.0
+        for j in range(6):
+            s += M[i, j] * nu[j]
+            sd += M[i, j] * nu_dot[j]
+            se += J[i, j] * nu[j]
+        Mn[i], Mnd[i], ed[i] = s, sd, se
+    _jacobian_inv_derivatives(eta, dJi)
+    for i in range(6):  # J^-1_dot = sum_a dJ^-1/deta_a eta_dot_a
+        for j in range(6):
+            Jd[i, j] = dJi[0, i, j] * ed[3] + dJi[1, i, j] * ed[4] + dJi[2, i, j] * ed[5]
+    kp, ki, Ji = gw[5], gw[4], gw[0]
+    nMn = 0.0
+    nMnd = 0.0
+    for i in range(6):
+        nMn += nu[i] * Mn[i]
+        nMnd += nu[i] * Mnd[i]
+    return (nMnd + alpha * _quad(Mnd, Ji, et) + alpha * _quad(Mn, Jd, et) + alpha * nMn
+            + _sym_quad(ed, kp, et) + _sym_quad(ed, ki, z) + _quad(et, ki, et)
+            + alpha * _sym_quad(et, ki, z))
+
+
+# ---------------------------------------------------------------------------------------------
+# Public API
+
+
+@dataclass(frozen=True)
+class Gains:
+    """PID gain matrices of the Lyapunov map at one or more poses.
+
+    Attributes
+    ----------
+    kp, ki, kd : ndarray, shape (..., 6, 6)
+    alpha : ndarray, shape (...)
+    M_eta, S : ndarray, shape (..., 6, 6)
+        NED inertia and the paper's S term at the pose.
+    M1, M2, M3 : ndarray, shape (..., 6, 6)
+    """
+
+    kp: np.ndarray
+    ki: np.ndarray
+    kd: np.ndarray
+    alpha: np.ndarray
+    M_eta: np.ndarray
+    S: np.ndarray
+    M1: np.ndarray
+    M2: np.ndarray
+    M3: np.ndarray
+
+
+@njit
+def _gains_many(M, eta, Ms, eps, mode, out, alpha):
+    gw = np.empty((12, 6, 6))
+    dJi = np.empty((3, 6, 6))
+    for n in range(eta.shape[0]):
+        gw[6:9] = Ms[n]
+        alpha[n] = _gains(M, eta[n], gw, dJi, eps[n], mode)
+        out[n] = gw[1:9]
+
+
+def _gain_batch(vehicle, eta, Ms, eps, alpha_mode) -> Gains:
+    if alpha_mode not in ALPHA_MODES:
+        raise ValueError(f"alpha_mode must be one of {sorted(ALPHA_MODES)}, got {alpha_mode!r}")
+    v = load_vehicle(vehicle)
+    e, lead = as_batch(eta, 6, "eta")
+    n = e.shape[0]
+    Ms = np.ascontiguousarray(np.broadcast_to(Ms, lead + (3, 6, 6)).reshape(n, 3, 6, 6), dtype=float)
+    eps = np.ascontiguousarray(np.broadcast_to(eps, lead).reshape(n), dtype=float)
+    out = np.empty((n, 8, 6, 6))
+    alpha = np.empty(n)
+    _gains_many(v.M, e, Ms, eps, ALPHA_MODES[alpha_mode], out, alpha)
+    out = out.reshape(lead + (8, 6, 6))
+    Me, S, kd, ki, kp, M1, M2, M3 = (out[..., i, :, :] for i in range(8))
+    return Gains(kp=kp, ki=ki, kd=kd, alpha=alpha.reshape(lead), M_eta=Me, S=S, M1=M1, M2=M2, M3=M3)
+
+
+def naive_gains(vehicle, eta, alpha_mode: str = "corrected") -> Gains:
+    """Gains of the naive (Lyapunov-based) PID at poses eta (..., 6): M_i = naive_matrices(), eps = 1e-5."""
+    return _gain_batch(vehicle, eta, naive_matrices(), NAIVE_EPS, alpha_mode)
+
+
+def gains_from_action(vehicle, eta, action, P, alpha_mode: str = "corrected",
+                      positive_actions: bool = False, certified: bool = False) -> Gains:
+    """Gains from LB-PID actions a = [Lambda1, Lambda2, Lambda3, eps] (..., 19) at poses eta (..., 6).
+
+    M_i = P diag(Lambda_i) P^-1 with P (6, 6); ``positive_actions`` applies softplus to a first,
+    ``certified`` the certified map `certified_action`.
+    """
+    act, eta = np.asarray(action, dtype=float), np.asarray(eta, dtype=float)
+    if act.ndim == 0 or act.shape[-1] != N_ACTION:
+        raise ValueError(f"action: expected shape (..., {N_ACTION}), got {act.shape}")
+    if eta.ndim == 0 or eta.shape[-1] != 6:
+        raise ValueError(f"eta: expected shape (..., 6), got {eta.shape}")
+    lead = np.broadcast_shapes(act.shape[:-1], eta.shape[:-1])
+    a, _ = as_batch(np.broadcast_to(act, lead + (N_ACTION,)), N_ACTION, "action")
+    P = np.asarray(P, dtype=float)
+    if P.shape != (6, 6):
+        raise ValueError(f"P: expected shape (6, 6), got {P.shape}")
+    if certified:
+        a = certified_action(a)
+    elif positive_actions:
+        a = np.logaddexp(0.0, a)
+    Pinv = np.linalg.inv(P)
+    lam = a[:, :18].reshape(-1, 3, 6)
+    Ms = np.einsum("ik,nak,kj->naij", P, lam, Pinv)
+    e = np.broadcast_to(eta, lead + (6,))
+    return _gain_batch(vehicle, e, Ms.reshape(lead + (3, 6, 6)), a[:, 18].reshape(lead), alpha_mode)
+
+
+def mass_matrix_ned(vehicle, eta) -> np.ndarray:
+    """M_eta(eta) = J^-T M J^-1: (..., 6) -> (..., 6, 6)."""
+    return naive_gains(vehicle, eta).M_eta
+
+
+@njit
+def _dM_many(M, eta, out):
+    gw = np.empty((12, 6, 6))
+    dJi = np.empty((3, 6, 6))
+    for n in range(eta.shape[0]):
+        _mass_ned(M, eta[n], gw, dJi, False)
+        _mm(M, gw[0], gw[9])
+        _jacobian_inv_derivatives(eta[n], dJi)
+        for a in range(3):
+            _mtm(dJi[a], gw[9], gw[10])
+            out[n, 3 + a] = gw[10] + gw[10].T
+
+
+def mass_matrix_ned_derivatives(vehicle, eta) -> np.ndarray:
+    """dM_eta/deta_i, analytic: (..., 6) -> (..., 6, 6, 6) indexed [..., i, :, :] (zero for x, y, z)."""
+    v = load_vehicle(vehicle)
+    e, lead = as_batch(eta, 6, "eta")
+    out = np.zeros((e.shape[0], 6, 6, 6))
+    _dM_many(v.M, e, out)
+    return out.reshape(lead + (6, 6, 6))
+
+
+def _gain_arrays(gains: Gains, n: int) -> tuple[np.ndarray, np.ndarray]:
+    stack = np.stack([gains.M_eta, gains.S, gains.kd, gains.ki, gains.kp, gains.M1, gains.M2,
+                      gains.M3], axis=-3)
+    return (np.ascontiguousarray(np.broadcast_to(stack, (n, 8, 6, 6)).reshape(n, 8, 6, 6)),
+            np.ascontiguousarray(np.broadcast_to(gains.alpha, (n,)).reshape(n), dtype=float))
+
+
+@njit
+def _V_many(M, eta, nu, z, nud, G, alpha, want_dot, out):
+    gw = np.empty((12, 6, 6))
+    dJi = np.empty((3, 6, 6))
+    v6 = np.empty((4, 6))
+    J = np.empty((6, 6))
+    for n in range(eta.shape[0]):
+        gw[1:9] = G[n]
+        _jacobian_inv(eta[n], gw[0])
+        if want_dot:
+            out[n] = _V_dot(M, eta[n], nu[n], nud[n], z[n], gw, dJi, alpha[n], v6, J)
+        else:
+            out[n] = _V(M, eta[n], nu[n], z[n], gw, alpha[n], v6)
+
+
+def _V_common(vehicle, eta, nu, integral, gains, nu_dot=None):
+    v = load_vehicle(vehicle)
+    e, lead = as_batch(eta, 6, "eta")
+    n = e.shape[0]
+    nu_, _ = as_batch(np.broadcast_to(nu, lead + (6,)), 6, "nu")
+    z, _ = as_batch(-np.broadcast_to(integral, lead + (6,)), 6, "integral")
+    nud = np.zeros_like(e) if nu_dot is None else as_batch(np.broadcast_to(nu_dot, lead + (6,)), 6, "nu_dot")[0]
+    G, alpha = _gain_arrays(gains, n)
+    out = np.empty(n)
+    _V_many(v.M, e, nu_, z, nud, G, alpha, nu_dot is not None, out)
+    return out.reshape(lead)
+
+
+def lyapunov_function(vehicle, eta, nu, integral, gains: Gains) -> np.ndarray:
+    """V(x_L) with x_L = [p, eta_tilde, -integral].
+
+    Parameters
+    ----------
+    vehicle : Vehicle or str
+        The controller's model (its M).
+    eta, nu : ndarray, shape (..., 6)
+        Pose (m, rad) and body velocity (m/s, rad/s).
+    integral : ndarray, shape (..., 6)
+        The controller's integral I = int e dt of e = eta_d - eta (m s, rad s).
+    gains : Gains
+        Gains applied (broadcast against the batch).
+
+    Returns
+    -------
+    ndarray, shape (...)
+        V [J].
+    """
+    return _V_common(vehicle, eta, nu, integral, gains)
+
+
+def lyapunov_derivative(vehicle, eta, nu, nu_dot, integral, gains: Gains) -> np.ndarray:
+    """Frozen-gain V_dot (...) [W] given the plant's body acceleration nu_dot (..., 6)."""
+    return _V_common(vehicle, eta, nu, integral, gains, nu_dot)
+
+
+def constraint_margins(gains: Gains) -> np.ndarray:
+    """The rigorous margins c1..c5 (..., 5): lmin sym(M1), sym(M2), sym(M3), the c4 matrix, alpha."""
+    sym = lambda A: 0.5 * (A + np.swapaxes(A, -1, -2))  # noqa: E731
+    a = np.asarray(gains.alpha)[..., None, None]
+    c4 = 0.5 * (1 - a) * gains.kd - a * gains.M_eta + 0.5 * a * gains.S
+    cs = [np.linalg.eigvalsh(sym(m))[..., 0] for m in (gains.M1, gains.M2, gains.M3, c4)]
+    return np.stack(cs + [np.asarray(gains.alpha, dtype=float) * np.ones_like(cs[0])], axis=-1)

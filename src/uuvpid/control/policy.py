@@ -1,0 +1,130 @@
+"""The LB-PID gain policy: a small MLP on one flat weight vector (paper §5, docs/training_and_evaluation.md §1).
+
+    x (18) = [p, eta, I] (raw SI; optionally scaled per component)
+    h1 = sigmoid(W1 x + b1) (32),  h2 = sigmoid(W2 h1 + b2) (32)
+    mu = W_mu h2 + b_mu (19),      sigma = softplus(W_sigma h2 + b_sigma) + 1e-6 (19)
+    a = mu + sigma * xi,  xi ~ N(0, I)   (a = mu if deterministic; softplus(a) if positive_actions)
+
+Flat order (2918 weights): W1 (32x18, row-major), b1, W2 (32x32), b2, W_mu (19x32), b_mu,
+W_sigma (19x32), b_sigma. The action a = [Lambda1 (kd), Lambda2 (ki), Lambda3 (kp), eps].
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from .._jit import njit
+
+from ..constants import LAYER_SHAPES as _SHAPES
+from ..constants import N_HIDDEN, N_IN, N_OUT, N_WEIGHTS, SIGMA_MIN
+from ..physics.kinematics import as_batch
+
+__all__ = ["N_IN", "N_HIDDEN", "N_OUT", "N_WEIGHTS", "DEFAULT_INPUT_SCALE", "forward", "unflatten",
+           "flatten", "sample_actions"]
+
+
+# `input_scaling`: p [kg m/s] ~ 1e3 saturates the sigmoid layer; divide it by ~the mass scale,
+# and the integral [m s] by 10 s, so that every input is O(1) for the states we visit.
+DEFAULT_INPUT_SCALE = np.array([1e-3] * 6 + [1.0] * 6 + [0.1] * 6)
+
+
+def unflatten(w: np.ndarray) -> list[np.ndarray]:
+    """Split a flat weight vector (2918,) into [W1, b1, W2, b2, W_mu, b_mu, W_sigma, b_sigma]."""
+    w = np.asarray(w, dtype=float)
+    if w.shape != (N_WEIGHTS,):
+        raise ValueError(f"weights: expected shape ({N_WEIGHTS},), got {w.shape}")
+    out, i = [], 0
+    for s in _SHAPES:
+        n = int(np.prod(s))
+        out.append(w[i:i + n].reshape(s))
+        i += n
+    return out
+
+
+def flatten(params: list[np.ndarray]) -> np.ndarray:
+    """Inverse of `unflatten`."""
+    if len(params) != len(_SHAPES) or any(np.shape(p) != s for p, s in zip(params, _SHAPES)):
+        raise ValueError("params: expected [W1, b1, W2, b2, W_mu, b_mu, W_sigma, b_sigma] of shapes "
+                         f"{_SHAPES}")
+    return np.concatenate([np.ravel(p) for p in params])
+
+
+@njit
+def _sigmoid(x):
+    if x >= 0.0:
+        return 1.0 / (1.0 + math.exp(-x))
+    e = math.exp(x)
+    return e / (1.0 + e)
+
+
+@njit
+def _softplus(x):
+    return math.log1p(math.exp(-abs(x))) + max(x, 0.0)
+
+
+@njit
+def _forward(w, x, mu, sigma, h):
+    """Policy heads mu, sigma (19,) for input x (18,) and flat weights w; h (2, 32) is scratch."""
+    o = 0
+    for i in range(N_HIDDEN):  # layer 1
+        s = w[N_HIDDEN * N_IN + i]
+        for j in range(N_IN):
+            s += w[o + i * N_IN + j] * x[j]
+        h[0, i] = _sigmoid(s)
+    o = N_HIDDEN * N_IN + N_HIDDEN
+    for i in range(N_HIDDEN):  # layer 2
+        s = w[o + N_HIDDEN * N_HIDDEN + i]
+        for j in range(N_HIDDEN):
+            s += w[o + i * N_HIDDEN + j] * h[0, j]
+        h[1, i] = _sigmoid(s)
+    o += N_HIDDEN * N_HIDDEN + N_HIDDEN
+    o2 = o + N_OUT * N_HIDDEN + N_OUT
+    for i in range(N_OUT):  # the two linear heads
+        s = w[o + N_OUT * N_HIDDEN + i]
+        t = w[o2 + N_OUT * N_HIDDEN + i]
+        for j in range(N_HIDDEN):
+            s += w[o + i * N_HIDDEN + j] * h[1, j]
+            t += w[o2 + i * N_HIDDEN + j] * h[1, j]
+        mu[i] = s
+        sigma[i] = _softplus(t) + SIGMA_MIN
+
+
+@njit
+def _forward_many(w, x, mu, sigma):
+    h = np.empty((2, N_HIDDEN))
+    for n in range(x.shape[0]):
+        _forward(w[n], x[n], mu[n], sigma[n], h)
+
+
+def forward(weights, x) -> tuple[np.ndarray, np.ndarray]:
+    """Policy heads.
+
+    Parameters
+    ----------
+    weights : ndarray, shape (2918,) or (..., 2918)
+        Flat weights (broadcast against the batch of ``x``).
+    x : ndarray, shape (..., 18)
+        Inputs [p, eta, I] (already scaled if input scaling is used).
+
+    Returns
+    -------
+    mu, sigma : ndarray, shape (..., 19)
+    """
+    xb, lead = as_batch(x, N_IN, "x")
+    w = np.asarray(weights, dtype=float)
+    if w.shape[-1] != N_WEIGHTS:
+        raise ValueError(f"weights: expected shape (..., {N_WEIGHTS}), got {w.shape}")
+    wb = np.ascontiguousarray(np.broadcast_to(w, lead + (N_WEIGHTS,)).reshape(-1, N_WEIGHTS))
+    mu = np.empty((xb.shape[0], N_OUT))
+    sigma = np.empty_like(mu)
+    _forward_many(wb, xb, mu, sigma)
+    return mu.reshape(lead + (N_OUT,)), sigma.reshape(lead + (N_OUT,))
+
+
+def sample_actions(weights, x, xi=None, deterministic: bool = False,
+                   positive_actions: bool = False) -> np.ndarray:
+    """Actions a = mu + sigma xi (..., 19) for inputs x (..., 18) and standard normals xi (..., 19)."""
+    mu, sigma = forward(weights, x)
+    a = mu if deterministic or xi is None else mu + sigma * np.asarray(xi, dtype=float)
+    return np.logaddexp(0.0, a) if positive_actions else a

@@ -1,0 +1,41 @@
+"""Gymnasium environments (optional extra ``rl``: ``pip install uuvpid[rl]``).
+
+Importing this package registers ``uuvpid/RexROV2Setpoint-v0`` (once)::
+
+    import gymnasium as gym
+    import uuvpid.interop.envs
+
+    env = gym.make("uuvpid/RexROV2Setpoint-v0", scenario="sensor_noise", action_mode="wrench")
+    envs = gym.make_vec("uuvpid/RexROV2Setpoint-v0", num_envs=64,
+                        vectorization_mode="vector_entry_point")  # the native batched VectorEnv
+
+`make_vec` defaults to the native vector environment when no ``vectorization_mode`` is given;
+``"sync"``/``"async"`` wrap scalar copies instead. See `uuvpid.interop.envs.setpoint` for the
+observation, action, reward and episode definitions.
+"""
+
+from __future__ import annotations
+
+try:
+    import gymnasium
+except ImportError as exc:  # pragma: no cover - depends on the installation
+    raise ImportError("uuvpid.interop.envs needs gymnasium: pip install 'uuvpid[rl]' "
+                      "(or pip install gymnasium)") from exc
+
+from .setpoint import (ACTION_MODES, NONFINITE_REWARD, RexROV2SetpointEnv, RexROV2SetpointVectorEnv,
+                       wrench_limits)
+
+__all__ = ["ACTION_MODES", "ENV_ID", "NONFINITE_REWARD", "RexROV2SetpointEnv",
+           "RexROV2SetpointVectorEnv", "register_envs", "wrench_limits"]
+
+ENV_ID = "uuvpid/RexROV2Setpoint-v0"
+
+
+def register_envs() -> None:
+    """Register ``uuvpid/RexROV2Setpoint-v0`` with gymnasium (no-op if already registered)."""
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=ENV_ID, entry_point="uuvpid.interop.envs.setpoint:RexROV2SetpointEnv",
+                           vector_entry_point="uuvpid.interop.envs.setpoint:RexROV2SetpointVectorEnv")
+
+
+register_envs()

@@ -1,0 +1,42 @@
+"""The compiled scalar kernels that the control layer builds its closed loop on.
+
+The physics modules keep their kernels private (``_name``) and wrap them in batched numpy
+functions for users; this module is the one door through which another layer may call them
+from its own kernels. Each works on one vehicle, writes into the arrays it is given and
+allocates nothing. ``vk`` is a `uuvpid.physics.vehicle.VehicleKernel`.
+
+=========================  ========================================================================
+jacobian(eta, J)           J(eta) = blockdiag(R, T) (6, 6) into J (docs/vehicle_model.md §1)
+jacobian_inv(eta, Ji)      J^-1(eta) = blockdiag(R^T, T^-1) into Ji
+jacobian_inv_derivatives   dJ^-1/d(phi, theta, psi) (3, 6, 6) into dJi (docs/lyapunov.md §2.2)
+wrap_angle(a)              a wrapped to (-pi, pi]
+restoring(W, B, r_g, r_b,  restoring forces g(eta) (6,) into g (Fossen 2011, eq. 4.6)
+  phi, theta, g)
+nu_dot(vk, eta, nu, tau,   body acceleration (6,) into out (docs/vehicle_model.md §8)
+  v_c, out, work, R)
+thruster_command(vk, tau,  rotor set-points (n,) from a commanded wrench, allocation + saturation
+  f_noise, omega_cmd)        (docs/vehicle_model.md §9)
+thruster_wrench(vk, w0,    body wrench of the thrusters t seconds after the set-point
+  w_cmd, t, tau)
+new_workspace()            scratch arrays (17, 6), (6, 6), (3, 3) for thruster_period
+thruster_period(vk, eta,   advance (eta, nu, omega) in place over one control period (RK4 substeps,
+  nu, omega, omega_cmd,      docs/vehicle_model.md §10)
+  v_c, dt, n_sub, ws, J, R)
+=========================  ========================================================================
+"""
+
+from __future__ import annotations
+
+from .dynamics import _nu_dot as nu_dot
+from .dynamics import _restoring as restoring
+from .kinematics import _jacobian as jacobian
+from .kinematics import _jacobian_inv as jacobian_inv
+from .kinematics import _jacobian_inv_derivatives as jacobian_inv_derivatives
+from .kinematics import _wrap as wrap_angle
+from .simulator import _new_workspace as new_workspace
+from .simulator import _thruster_period as thruster_period
+from .thrusters import _command as thruster_command
+from .thrusters import _wrench as thruster_wrench
+
+__all__ = ["jacobian", "jacobian_inv", "jacobian_inv_derivatives", "new_workspace", "nu_dot",
+           "restoring", "thruster_command", "thruster_period", "thruster_wrench", "wrap_angle"]

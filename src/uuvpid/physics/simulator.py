@@ -1,0 +1,324 @@
+"""Fixed-step RK4 integration of the plant, one control period at a time, for a batch of vehicles.
+
+A control period (0.05 s, 20 Hz) is split into ``substeps`` RK4 steps. Within the period the
+thruster set-points are held; the rotor speeds follow their first-order lag in closed form, so the
+thrust is exact at every RK4 stage time, and the current is held constant (docs/vehicle_model.md §10).
+
+DEFAULT_SUBSTEPS = 2 (h = 0.025 s) keeps the open-loop error against scipy's DOP853 at rtol 1e-10
+below 1e-5 over 20 s (tests/test_physics.py measures it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import math
+import numbers
+
+import numpy as np
+from .._jit import njit
+from numba import prange
+
+from .dynamics import _rhs
+from .kinematics import as_batch, broadcast, check_pose
+from .thrusters import _command, _lag, _wrench
+from .vehicle import Vehicle, load_vehicle
+from ..constants import CONTROL_DT, DEFAULT_SUBSTEPS
+
+__all__ = ["CONTROL_DT", "DEFAULT_SUBSTEPS", "BatchSimulator", "Trajectory", "simulate_open_loop"]
+
+
+
+# ---------------------------------------------------------------------------------------------
+# Compiled kernels (one vehicle; the workspace ``ws`` (17, 6), ``J`` (6, 6), ``R`` (3, 3) is scratch)
+
+
+@njit
+def _new_workspace():
+    return np.empty((17, 6)), np.empty((6, 6)), np.empty((3, 3))
+
+
+@njit
+def _rk4(vk, eta, nu, tau0, tauh, tau1, v_c, h, ws, J, R):
+    """One classical RK4 step of (eta, nu) in place; tau0, tauh, tau1 at t, t + h/2, t + h."""
+    ke, kn, et, nt, wk = ws[0:4], ws[4:8], ws[8], ws[9], ws[12:16]
+    _rhs(vk, eta, nu, tau0, v_c, ke[0], kn[0], wk, R)
+    for s in range(1, 4):
+        c = 0.5 * h if s < 3 else h
+        for i in range(6):
+            et[i] = eta[i] + c * ke[s - 1, i]
+            nt[i] = nu[i] + c * kn[s - 1, i]
+        _rhs(vk, et, nt, tauh if s < 3 else tau1, v_c, ke[s], kn[s], wk, R)
+    for i in range(6):
+        eta[i] += h / 6.0 * (ke[0, i] + 2.0 * ke[1, i] + 2.0 * ke[2, i] + ke[3, i])
+        nu[i] += h / 6.0 * (kn[0, i] + 2.0 * kn[1, i] + 2.0 * kn[2, i] + kn[3, i])
+
+
+@njit
+def _thruster_period(vk, eta, nu, omega, omega_cmd, v_c, dt, n_sub, ws, J, R):
+    """Advance (eta, nu, omega) in place over one control period with rotor set-points omega_cmd."""
+    h = dt / n_sub
+    tau0, tauh, t0 = ws[10], ws[11], ws[16]  # rows _rk4 leaves alone
+    _wrench(vk, omega, omega_cmd, 0.0, t0)
+    for s in range(n_sub):
+        for i in range(6):
+            tau0[i] = t0[i]
+        _wrench(vk, omega, omega_cmd, (s + 0.5) * h, tauh)
+        _wrench(vk, omega, omega_cmd, (s + 1.0) * h, t0)
+        _rk4(vk, eta, nu, tau0, tauh, t0, v_c, h, ws, J, R)
+    _lag(vk, omega, omega_cmd, dt)
+
+
+@njit(parallel=True)
+def _step_batch(vk, eta, nu, omega, tau_cmd, f_noise, v_c, dt, n_sub):
+    """Allocate, saturate and integrate one control period for each of B vehicles (in place)."""
+    for b in prange(eta.shape[0]):
+        ws, J, R = _new_workspace()
+        omega_cmd = np.empty(omega.shape[1])
+        _command(vk, tau_cmd[b], f_noise[b], omega_cmd)
+        _thruster_period(vk, eta[b], nu[b], omega[b], omega_cmd, v_c[b], dt, n_sub, ws, J, R)
+
+
+@njit(parallel=True)
+def _open_loop(vk, eta, nu, tau, n_steps, h, out_eta, out_nu):
+    """RK4 with a constant body wrench and no current; samples every step."""
+    zero = np.zeros(3)
+    for b in prange(eta.shape[0]):
+        ws, J, R = _new_workspace()
+        e, v = eta[b].copy(), nu[b].copy()
+        out_eta[b, 0] = e
+        out_nu[b, 0] = v
+        for k in range(n_steps):
+            _rk4(vk, e, v, tau[b], tau[b], tau[b], zero, h, ws, J, R)
+            out_eta[b, k + 1] = e
+            out_nu[b, k + 1] = v
+
+
+# ---------------------------------------------------------------------------------------------
+# Results and the stateful shell
+
+
+@dataclass
+class Trajectory:
+    """Sampled states of one or more episodes.
+
+    Attributes
+    ----------
+    t : ndarray, shape (T,)
+        Sample times [s].
+    eta : ndarray, shape (..., T, 6)
+        True pose (NED m, rad; angles not wrapped).
+    nu : ndarray, shape (..., T, 6)
+        True body velocity (m/s, rad/s).
+    extras : dict[str, ndarray]
+        Per-step logs (e.g. ``tau_cmd``, ``V``, ``V_dot``, ``margins``), each with the batch shape first.
+    """
+
+    t: np.ndarray
+    eta: np.ndarray
+    nu: np.ndarray
+    extras: dict = field(default_factory=dict)
+
+    def __getattr__(self, name):
+        extras = self.__dict__.get("extras", {})
+        if name in extras:
+            return extras[name]
+        raise AttributeError(name)
+
+    def save_npz(self, path: str | Path) -> Path:
+        """Write all arrays to an .npz file, atomically; returns the path written.
+
+        As with ``np.savez``, ``.npz`` is appended to a name without it (`uuvpid.artifacts.npz_path`).
+        """
+        from ..fileio import atomic_savez, npz_path
+
+        return atomic_savez(npz_path(path), compressed=True, t=self.t, eta=self.eta, nu=self.nu,
+                            **self.extras)
+
+    @classmethod
+    def load_npz(cls, path: str | Path) -> "Trajectory":
+        """Read a file written by `save_npz` (a damaged file is one ValueError naming it)."""
+        from ..fileio import load_npz
+
+        d = load_npz(path, "trajectory file")
+        try:
+            return cls(t=d.pop("t"), eta=d.pop("eta"), nu=d.pop("nu"), extras=d)
+        except KeyError as exc:
+            raise ValueError(f"{path}: not a trajectory file (missing {exc})") from None
+
+
+MAX_OPEN_LOOP_SAMPLES = 10_000_000  # steps of simulate_open_loop (its output is (..., n + 1, 6))
+
+
+def _finite_real(x) -> bool:
+    return isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _count(x) -> bool:
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool)
+
+
+def simulate_open_loop(vehicle, eta0, nu0, wrench, duration: float, dt: float) -> Trajectory:
+    """Integrate the plant under a constant body wrench (no thrusters, no current) with RK4 at ``dt``.
+
+    Parameters
+    ----------
+    vehicle : Vehicle or str
+    eta0, nu0 : ndarray, shape (..., 6)
+        Initial pose (m, rad) and body velocity (m/s, rad/s).
+    wrench : ndarray, shape (..., 6)
+        Body wrench held constant (N, N m).
+    duration, dt : float
+        Length and step [s]; duration must be a whole number of steps.
+
+    Returns
+    -------
+    Trajectory
+        Samples at t = 0, dt, ..., duration; ``eta``, ``nu`` of shape (..., T, 6).
+    """
+    v = load_vehicle(vehicle)
+    if not _finite_real(dt) or not dt > 0:
+        raise ValueError(f"dt: expected a finite number > 0, got {dt!r}")
+    if not _finite_real(duration) or not duration >= 0:
+        raise ValueError(f"duration: expected a finite number >= 0, got {duration!r}")
+    n = int(round(duration / dt))
+    if abs(n * dt - duration) > 1e-9 * max(1.0, duration):
+        raise ValueError(f"duration ({duration}) must be a multiple of dt ({dt})")
+    if n > MAX_OPEN_LOOP_SAMPLES:
+        raise ValueError(f"duration / dt = {n} steps: at most {MAX_OPEN_LOOP_SAMPLES} are sampled")
+    e, lead = check_pose(eta0, "eta0")
+    nu, _ = as_batch(broadcast(nu0, lead + (6,), "nu0"), 6, "nu0")
+    tau, _ = as_batch(broadcast(wrench, lead + (6,), "wrench"), 6, "wrench")
+    out_e = np.empty((e.shape[0], n + 1, 6))
+    out_n = np.empty_like(out_e)
+    _open_loop(v.kernel(), e, nu.copy(), tau.copy(), n, float(dt), out_e, out_n)
+    t = np.arange(n + 1) * dt
+    return Trajectory(t=t, eta=out_e.reshape(lead + (n + 1, 6)), nu=out_n.reshape(lead + (n + 1, 6)))
+
+
+class BatchSimulator:
+    """B vehicles stepped together at the control period, with per-vehicle disturbance streams.
+
+    The randomness of each episode is drawn at `reset` (see `uuvpid.physics.scenarios.sample_episodes`).
+    A controller is any callable ``(eta_measured (B, 6), nu_measured (B, 6)) -> wrench (B, 6)``.
+
+    Parameters
+    ----------
+    vehicle : Vehicle or str
+        The plant.
+    batch_size : int
+    scenario : str or Scenario
+    dt : float
+        Control period [s].
+    substeps : int
+        RK4 steps per control period.
+    """
+
+    def __init__(self, vehicle: Vehicle | str = "rexrov2", batch_size: int = 1,
+                 scenario="nominal", *, dt: float = CONTROL_DT, substeps: int = DEFAULT_SUBSTEPS):
+        from .scenarios import get_scenario
+
+        if not _count(batch_size) or batch_size < 1:
+            raise ValueError(f"batch_size: expected an integer >= 1, got {batch_size!r}")
+        if not _count(substeps) or substeps < 1:
+            raise ValueError(f"substeps: expected an integer >= 1, got {substeps!r}")
+        if not _finite_real(dt) or not dt > 0:
+            raise ValueError(f"dt: expected a finite number > 0, got {dt!r}")
+        self.vehicle = load_vehicle(vehicle)
+        if self.vehicle.n_thrusters == 0:
+            raise ValueError(f"vehicle {self.vehicle.name!r} has no thrusters: BatchSimulator sends "
+                             "wrenches through them (use simulate_open_loop for a direct wrench)")
+        self.batch_size, self.dt, self.substeps = int(batch_size), float(dt), int(substeps)
+        self.scenario = get_scenario(scenario)
+        self.episodes = None
+
+    def reset(self, rng: np.random.Generator | int | None = None, steps: int = 2000,
+              eta0=None, nu0=None, episodes=None):
+        """Start new episodes: draw ``steps`` control steps of randomness (or use ``episodes``).
+
+        Returns the measured (eta, nu), each (B, 6).
+        """
+        from .scenarios import sample_episodes
+
+        from .scenarios import Episodes
+
+        B = self.batch_size
+        if eta0 is not None:
+            e, _ = check_pose(eta0, "eta0")
+            eta0 = broadcast(e.reshape(np.shape(eta0)), (B, 6), "eta0")
+        if nu0 is not None:
+            nu0, _ = as_batch(broadcast(nu0, (B, 6), "nu0"), 6, "nu0")
+        if episodes is None:
+            if not _count(steps) or steps < 1:
+                raise ValueError(f"steps: expected an integer >= 1, got {steps!r}")
+            if not (rng is None or isinstance(rng, np.random.Generator) or _count(rng)):
+                raise ValueError(f"rng: expected a numpy Generator, an integer seed or None, got {rng!r}")
+            try:
+                rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+            except ValueError as exc:  # a negative seed
+                raise ValueError(f"rng: {exc}") from None
+            episodes = sample_episodes(self.scenario, B, int(steps),
+                                       self.vehicle.n_thrusters, rng, self.dt, eta0=eta0)
+        elif not isinstance(episodes, Episodes):
+            raise ValueError(f"episodes: expected an Episodes, got {type(episodes).__name__}")
+        elif eta0 is not None:
+            raise ValueError("eta0: give the initial poses in episodes.eta0, not both")
+        if episodes.batch != B:
+            raise ValueError(f"episodes: batch {episodes.batch} != batch_size {B}")
+        if episodes.actuator.shape[-1] != self.vehicle.n_thrusters:
+            raise ValueError(f"episodes: actuator noise for {episodes.actuator.shape[-1]} thrusters, "
+                             f"the vehicle has {self.vehicle.n_thrusters}")
+        check_pose(episodes.eta0, "episodes.eta0")
+        as_batch(episodes.nu0, 6, "episodes.nu0")
+        self.episodes = episodes
+        self.eta = episodes.eta0.copy()
+        self.nu = episodes.nu0.copy() if nu0 is None else nu0.copy()
+        self.omega = np.zeros((self.batch_size, self.vehicle.n_thrusters))
+        self.k = 0
+        return self.measure()
+
+    @property
+    def t(self) -> float:
+        """Simulated time of the current state [s]."""
+        return self.k * self.dt
+
+    def measure(self) -> tuple[np.ndarray, np.ndarray]:
+        """Measured (eta, nu) of the current state: truth plus the scenario's sensor noise."""
+        ep = self.episodes
+        return self.eta + ep.sensor[:, self.k], self.nu + ep.sensor_nu[:, self.k]
+
+    def step(self, wrench_cmd) -> tuple[np.ndarray, np.ndarray]:
+        """Send body wrench commands (B, 6) through the thrusters and advance one control period.
+
+        Returns the measured (eta, nu) at the new time.
+        """
+        if self.episodes is None:
+            raise RuntimeError("call reset() first")
+        if self.k >= self.episodes.steps:
+            raise RuntimeError(f"episode horizon of {self.episodes.steps} steps reached; reset()")
+        tau, _ = as_batch(np.broadcast_to(wrench_cmd, (self.batch_size, 6)), 6, "wrench_cmd")
+        ep = self.episodes
+        _step_batch(self.vehicle.kernel(), self.eta, self.nu, self.omega, tau.copy(),
+                    np.ascontiguousarray(ep.actuator[:, self.k]),
+                    np.ascontiguousarray(ep.current[:, self.k]), self.dt, self.substeps)
+        self.k += 1
+        return self.measure()
+
+    def run(self, controller, steps: int | None = None) -> Trajectory:
+        """Run ``controller`` for ``steps`` control steps from the current state; true states sampled."""
+        if self.episodes is None:
+            raise RuntimeError("call reset() first")
+        steps = self.episodes.steps - self.k if steps is None else steps
+        if not _count(steps) or not 0 <= steps <= self.episodes.steps - self.k:
+            raise ValueError(f"steps: expected an integer from 0 to {self.episodes.steps - self.k} "
+                             f"(the rest of the episode), got {steps!r}")
+        eta = np.empty((self.batch_size, steps + 1, 6))
+        nu = np.empty_like(eta)
+        eta[:, 0], nu[:, 0] = self.eta, self.nu
+        t0 = self.t
+        m = self.measure()
+        for k in range(steps):
+            m = self.step(controller(*m))
+            eta[:, k + 1], nu[:, k + 1] = self.eta, self.nu
+        return Trajectory(t=t0 + np.arange(steps + 1) * self.dt, eta=eta, nu=nu)

@@ -1,0 +1,229 @@
+"""Evaluation: every compared controller on every scenario, with common random numbers.
+
+For each scenario, ``evaluate.episodes`` episodes of ``evaluate.steps`` control steps are drawn once
+(initial states, sensor/actuator noise, currents, action noise) and every controller runs on the
+same draws. The scenarios share one random stream, so they share their initial states and differ
+only by their disturbances. Metrics are computed on the true state (`uuvpid.study.metrics`).
+
+Beside the controllers, each scenario gets a ``floor`` entry (``evaluate.floor``): the idealised
+thrust-limited bound of `uuvpid.study.floor` on the same episodes. It is a yardstick, not a controller.
+
+Files written to the run directory: ``metrics.json`` (``{scenario: {controller: {mse, mse_std,
+final_mse, ..., episodes, steps}}}``) and ``timeseries.npz`` with, for each ``{scenario}__{controller}``:
+``eta`` (E, T+1, 6), ``V``, ``V_dot``, ``V_next`` (E, T), ``paper_ok``, ``rigorous_ok``, ``state_ok``
+(E, T) bool, ``margins`` (E, T, 5), ``lmin_PQ`` (E, T, 2), ``alpha`` (E, T), all float32 except the
+flags. Besides the keys of docs/training_and_evaluation.md, ``metrics.json`` carries diagnostics: ``P_posdef_pct`` and
+``Q_posdef_pct`` (% of steps with sym(P) of V, and the local V_dot form Q, positive definite) and
+``fd_sign_agreement_pct`` (analytic V_dot vs the frozen-gain finite difference).
+
+Divergence is a result: an episode whose state leaves the bounds of `uuvpid.control.closed_loop` stops
+there. Its time series are NaN from the divergence on (flags False); the metrics of a controller
+are over its other episodes, with ``diverged`` (the count; present only when non-zero) and None in
+``mse_per_episode`` for the diverged ones; the Lyapunov diagnostics are over the non-diverged
+episodes; paired ratios skip an episode that diverged under either controller. `evaluate` raises
+ValueError only when every episode of every controller diverged. ``metrics.json`` is strict JSON:
+NaN and inf (a mean over no episode, say) are written as null.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from ..control.closed_loop import rollout
+from ..config import TUNED_VARIANTS, VARIANTS, Config
+from ..control.controllers import ConstantGains, LBPolicy, LyapunovPID
+from ..fileio import atomic_savez, atomic_write_text
+from .metrics import NON_CONTROLLER_KEYS, add_paired_statistics, episode_metrics, summarize
+from ..physics.scenarios import sample_episodes
+from ..physics.vehicle import load_vehicle
+
+__all__ = ["EvalResult", "evaluate", "make_controller", "pick_tuned"]
+
+TRAINED = tuple(VARIANTS)
+
+
+def pick_tuned(policies: dict, validation_costs: dict) -> str | None:
+    """The certified tuned variant with the lowest validation cost (ties: the first listed)."""
+    have = [v for v in TUNED_VARIANTS if v in policies and v in validation_costs]
+    return min(have, key=lambda v: validation_costs[v]) if have else None
+
+
+def make_controller(name: str, policies: dict, deterministic: bool = False):
+    """The controller object for a name of `uuvpid.config.CONTROLLERS`."""
+    if name == "naive":
+        return LyapunovPID.naive()
+    if name == "naive_alpha_paper":
+        return LyapunovPID.naive(alpha_mode="paper")
+    if name == "lb_deterministic":  # the trained lb policy, its mean action instead of samples
+        if "lb" not in policies:
+            raise ValueError("controller 'lb_deterministic' needs the trained 'lb' policy")
+        return replace(policies["lb"], deterministic=True, name=name)
+    if name in policies:
+        pol = policies[name]
+        if isinstance(pol, ConstantGains) or getattr(pol, "offset", None) is not None:
+            return replace(pol, name=name)  # constant and residual controllers are deterministic
+        return replace(pol, deterministic=deterministic, name=name)
+    raise ValueError(f"controller {name!r}: no trained policy given (have: {', '.join(policies) or 'none'})")
+
+
+@dataclass
+class EvalResult:
+    """Metrics per scenario and controller, and the time series behind them."""
+
+    metrics: dict
+    timeseries: dict
+    wall_s: float
+
+
+def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
+             out_dir: str | Path | None = None, *, controllers=None, scenarios=None,
+             progress: bool = False) -> EvalResult:
+    """Evaluate the configured controllers on the configured scenarios.
+
+    Parameters
+    ----------
+    config : Config
+    policies : dict, optional
+        Trained policies by controller name (``lb``, ``lb_constrained``, ...).
+    out_dir : path, optional
+        Where ``metrics.json`` and ``timeseries.npz`` go.
+    controllers, scenarios : sequence of str, optional
+        Override the config's lists.
+    """
+    t0 = time.perf_counter()
+    policies = policies or {}
+    controllers = tuple(controllers or config.evaluate.controllers)
+    scenarios = tuple(scenarios or config.evaluate.scenarios)
+    for s in scenarios:
+        config.scenario(s)  # validates the name
+    ctrls = {c: make_controller(c, policies, config.policy.deterministic) for c in controllers}
+    plant = load_vehicle(config.vehicle.plant)
+    model = load_vehicle(config.vehicle.model)
+    E, T = config.evaluate.episodes, config.evaluate.steps
+    # the same stream for every scenario (a fresh SeedSequence each: spawning advances it), the one
+    # the first scenario always had: the initial states, drawn first in each episode's child
+    # stream, are the same in all scenarios, which differ only by their disturbances
+    metrics, series, floors = {}, {}, {}
+    n_runs = n_diverged = 0
+    bar = tqdm(total=len(scenarios) * len(ctrls), desc="evaluate", disable=not progress, leave=False)
+    for sname in scenarios:
+        ep = sample_episodes(config.scenario(sname), E, T, plant.n_thrusters,
+                             np.random.default_rng(np.random.SeedSequence([config.seed, 1]).spawn(1)[0]),
+                             config.sim.dt)
+        metrics[sname] = {}
+        for cname, ctrl in ctrls.items():
+            r = rollout(plant, ctrl.kernel(E), ep, model=model, log=2, dt=config.sim.dt,
+                        substeps=config.sim.substeps)
+            per = episode_metrics(r.eta, r.V, r.V_dot, r.paper_ok, r.margins,
+                                  diverged_step=r.diverged_step)
+            n_runs += E
+            n_diverged += int(np.sum(r.diverged))
+            metrics[sname][cname] = summarize(per, T)
+            metrics[sname][cname].update(_diagnostics(r))
+            if cname == "tuned":  # which certified variant the name stands for
+                metrics[sname][cname]["variant"] = str(policies["tuned"].name)
+            f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
+            series[f"{sname}__{cname}"] = {
+                "eta": f32(r.eta), "V": f32(r.V), "V_dot": f32(r.V_dot), "V_next": f32(r.V_next),
+                "lmin_PQ": f32(r.lmin_PQ), "alpha": f32(r.alpha),
+                "margins": f32(r.margins), "paper_ok": r.paper_ok, "rigorous_ok": r.rigorous_ok,
+                "state_ok": r.state_stable}
+            bar.update(1)
+        if config.evaluate.floor:
+            from .floor import thrust_floor
+
+            # the floor sees only the initial state and the current: scenarios that share both
+            # (nominal and sensor noise) share their floor, solved once
+            key = (ep.eta0.tobytes(), ep.nu0.tobytes(), ep.current.tobytes())
+            if key not in floors:
+                floors[key] = thrust_floor(plant, ep, steps=T, dt=config.sim.dt,
+                                           horizon=config.evaluate.floor_horizon)
+            fl = floors[key]
+            ok = np.isfinite(fl.mse)  # NaN: the QP solver gave up on that episode
+            nan_or = lambda x: float(x) if np.isfinite(x) else None  # noqa: E731
+            metrics[sname]["floor"] = {
+                "mse": nan_or(np.mean(fl.mse[ok])) if ok.any() else None,
+                "mse_std": nan_or(np.std(fl.mse[ok])) if ok.any() else None,
+                "mse_per_episode": [nan_or(x) for x in fl.mse], "horizon": int(fl.horizon),
+                "saturated_pct": nan_or(np.mean(fl.saturated_pct[ok])) if ok.any() else None,
+                "unsolved": int(np.sum(~ok)), "episodes": int(E), "steps": int(T),
+                "note": "idealised thrust-limited bound (open loop, linearised at rest), not a controller"}
+        add_paired_statistics(metrics[sname])
+    bar.close()
+    if n_runs and n_diverged == n_runs:
+        raise ValueError(f"every episode diverged ({n_runs} episodes of {len(ctrls)} controller(s) on "
+                         f"{len(scenarios)} scenario(s), plant {config.vehicle.plant}): the state left "
+                         "the bounds of uuvpid.control.closed_loop; nothing to evaluate")
+    wall = time.perf_counter() - t0
+    if out_dir is not None:
+        write_results(out_dir, metrics, series)
+    return EvalResult(metrics=metrics, timeseries=series, wall_s=wall)
+
+
+def _diagnostics(r) -> dict:
+    """Lyapunov diagnostics beside the paper's metrics (docs/lyapunov.md), in %, NaN-free; over
+    the episodes that did not diverge."""
+    keep = ~r.diverged
+    if not keep.any():
+        return {}
+    V, lmin, V_dot, V_next = r.V, r.lmin_PQ, r.V_dot, r.V_next
+    if not keep.all():
+        V, lmin, V_dot, V_next = V[keep], lmin[keep], V_dot[keep], V_next[keep]
+    if not np.all(np.isfinite(V)):
+        return {}
+    fd = (V_next - V) / r.dt
+    return {"P_posdef_pct": float(100 * np.mean(lmin[..., 0] > 0)),
+            "Q_posdef_pct": float(100 * np.mean(lmin[..., 1] > 0)),
+            "fd_sign_agreement_pct": float(100 * np.mean(np.sign(V_dot) == np.sign(fd)))}
+
+
+def write_results(out_dir: str | Path, metrics: dict, series: dict) -> None:
+    """Write ``metrics.json`` and ``timeseries.npz`` (the layout `uuvpid plot` reads)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "metrics.json",
+                      json.dumps(_strict_json(metrics), indent=2, allow_nan=False) + "\n")
+    atomic_savez(out / "timeseries.npz", compressed=True,
+                 **{f"{k}__{f}": v for k, d in series.items() for f, v in d.items()})
+
+
+def _strict_json(x):
+    """``x`` with every non-finite float replaced by None (strict JSON has no NaN or inf)."""
+    if isinstance(x, dict):
+        return {k: _strict_json(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_strict_json(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def merge_results(a: EvalResult, metrics: dict, series: dict) -> EvalResult:
+    """Add another controller's metrics and time series (same scenarios) to an evaluation."""
+    m = {s: {**a.metrics.get(s, {}), **{c: v for c, v in metrics.get(s, {}).items()
+                                        if c not in NON_CONTROLLER_KEYS}}
+         for s in {**a.metrics, **metrics}}
+    return EvalResult(metrics=m, timeseries={**a.timeseries, **series}, wall_s=a.wall_s)
+
+
+def load_timeseries(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
+    """Read ``timeseries.npz`` back into ``{"scenario__controller": {field: array}}``."""
+    from ..fileio import load_npz
+
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for key, arr in load_npz(path, "uuvpid time series").items():
+        pair, sep, field = key.rpartition("__")
+        if not sep:
+            raise ValueError(f"{path}: not a uuvpid time series (key {key!r})")
+        out.setdefault(pair, {})[field] = arr
+    return out

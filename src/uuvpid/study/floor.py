@@ -1,0 +1,326 @@
+"""The thrust-limited floor: an idealised yardstick for controllers, not a controller.
+
+For every episode: the optimal OPEN-LOOP thrust sequence on the plant linearised at rest, under the
+thruster limits, and the episode MSE it reaches. It tells how far a controller is from what thrust
+saturation allows (docs/tuning.md §4).
+
+Model
+-----
+State x = [eta, nu] (12), linearised at eta = 0, nu = 0 with zero current (so J(eta) = I):
+
+    x_dot = A x + B_f f + [0; c(t)],   A = [[0, I], [-M^-1 G, -M^-1 D_lin]],   B_f = [0; M^-1 B_thr]
+
+G = dg/deta at rest is the restoring-force stiffness (Fossen 2011, eq. 4.6 linearised); M the
+total mass matrix (rigid body + added mass), D_lin the linear damping, B_thr the thruster allocation.
+The affine term c_k is the exact nu_dot of `uuvpid.physics.dynamics.state_derivative` at eta = 0, nu = 0,
+tau = 0 with the current of step k: the net buoyancy W - B that thrust must hold against, and the
+drag (and Munk moment) of the current on the vehicle at rest. f and c are held over each control
+period and discretised exactly (`discretize`, matrix exponential of the augmented system):
+
+    x_{k+1} = Ad x_k + Bd f_k + Cd c_k.
+
+Problem: minimise sum_{k=1..H} 1/6 ||eta_k||^2 over f_0 .. f_{H-1}, |f_k,i| <= max_thrust_i. The
+episode's floor MSE is that sum divided by the episode length T.
+
+Approximations (all idealisations; the floor is a yardstick, not a strict bound on the real plant)
+--------------
+- linearised at rest (eta = 0, nu = 0: J = I; the current's Jacobian is dropped, its force at rest
+  is kept in c_k); no Coriolis terms and no quadratic damping in the dynamics matrix;
+- no rotor lag: thrust equals the command, clipped per thruster at its max_thrust;
+- zero-order hold at the control period dt (0.05 s) for thrust and current;
+- horizon H = min(400, T) control steps, the error after the horizon counted as zero;
+- omniscient: the true initial state and the episode's whole current are known in advance;
+- sensor and actuator noise ignored (sensor noise cannot affect an omniscient open-loop plan, and
+  actuator noise has zero mean).
+
+How it is solved, and why so
+----------------------------
+As the sparse optimal-control QP: variables z = [x_1 .. x_H, u_0 .. u_{H-1}] with u = f / max_thrust
+in [-1, 1], cost 1/2 z^T P z (P = 1/3 on the eta entries: 1/2 P = 1/6 per step), the dynamics
+x_{k+1} = Ad x_k + Bs u_k + Cd c_k as equality constraints and the box as inequalities; solved by
+the interior-point solver Clarabel (`clarabel`, a well-kept conic solver) to a relative duality gap
+of 1e-9. Its dual objective is a certified lower bound: ``mse_lower <= exact floor <= mse``.
+
+Why not the dense least-squares form (6H residuals in the nH thrusts): with six thrusters the
+impulse-response matrix is square and ill-conditioned (cond ~ 2e8; the ZOH-sampled plant has six
+transmission zeros near -1, so thrust chattering at the Nyquist rate barely moves the sampled
+pose, and the optimum uses it). scipy's ``lsq_linear`` took 72-93 s per 400-step episode with
+'bvls' and did not converge with 'trf'; the sparse QP takes ~0.15 s. The tests check Clarabel's
+optimum against 'bvls' on short horizons.
+
+Without thrust limits the optimum is dead-beat (zero error after one step): the floor is purely an
+effect of saturation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+
+from ..physics.dynamics import state_derivative
+from ..physics.vehicle import load_vehicle
+
+__all__ = ["FloorResult", "discretize", "linearize_at_rest", "restoring_stiffness", "thrust_floor"]
+
+_SAT_RTOL = 1e-9  # |f| >= (1 - this) max_thrust counts as "at a limit"
+_GAP_REL = 1e-9  # Clarabel's relative duality-gap tolerance
+
+
+def restoring_stiffness(vehicle) -> np.ndarray:
+    """Stiffness G = dg/deta of the restoring forces at eta = 0 (Fossen 2011, eq. 4.6), (6, 6).
+
+    Only roll and pitch give restoring forces; g does not depend on x, y, z or psi. Rows: force
+    [N] and moment [N m]; columns: per m (zero) and per rad.
+    """
+    v = load_vehicle(vehicle)
+    W, B = v.weight, v.buoyancy
+    gx, gy, gz = v.cog * W - v.cob * B  # r_g W - r_b B [N m]
+    # g = [(W-B) s_th, -(W-B) c_th s_ph, -(W-B) c_th c_ph, -gy c_th c_ph + gz c_th s_ph,
+    #      gz s_th + gx c_th c_ph, -gx c_th s_ph - gy s_th]; at 0: d s_th = d th, d(c_th s_ph) = d ph,
+    # and c_th c_ph is stationary.
+    G = np.zeros((6, 6))
+    G[0, 4] = W - B
+    G[1, 3] = -(W - B)
+    G[3, 3] = gz
+    G[4, 4] = gz
+    G[5, 3] = -gx
+    G[5, 4] = -gy
+    return G
+
+
+def linearize_at_rest(vehicle) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous-time linearisation of the plant at rest, with zero current.
+
+    x = [eta, nu] (NED pose m, rad; body velocity m/s, rad/s), input f = thruster forces [N]:
+
+        x_dot = A x + B f (+ the affine term at rest, see the module docstring)
+        A = [[0, I], [-M^-1 G, -M^-1 D_lin]],   B = [0; M^-1 B_thr]
+
+    At nu = 0 the Coriolis terms (quadratic in nu) and the quadratic damping (|nu| nu) have zero
+    Jacobian, and d(J(eta) nu)/d eta = 0, d(J(eta) nu)/d nu = J(0) = I.
+
+    Parameters
+    ----------
+    vehicle : Vehicle or str
+        A `Vehicle` or a built-in name / TOML path (`uuvpid.physics.vehicle.load_vehicle`).
+
+    Returns
+    -------
+    A : ndarray, shape (12, 12)
+        [1/s, 1/s^2 and 1/s blocks].
+    B : ndarray, shape (12, n)
+        n = number of thrusters [(m/s^2)/N, (rad/s^2)/N].
+    """
+    v = load_vehicle(vehicle)
+    A = np.zeros((12, 12))
+    A[:6, 6:] = np.eye(6)
+    A[6:, :6] = -v.M_inv @ restoring_stiffness(v)
+    A[6:, 6:] = -v.M_inv @ v.D_lin
+    B = np.zeros((12, v.n_thrusters))
+    B[6:] = v.M_inv @ v.allocation
+    return A, B
+
+
+def discretize(A, B, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation: x_{k+1} = Ad x_k + Bd u_k, u held over [t_k, t_k + dt).
+
+    From the matrix exponential of the augmented system, expm([[A, B], [0, 0]] dt) =
+    [[Ad, Bd], [0, I]] (no inverse of A needed: A is singular here).
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, n)
+    B : ndarray, shape (n, m)
+    dt : float
+        Hold period [s], > 0.
+
+    Returns
+    -------
+    Ad : ndarray, shape (n, n)
+    Bd : ndarray, shape (n, m)
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise ValueError(f"A: expected a square matrix, got shape {A.shape}")
+    if B.ndim != 2 or B.shape[0] != A.shape[0]:
+        raise ValueError(f"B: expected shape ({A.shape[0]}, m), got {B.shape}")
+    if not (isinstance(dt, (int, float, np.floating)) and math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt: expected a finite number > 0, got {dt!r}")
+    n, m = B.shape
+    aug = np.zeros((n + m, n + m))
+    aug[:n, :n] = A
+    aug[:n, n:] = B
+    Phi = scipy.linalg.expm(aug * float(dt))
+    return Phi[:n, :n], Phi[:n, n:]
+
+
+@dataclass(frozen=True)
+class FloorResult:
+    """The thrust-limited floor of E episodes (see `thrust_floor`).
+
+    Attributes
+    ----------
+    mse : ndarray, shape (E,)
+        Per-episode floor MSE: sum of ``e2`` over steps 1..H divided by T [m^2, rad^2 mixed].
+    e2 : ndarray, shape (E, H)
+        Per-step squared error 1/6 ||eta_k||^2, k = 1..H, of the linear trajectory under ``thrust``.
+    thrust : ndarray, shape (E, H, n)
+        The optimal thrust sequence f_0 .. f_{H-1} [N].
+    horizon : int
+        H = min(horizon, T) control steps.
+    steps : int
+        T, the episode length the MSE is averaged over.
+    saturated_pct : ndarray, shape (E,)
+        % of (step, thruster) pairs of ``thrust`` at a limit.
+    mse_lower : ndarray, shape (E,)
+        A certified lower bound on the exact optimum's MSE (weak duality; see the module
+        docstring): mse_lower <= exact floor <= mse.
+    """
+
+    mse: np.ndarray
+    e2: np.ndarray
+    thrust: np.ndarray
+    horizon: int
+    steps: int
+    saturated_pct: np.ndarray
+    mse_lower: np.ndarray
+
+    @property
+    def mean_mse(self) -> float:
+        """Mean floor MSE over the episodes [m^2, rad^2 mixed]."""
+        return float(np.mean(self.mse))
+
+
+def _qp(Ad: np.ndarray, Bs: np.ndarray, H: int):
+    """The episode-independent parts of the QP (see the module docstring): P, A, cone sizes."""
+    nx, n = Bs.shape
+    w = np.zeros(nx)
+    w[:6] = 1.0 / 3.0
+    P = sp.block_diag([sp.diags(np.tile(w, H)), sp.csc_matrix((n * H, n * H))], format="csc")
+    Aeq = sp.hstack([sp.eye(nx * H) - sp.kron(sp.eye(H, k=-1), Ad), -sp.kron(sp.eye(H), Bs)])
+    Abox = sp.hstack([sp.csc_matrix((2 * n * H, nx * H)), sp.vstack([sp.eye(n * H), -sp.eye(n * H)])])
+    return P, sp.vstack([Aeq, Abox], format="csc"), nx * H, 2 * n * H
+
+
+def _solve_qp(P, A, n_eq: int, n_box: int, beq: np.ndarray):
+    """Solve one episode's QP; returns (z, primal cost, dual cost) with costs = 1/2 z^T P z."""
+    import clarabel
+
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_rel = _GAP_REL
+    settings.tol_gap_abs = 1e-14
+    solver = clarabel.DefaultSolver(P, np.zeros(P.shape[0]), A, np.concatenate([beq, np.ones(n_box)]),
+                                    [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(n_box)],
+                                    settings)
+    sol = solver.solve()
+    if str(sol.status) not in ("Solved", "AlmostSolved"):
+        return None, math.nan, math.nan  # e.g. a vehicle whose forces at rest dwarf its thrust
+    return np.asarray(sol.x), float(sol.obj_val), float(sol.obj_val_dual)
+
+
+def _check_int(value, name: str, low: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name}: expected an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def thrust_floor(vehicle, episodes, steps: int | None = None, dt: float = 0.05,
+                 horizon: int = 400) -> FloorResult:
+    """The thrust-limited floor of every episode: best open-loop thrust on the linearised plant.
+
+    See the module docstring for the model, its approximations and how the problem is solved.
+
+    Parameters
+    ----------
+    vehicle : Vehicle or str
+        The plant, or a built-in name / TOML path (`uuvpid.physics.vehicle.load_vehicle`); needs thrusters.
+    episodes : Episodes
+        Uses ``eta0`` (E, 6) [m, rad], ``nu0`` (E, 6) [m/s, rad/s] and ``current`` (E, T_ep, 3)
+        [m/s, NED], held over each control period; the noise arrays are ignored.
+    steps : int, optional
+        Episode length T (control steps) the MSE is averaged over; default and maximum: the
+        episodes' own T_ep.
+    dt : float
+        Control period [s] (the hold period of thrust and current).
+    horizon : int
+        Optimisation horizon [control steps]; the floor uses H = min(horizon, T).
+
+    Returns
+    -------
+    FloorResult
+        Episodes whose QP the solver could not solve (e.g. a vehicle whose forces at rest dwarf
+        its thrust) have NaN entries.
+
+    Raises
+    ------
+    ValueError
+        Invalid argument (the message names it), or a vehicle without thrusters.
+    """
+    try:
+        v = load_vehicle(vehicle)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"vehicle: {exc}") from None
+    if v.n_thrusters == 0:
+        raise ValueError(f"vehicle: {v.name!r} has no thrusters; the floor limits thrust")
+    try:
+        eta0 = np.asarray(episodes.eta0, dtype=float)
+        nu0 = np.asarray(episodes.nu0, dtype=float)
+        current = np.asarray(episodes.current, dtype=float)
+    except (AttributeError, TypeError, ValueError):
+        raise ValueError("episodes: expected an Episodes (eta0, nu0, current arrays)") from None
+    if eta0.ndim != 2 or eta0.shape[1] != 6 or eta0.shape[0] < 1:
+        raise ValueError(f"episodes: eta0 must have shape (E, 6) with E >= 1, got {eta0.shape}")
+    E = eta0.shape[0]
+    if nu0.shape != (E, 6):
+        raise ValueError(f"episodes: nu0 must have shape ({E}, 6), got {nu0.shape}")
+    if current.ndim != 3 or current.shape[0] != E or current.shape[2] != 3 or current.shape[1] < 1:
+        raise ValueError(f"episodes: current must have shape ({E}, T, 3), got {current.shape}")
+    if not (np.all(np.isfinite(eta0)) and np.all(np.isfinite(nu0)) and np.all(np.isfinite(current))):
+        raise ValueError("episodes: eta0, nu0 or current contains NaN or inf")
+    T_ep = current.shape[1]
+    T = T_ep if steps is None else _check_int(steps, "steps")
+    if T > T_ep:
+        raise ValueError(f"steps: {T} exceeds the episodes' length {T_ep}")
+    H = min(_check_int(horizon, "horizon"), T)
+    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating)) or not (
+            math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt: expected a finite number > 0, got {dt!r}")
+
+    n = v.n_thrusters
+    fmax = np.array([t.max_thrust for t in v.thrusters])
+    A, B = linearize_at_rest(v)
+    Bc = np.zeros((12, 6))
+    Bc[6:] = np.eye(6)  # c enters nu_dot directly
+    Ad, Bdc = discretize(A, np.hstack([B, Bc]), float(dt))
+    Bd, Cd = Bdc[:, :n], Bdc[:, n:]
+    # affine term c_k at rest with each step's current
+    c = state_derivative(v, np.zeros((E * H, 6)), np.zeros(6), np.zeros(6),
+                         current=current[:, :H].reshape(E * H, 3))[1].reshape(E, H, 6)
+    x0 = np.hstack([eta0, nu0])
+    P, Aqp, n_eq, n_box = _qp(Ad, Bd * fmax, H)  # shared by the episodes; only b changes
+    thrust = np.empty((E, H, n))
+    lower = np.empty(E)
+    for e in range(E):
+        beq = c[e] @ Cd.T  # (H, 12): x_{k+1} - Ad x_k - Bs u_k = Cd c_k, with Ad x_0 in the first
+        beq[0] += Ad @ x0[e]
+        z, _, dual = _solve_qp(P, Aqp, n_eq, n_box, beq.ravel())
+        if z is None:  # the solver gave up: no floor for this episode (NaN), the others go on
+            thrust[e], lower[e] = np.nan, np.nan
+            continue
+        thrust[e] = np.clip(z[12 * H:].reshape(H, n), -1.0, 1.0) * fmax
+        lower[e] = max(dual, 0.0)  # sum e2 at the dual point: a certified lower bound
+    # the reported trajectory: the discrete model under the returned thrust, all episodes at once
+    x = x0.copy()
+    e2 = np.empty((E, H))
+    for k in range(H):
+        x = x @ Ad.T + thrust[:, k] @ Bd.T + c[:, k] @ Cd.T
+        e2[:, k] = np.mean(x[:, :6] ** 2, axis=1)
+    sat = 100.0 * np.mean(np.abs(thrust) >= (1.0 - _SAT_RTOL) * fmax, axis=(1, 2))
+    return FloorResult(mse=e2.sum(axis=1) / T, e2=e2, thrust=thrust, horizon=int(H), steps=int(T),
+                       saturated_pct=sat, mse_lower=np.minimum(lower / T, e2.sum(axis=1) / T))

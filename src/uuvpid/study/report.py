@@ -1,0 +1,716 @@
+"""The Markdown report of a run directory: set-up, result tables, figures, and the paper's claims.
+
+`write_report` reads ``metrics.json`` (and, when present, ``timeseries.npz``, ``config.toml``,
+``run.json``, ``train/*/train_log.csv`` and ``figures/*.png``) and writes ``report.md``.
+
+The paper's claims are judged by `evaluate_claims` from the numbers of the run, never hard-coded.
+Each gets one of three verdicts: *reproduced*, *not reproduced*, or *not testable here* (a needed
+controller or scenario was not evaluated). The thresholds are module constants and are stated in
+the report:
+
+- ``SIMILAR_PP`` (10 percentage points): two stability percentages closer than this are "similar";
+  a gap larger than ``GAP_PP`` (10 points) is "well above".
+- Claim (a) ("overall") holds when the naive PID has the lower MSE in a majority of the scenarios.
+- Claim (b) holds when the ratio MSE(LB) / MSE(naive) is lower in every disturbed scenario than in
+  the undisturbed one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .metrics import RIGOROUS_TOL, controllers_of
+from .plots import controller_label, figure_names, read_train_logs, scenario_title
+from ..control.registry import order as _order
+
+__all__ = ["Claim", "GAP_PP", "NOT_REPRODUCED", "NOT_TESTABLE", "REPRODUCED", "SIMILAR_PP",
+           "evaluate_claims", "write_report"]
+
+REPRODUCED = "reproduced"
+NOT_REPRODUCED = "not reproduced"
+NOT_TESTABLE = "not testable here"
+SIMILAR_PP = 10.0
+GAP_PP = 10.0
+MATCH_FACTOR = 2.0  # "the LB PID matches the naive PID" while its mean squared error is within 2x
+_FULL = 100.0 - 1e-9
+_OPT_NAMES = {"cem": "CEM", "cmaes": "CMA-ES"}
+REGULATED_TOL = 0.02  # m or rad: a DOF whose final mean |error| is below this is "regulated"
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One claim of the paper and its verdict on this run."""
+
+    key: str  # "a" .. "e"
+    statement: str
+    verdict: str  # REPRODUCED, NOT_REPRODUCED or NOT_TESTABLE
+    evidence: str
+
+
+# ---------------------------------------------------------------------------------------------
+# Small helpers
+
+
+def _f(x: float, spec: str = ".3g") -> str:
+    return "n/a" if x is None or not math.isfinite(x) else format(x, spec)
+
+
+def _pm(m: dict, key: str, spec: str) -> str:
+    v, s = m.get(key, float("nan")), m.get(f"{key}_std", float("nan"))
+    if v is None or not math.isfinite(v):
+        return "n/a"
+    return f"{format(v, spec)} ± {_f(s, spec)}"
+
+
+def _gmean(xs) -> float:
+    xs = [x for x in xs if x is not None and math.isfinite(x) and x > 0]
+    return math.exp(sum(map(math.log, xs)) / len(xs)) if xs else float("nan")
+
+
+def _null_as_nan(x):
+    """metrics.json writes NaN (e.g. the mean of a controller whose every episode diverged) as
+    null: read it back as NaN so that the numbers stay numbers."""
+    if isinstance(x, dict):
+        return {k: _null_as_nan(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_null_as_nan(v) for v in x]
+    return float("nan") if x is None else x
+
+
+def _c(name: str) -> str:
+    return f"{controller_label(name)} (`{name}`)"
+
+
+def _disturbed(scenario: str, config) -> bool:
+    """Whether a scenario has any disturbance (from the config when known, else by name)."""
+    if config is not None and scenario in config.scenarios:
+        sc = config.scenarios[scenario]
+        return bool(sc.sensor_sigma_position or sc.sensor_sigma_orientation
+                    or sc.sensor_sigma_velocity or sc.actuator_sigma or sc.has_current)
+    return scenario != "nominal"
+
+
+def _e2_mean(ts: dict | None, scenario: str, controller: str) -> np.ndarray | None:
+    """Mean over episodes of the per-step squared error, steps 0..T (None without time series)."""
+    if ts is None or f"{scenario}__{controller}" not in ts:
+        return None
+    from .metrics import squared_error
+
+    return squared_error(ts[f"{scenario}__{controller}"]["eta"]).mean(axis=0)
+
+
+def _match_horizon(ts, scenario: str) -> int | None:
+    """First step >= 1 at which the LB PID's mean squared error exceeds MATCH_FACTOR x the naive's.
+
+    Returns T + 1 if it never does, None without time series.
+    """
+    lb, nv = _e2_mean(ts, scenario, "lb"), _e2_mean(ts, scenario, "naive")
+    if lb is None or nv is None:
+        return None
+    bad = np.nonzero(lb[1:] > MATCH_FACTOR * nv[1:])[0]
+    return int(bad[0]) + 1 if bad.size else len(lb)
+
+
+def _violations(ts, scenario: str, controller: str) -> np.ndarray | None:
+    """% of steps at which each constraint margin c1..c5 is <= 0 (None without time series)."""
+    if ts is None or f"{scenario}__{controller}" not in ts:
+        return None
+    m = ts[f"{scenario}__{controller}"].get("margins")
+    if m is None:
+        return None
+    m = np.asarray(m, dtype=float).reshape(-1, np.shape(m)[-1])
+    return 100.0 * np.mean(~(m > RIGOROUS_TOL), axis=0)
+
+
+def _worst_margin(ts, scenarios, controller: str) -> float | None:
+    """The most negative constraint margin over all steps (None without time series)."""
+    vals = []
+    for s in scenarios:
+        d = ts.get(f"{s}__{controller}") if ts is not None else None
+        if d is not None and d.get("margins") is not None:
+            vals.append(float(np.min(np.asarray(d["margins"], dtype=float)[..., :4])))
+    return min(vals) if vals else None
+
+
+# margins above -this are rounding, not violations (eigenvalues of ~1e3 matrices carry ~1e-13 error)
+_NUMERICAL_ZERO = 1e-9
+
+
+def _why_rigorous(viol: np.ndarray, worst: float | None = None, orthogonal_P: bool = False) -> str:
+    """Which constraints make the rigorous check fail, in words."""
+    bad = [i for i, x in enumerate(viol) if x > 1.0]
+    if worst is not None and worst > -_NUMERICAL_ZERO:
+        return (f"Every failing margin is within {_NUMERICAL_ZERO:g} of zero (the most negative is "
+                f"{worst:.2g}): the policy drives some Lambda towards 0 through the softplus, so those "
+                "constraints hold only up to rounding, i.e. marginally.")
+    if not bad:
+        return "The rigorous failures are spread thinly over the constraints (each <= 1 % of steps)."
+    txt = "The rigorous check fails mainly through " + ", ".join(f"c{i + 1}" for i in bad) + "."
+    if any(i < 3 for i in bad) and not orthogonal_P:
+        txt += (" For c1-c3 the symmetric part of M_i = P diag(Lambda_i) P^-1 must be positive definite; "
+                "P is not orthogonal, so even positive Lambda_i do not guarantee it.")
+    if 3 in bad:
+        txt += " c4 couples alpha, kd and M_eta (the constraint the paper's alpha formula breaks)."
+    if 4 in bad:
+        txt += " c5 is alpha > 0."
+    return txt
+
+
+def _viol_text(v: np.ndarray | None) -> str:
+    if v is None:
+        return ""
+    return ", ".join(f"c{i + 1} {x:.1f} %" for i, x in enumerate(v))
+
+
+# ---------------------------------------------------------------------------------------------
+# The paper's claims
+
+
+def evaluate_claims(metrics: dict, timeseries: dict | None = None, config=None) -> list[Claim]:
+    """Judge the paper's claims (a)-(e) from a run's numbers.
+
+    Parameters
+    ----------
+    metrics : dict
+        ``{scenario: {controller: {mse, state_stability_pct, ...}}}`` (``metrics.json``).
+    timeseries : dict, optional
+        `uuvpid.study.evaluate.load_timeseries` output; adds supporting evidence (when the LB PID stops
+        matching the naive PID), never changes a verdict.
+    config : Config, optional
+        Tells which scenarios are disturbed (otherwise every scenario but ``nominal`` is).
+
+    Returns
+    -------
+    list of Claim
+        In the order (a) .. (f).
+    """
+    both = [s for s, per in metrics.items() if "naive" in per and "lb" in per]
+    why_missing = None
+    if not both:
+        have = sorted({c for per in metrics.values() for c in per})
+        why_missing = (f"needs both the naive PID (`naive`) and the LB PID (`lb`) in the same "
+                       f"scenario; this run evaluated {', '.join(f'`{c}`' for c in have) or 'nothing'}.")
+    m = lambda s, c, k: float(metrics[s][c].get(k, float("nan")))  # noqa: E731
+    claims: list[Claim] = []
+
+    # (a) naive tracks better overall
+    st = "The naive PID tracks the setpoint better than the LB PID overall (lower MSE)."
+    if why_missing:
+        claims.append(Claim("a", st, NOT_TESTABLE, why_missing))
+    else:
+        wins = [s for s in both if m(s, "naive", "mse") < m(s, "lb", "mse")]
+        parts = [f"{s}: naive {_f(m(s, 'naive', 'mse'))} vs LB {_f(m(s, 'lb', 'mse'))} "
+                 f"(LB/naive = {_f(m(s, 'lb', 'mse') / m(s, 'naive', 'mse'), '.3f')}x; final MSE "
+                 f"{_f(m(s, 'naive', 'final_mse'))} vs {_f(m(s, 'lb', 'final_mse'))})" for s in both]
+        ok = len(wins) > len(both) / 2
+        claims.append(Claim("a", st, REPRODUCED if ok else NOT_REPRODUCED,
+                            f"The naive PID has the lower MSE in {len(wins)} of {len(both)} scenarios "
+                            f"(criterion: a majority). " + "; ".join(parts) + "."))
+
+    # (b) LB's relative performance improves with uncertainty
+    st = ("The LB PID's performance relative to the naive PID improves with more uncertainty "
+          "(MSE ratio LB/naive lower in the disturbed scenarios than without disturbance).")
+    ref = [s for s in both if not _disturbed(s, config)]
+    dist = [s for s in both if _disturbed(s, config)]
+    if why_missing:
+        claims.append(Claim("b", st, NOT_TESTABLE, why_missing))
+    elif not ref or not dist:
+        claims.append(Claim("b", st, NOT_TESTABLE,
+                            "needs an undisturbed scenario (nominal) and at least one disturbed one with "
+                            f"both controllers; this run has {', '.join(both)}."))
+    else:
+        r0 = ref[0]
+        ratio = {s: m(s, "lb", "mse") / m(s, "naive", "mse") for s in both}
+        better = [s for s in dist if ratio[s] < ratio[r0]]
+        ok = len(better) == len(dist)
+        ev = (f"MSE(LB)/MSE(naive) is {_f(ratio[r0], '.3f')} in {r0}, and "
+              + ", ".join(f"{_f(ratio[s], '.3f')} in {s}" for s in dist)
+              + f": lower than in {r0} in {len(better)} of {len(dist)} disturbed scenarios "
+              "(criterion: all).")
+        hz = {s: _match_horizon(timeseries, s) for s in [r0, *dist]}
+        if all(v is not None for v in hz.values()):
+            T = len(_e2_mean(timeseries, r0, "naive")) - 1
+            ev += (f" Supporting detail (not part of the verdict; the paper saw about 500 steps with "
+                   f"disturbance, fewer without): the LB PID's mean squared error first exceeds "
+                   f"{MATCH_FACTOR:g}x the naive PID's at step "
+                   + ", ".join((f"{hz[s]} ({s})" if hz[s] <= T else f"never within {T} ({s})")
+                               for s in hz) + ".")
+        claims.append(Claim("b", st, REPRODUCED if ok else NOT_REPRODUCED, ev))
+
+    # (c) similar state stability
+    st = (f"Both controllers reach a similar state stability (here: within {SIMILAR_PP:g} "
+          "percentage points in every scenario).")
+    if why_missing:
+        claims.append(Claim("c", st, NOT_TESTABLE, why_missing))
+    else:
+        d = {s: m(s, "lb", "state_stability_pct") - m(s, "naive", "state_stability_pct") for s in both}
+        close = [s for s in both if abs(d[s]) <= SIMILAR_PP]
+        ok = len(close) == len(both)
+        ev = "State stability naive vs LB: " + "; ".join(
+            f"{s}: {_f(m(s, 'naive', 'state_stability_pct'), '.1f')} % vs "
+            f"{_f(m(s, 'lb', 'state_stability_pct'), '.1f')} % (difference {_f(d[s], '+.1f')} points)"
+            for s in both) + f". Within {SIMILAR_PP:g} points in {len(close)} of {len(both)} scenarios."
+        claims.append(Claim("c", st, REPRODUCED if ok else NOT_REPRODUCED, ev))
+
+    # (d) naive always satisfies the parameter constraints, LB does not
+    st = ("The naive PID always satisfies the parameter constraints and the LB PID does not "
+          "(naive at 100 % on both checks, LB below 100 %).")
+    if why_missing:
+        claims.append(Claim("d", st, NOT_TESTABLE, why_missing))
+    else:
+        pk, rk = "param_stability_paper_pct", "param_stability_rigorous_pct"
+        naive_bad = [s for s in both if not (m(s, "naive", pk) >= _FULL and m(s, "naive", rk) >= _FULL)]
+        lb_full = [s for s in both if min(m(s, "lb", pk), m(s, "lb", rk)) >= _FULL]
+        ok = not naive_bad and not lb_full
+        ev = "Parameter stability (paper's check / rigorous check), naive vs LB: " + "; ".join(
+            f"{s}: {_f(m(s, 'naive', pk), '.1f')} / {_f(m(s, 'naive', rk), '.1f')} % vs "
+            f"{_f(m(s, 'lb', pk), '.1f')} / {_f(m(s, 'lb', rk), '.1f')} %" for s in both) + "."
+        if naive_bad:
+            ev += f" The naive PID falls below 100 % in {', '.join(naive_bad)}."
+        if lb_full:
+            ev += f" The LB PID satisfies every constraint at every step in {', '.join(lb_full)}."
+        claims.append(Claim("d", st, REPRODUCED if ok else NOT_REPRODUCED, ev))
+
+    # (e) state and parameter stability disagree for LB
+    st = ("State stability and parameter stability disagree for the LB PID (its state stability is "
+          f"well above its parameter stability: here by more than {GAP_PP:g} percentage points, "
+          "paper's check, in every scenario).")
+    if why_missing:
+        claims.append(Claim("e", st, NOT_TESTABLE, why_missing))
+    else:
+        gap = {s: m(s, "lb", "state_stability_pct") - m(s, "lb", "param_stability_paper_pct") for s in both}
+        wide = [s for s in both if gap[s] > GAP_PP]
+        ok = len(wide) == len(both)
+        ev = "LB PID state vs parameter stability (paper's check; rigorous in brackets): " + "; ".join(
+            f"{s}: {_f(m(s, 'lb', 'state_stability_pct'), '.1f')} % vs "
+            f"{_f(m(s, 'lb', 'param_stability_paper_pct'), '.1f')} % "
+            f"({_f(m(s, 'lb', 'param_stability_rigorous_pct'), '.1f')} %), gap {_f(gap[s], '+.1f')} points"
+            for s in both) + f". Gap above {GAP_PP:g} points in {len(wide)} of {len(both)} scenarios."
+        claims.append(Claim("e", st, REPRODUCED if ok else NOT_REPRODUCED, ev))
+
+    # (f) depth and yaw are not regulated by either controller; LB regulates more DOFs
+    st = ("Neither controller regulates depth (z) and yaw (psi), and the LB PID regulates more degrees "
+          f"of freedom than the naive PID (here: a DOF is regulated when its mean |error| over the "
+          f"last 10 % of the steps is below {REGULATED_TOL:g} m or rad, averaged over the episodes).")
+    have = [s for s in both if all("final_abs_error_per_dof" in metrics[s][c] for c in ("naive", "lb"))]
+    if why_missing or not have:
+        claims.append(Claim("f", st, NOT_TESTABLE, why_missing or
+                            "needs the per-DOF final errors (final_abs_error_per_dof) of both controllers"))
+    else:
+        dofs = ("x", "y", "z", "phi", "theta", "psi")
+        reg = {s: {c: [d for d, e in zip(dofs, metrics[s][c]["final_abs_error_per_dof"])
+                       if e < REGULATED_TOL] for c in ("naive", "lb")} for s in have}
+        z_psi_bad = all("z" not in reg[s][c] and "psi" not in reg[s][c] for s in have for c in reg[s])
+        more = all(len(reg[s]["lb"]) > len(reg[s]["naive"]) for s in have)
+        ev = "Regulated DOFs (final mean |error|): " + "; ".join(
+            f"{s}: naive {', '.join(reg[s]['naive']) or 'none'} vs LB {', '.join(reg[s]['lb']) or 'none'}"
+            f" (z: {_f(metrics[s]['naive']['final_abs_error_per_dof'][2], '.2g')} m vs "
+            f"{_f(metrics[s]['lb']['final_abs_error_per_dof'][2], '.2g')} m; psi: "
+            f"{_f(metrics[s]['naive']['final_abs_error_per_dof'][5], '.2g')} vs "
+            f"{_f(metrics[s]['lb']['final_abs_error_per_dof'][5], '.2g')} rad)" for s in have) + "."
+        ev += (" Depth and yaw stay unregulated by both in every scenario." if z_psi_bad else
+               " At least one controller regulates depth or yaw here (the paper attributes its drift "
+               "to the vehicle sinking between Gazebo episodes, which a fresh simulated episode does "
+               "not have).")
+        ev += (" The LB PID regulates more DOFs in every scenario." if more else
+               " The LB PID does not regulate more DOFs than the naive PID in every scenario.")
+        claims.append(Claim("f", st, REPRODUCED if (z_psi_bad and more) else NOT_REPRODUCED, ev))
+    return claims
+
+
+# ---------------------------------------------------------------------------------------------
+# Beyond the paper
+
+
+def _beyond(metrics: dict, ts: dict | None) -> list[str]:
+    """Paragraphs comparing the extra variants to lb and naive, and the alpha ablation."""
+    ctrls = _order({c for per in metrics.values() for c in controllers_of(per)})
+    out: list[str] = []
+    m = lambda s, c, k: float(metrics[s][c].get(k, float("nan")))  # noqa: E731
+
+    def avg(c, k, scen):
+        v = [m(s, c, k) for s in scen]
+        return float(np.mean(v)) if v else float("nan")
+
+    def avg_viol(c, scen):
+        vs = [_violations(ts, s, c) for s in scen]
+        vs = [v for v in vs if v is not None]
+        return np.mean(vs, axis=0) if vs else None
+
+    for v in [c for c in ctrls if c not in ("naive", "lb", "naive_alpha_paper", "tuned")]:
+        scen = [s for s in metrics if v in metrics[s] and "naive" in metrics[s]]
+        if not scen:
+            continue
+        has_lb = all("lb" in metrics[s] for s in scen)
+        r_n = _gmean([m(s, v, "mse") / m(s, "naive", "mse") for s in scen])
+        txt = (f"**{_c(v)}**, over {len(scen)} scenario(s): MSE {_f(r_n, '.3f')}x the naive PID's")
+        if has_lb:
+            r_l = _gmean([m(s, v, "mse") / m(s, "lb", "mse") for s in scen])
+            txt += f" and {_f(r_l, '.3f')}x the LB PID's"
+        txt += " (geometric mean of the per-scenario ratios); mean state stability "
+        txt += f"{_f(avg(v, 'state_stability_pct', scen), '.1f')} %"
+        txt += (f" (LB {_f(avg('lb', 'state_stability_pct', scen), '.1f')} %, " if has_lb else " (")
+        txt += f"naive {_f(avg('naive', 'state_stability_pct', scen), '.1f')} %); parameter stability "
+        txt += (f"{_f(avg(v, 'param_stability_paper_pct', scen), '.1f')} % by the paper's check and "
+                f"{_f(avg(v, 'param_stability_rigorous_pct', scen), '.1f')} % by the rigorous one")
+        if has_lb:
+            txt += (f" (LB {_f(avg('lb', 'param_stability_paper_pct', scen), '.1f')} / "
+                    f"{_f(avg('lb', 'param_stability_rigorous_pct', scen), '.1f')} %)")
+        viol = avg_viol(v, scen)
+        if viol is not None:
+            txt += f". Steps violating each constraint: {_viol_text(viol)}"
+        txt += "."
+        if has_lb:
+            verdicts = []
+            verdicts.append("tracks about as well as the LB PID" if abs(r_l - 1) < 0.02 else
+                            "tracks better than the LB PID" if r_l < 1 else "tracks worse than the LB PID")
+            dss = avg(v, "state_stability_pct", scen) - avg("lb", "state_stability_pct", scen)
+            if abs(dss) < 1.0:
+                verdicts.append(f"is about as state-stable ({_f(dss, '+.1f')} points)")
+            else:
+                verdicts.append(f"is {'more' if dss > 0 else 'less'} state-stable ({_f(dss, '+.1f')} points)")
+            txt += " So it " + " and ".join(verdicts) + "."
+        if v == "lb_constrained":
+            txt += " Positive actions make the paper's check hold by construction."
+        if v == "lb_deterministic" and has_lb:
+            txt += (" Sampling is therefore not what costs the LB PID its stability (the paper's "
+                    "explanation)" if abs(dss) < 5.0 else " Sampling changes the LB PID's stability")
+            txt += f": without it, state stability moves by {_f(dss, '+.1f')} points."
+        if viol is not None and avg(v, "param_stability_rigorous_pct", scen) < _FULL:
+            txt += " " + _why_rigorous(viol, _worst_margin(ts, scen, v), "orth" in v or v == "lb_improved")
+        out.append(txt)
+
+    scen = [s for s in metrics if "naive" in metrics[s] and "naive_alpha_paper" in metrics[s]]
+    if scen:
+        rk = "param_stability_rigorous_pct"
+        r_n, r_p = avg("naive", rk, scen), avg("naive_alpha_paper", rk, scen)
+        viol = avg_viol("naive_alpha_paper", scen)
+        ratio = _gmean([m(s, "naive_alpha_paper", "mse") / m(s, "naive", "mse") for s in scen])
+        txt = ("**Alpha ablation** (naive PID with our alpha, `naive`, vs with the paper's elementwise "
+               f"alpha formula, `naive_alpha_paper`, over {len(scen)} scenario(s)): rigorous parameter "
+               f"stability {_f(r_n, '.1f')} % vs {_f(r_p, '.1f')} %")
+        txt += ("; per scenario " + ", ".join(f"{s} {_f(m(s, 'naive', rk), '.1f')} vs "
+                                               f"{_f(m(s, 'naive_alpha_paper', rk), '.1f')} %" for s in scen))
+        if viol is not None:
+            txt += f". With the paper's alpha, constraint 4 fails at {viol[3]:.1f} % of the steps"
+        txt += (f"; the paper's check (only the 19 parameters) gives "
+                f"{_f(avg('naive_alpha_paper', 'param_stability_paper_pct', scen), '.1f')} % and cannot "
+                f"see it. State stability {_f(avg('naive', 'state_stability_pct', scen), '.1f')} % vs "
+                f"{_f(avg('naive_alpha_paper', 'state_stability_pct', scen), '.1f')} %, MSE ratio "
+                f"{_f(ratio, '.3f')}x.")
+        if r_p < r_n - 1e-9 and viol is not None and viol[3] > 0:
+            txt += (" The drop confirms that the paper's alpha formula violates its own 4th "
+                    "constraint (docs/lyapunov.md §6).")
+        elif r_p < r_n - 1e-9:
+            txt += " The rigorous parameter stability drops with the paper's alpha."
+        if r_p < r_n - 1e-9:
+            txt += (" Tracking barely changes (the gains differ only through alpha)." if abs(ratio - 1) < 0.05
+                    else f" Tracking changes too (MSE {_f(ratio, '.3f')}x).")
+        else:
+            txt += " No drop of the rigorous parameter stability is seen in this run."
+        out.append(txt)
+    return out
+
+
+def _tuned_section(metrics: dict) -> list[str]:
+    """What the tuned PID achieves against the naive PID and the floor, and whether the
+    state-dependent residual adds anything over the constant gains."""
+    scen = [s for s, per in metrics.items() if "tuned" in per and "naive" in per]
+    if not scen:
+        return []
+    variant = metrics[scen[0]]["tuned"].get("variant", "?")
+    L = ["## The tuned PID", "",
+         f"`tuned` is **{controller_label(variant)}** (`{variant}`), the certified tuned variant with "
+         "the lower validation cost (the choice never looks at the evaluation episodes). Every Lyapunov "
+         "constraint holds with a positive margin at every step by construction (docs/tuning.md §2).", "",
+         "| scenario | MSE tuned / naive (ratio of means) | paired, geometric mean (better episodes) | "
+         "tuned / floor | naive / floor | rigorous parameter stability [%] (smallest margin) |",
+         "|---|---|---|---|---|---|"]
+    for s in scen:
+        t, n = metrics[s]["tuned"], metrics[s]["naive"]
+        pv = t.get("paired_vs_naive", {})
+        L.append(f"| `{s}` | {_f(t['mse'] / n['mse'], '.3f')} | {_f(pv.get('gmean_ratio'), '.3f')} "
+                 f"({pv.get('better_episodes', '?')}/{pv.get('episodes', '?')}) | "
+                 f"{_f(t.get('mse_over_floor'), '.2f')} | {_f(n.get('mse_over_floor'), '.2f')} | "
+                 f"{_f(t['param_stability_rigorous_pct'], '.1f')} ({_f(t.get('min_margin'), '.2g')}) |")
+    L.append("")
+    both = [s for s in scen if "constant_certified" in metrics[s] and "residual_certified" in metrics[s]]
+    if both:
+        r = [metrics[s]["residual_certified"]["mse"] / metrics[s]["constant_certified"]["mse"] for s in both]
+        g = _gmean(r)
+        verdict = ("adds a measurable improvement over the constant gains" if g < 0.98 else
+                   "adds nothing measurable over the constant gains" if g <= 1.02 else
+                   "does worse than the constant gains")
+        L += [f"State-dependent adaptation: the certified residual policy (a network correcting the tuned "
+              f"constant parameters, starting exactly at them) reaches "
+              + ", ".join(f"{_f(x, '.3f')}x ({s})" for x, s in zip(r, both))
+              + f" the constant gains' MSE (geometric mean {_f(g, '.3f')}): it {verdict} here.", ""]
+    return L
+
+
+# ---------------------------------------------------------------------------------------------
+# Set-up
+
+
+def _load_run_config(run: Path):
+    from ..config import load_config
+
+    for p in [run / "config.toml", *sorted(run.glob("train/*/config.toml"))]:
+        if p.is_file():
+            try:
+                return load_config(p), p.relative_to(run)
+            except ValueError:
+                continue
+    return None, None
+
+
+def _scenario_row(name: str, sc) -> str:
+    cur = "none"
+    if sc.has_current:
+        s = sc.current_speed
+        ang = sc.current_horizontal_angle
+        ang_txt = (f"horizontal angle U({ang.init_range[0]:.3g}, {ang.init_range[1]:.3g}) rad per episode"
+                   if ang.init_range else f"horizontal angle {ang.mean:g} rad")
+        cur = (f"speed Gauss-Markov mean {s.mean:g} m/s, mu {s.mu:g} 1/s, sigma {s.sigma:g} m/s/√s, "
+               f"clipped to [{s.lo:g}, {s.hi:g}] m/s; {ang_txt}")
+    return (f"| `{name}` | {sc.sensor_sigma_position:g} | {sc.sensor_sigma_orientation:g} | "
+            f"{sc.actuator_sigma:g} | {cur} |")
+
+
+def _fmt_wall(v) -> str:
+    if isinstance(v, dict):
+        return ", ".join(f"{k} {_fmt_wall(x)}" for k, x in v.items())
+    if isinstance(v, (int, float)):
+        return f"{v:.1f} s"
+    return str(v)
+
+
+def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
+    cfg, src = _load_run_config(run)
+    L = ["## Set-up", ""]
+    if cfg is None:
+        L += ["No `config.toml` in the run directory: the set-up below comes from `metrics.json` only.", ""]
+    else:
+        if src != Path("config.toml"):
+            L += [f"(Configuration read from `{src}`; the run directory has no top-level `config.toml`.)", ""]
+        pc, cem, tr, ev = cfg.policy, cfg.cem, cfg.train, cfg.evaluate
+        model = ("the same model as the plant" if cfg.vehicle.model == cfg.vehicle.plant
+                 else f"`{cfg.vehicle.model}` (model mismatch)")
+        total = tr.epochs * cem.popsize * tr.steps
+        L += [
+            f"- **Configuration**: `{cfg.name}` (hash `{cfg.hash()}`), seed {cfg.seed}.",
+            f"- **Vehicle**: plant `{cfg.vehicle.plant}`; the controller's internal model is {model}. "
+            f"Control at {1 / cfg.sim.dt:g} Hz (dt {cfg.sim.dt:g} s), RK4 with {cfg.sim.substeps} "
+            "substep(s) per control period, thrusters with rotor lag and saturation.",
+            "- **Controller**: the paper's nonlinear MIMO PID "
+            "tau = g(eta) + J^T (kp e + ki ∫e - kd eta_dot), "
+            "gains from the Lyapunov map kd = M_eta + M1, ki = M2, kp = kd + (2/alpha) ki + M3, "
+            f"M_i = P diag(Lambda_i) P^-1 (P seed {pc.P_seed}); alpha mode `{pc.alpha_mode}` "
+            "(the `*_alpha_paper` controllers use the paper's elementwise formula). "
+            "Naive PID: M1 = M2 = M3 = (0.5 - 1e-5) I + 1e-5 ones. LB PID: a policy network "
+            "18 -> 32 -> 32 (sigmoid) -> 19 means + 19 standard deviations (2918 weights), actions "
+            f"sampled every step (input scaling {'on' if pc.input_scaling else 'off'}, "
+            f"{'mean action' if pc.deterministic else 'stochastic'} at evaluation).",
+            f"- **Training (CEM)**: population {cem.popsize}, {cem.n_elites} elites, noise variance "
+            f"{cem.noise_var:g}, {cem.covariance} covariance; {tr.epochs} epochs x {cem.popsize} "
+            f"candidates x {tr.steps} steps = {total:,} control steps on `{tr.scenario}`; the final mean "
+            f"and the best candidate are compared on {tr.validation_episodes} validation episodes.",
+            f"- **Evaluation**: {ev.episodes} episodes x {ev.steps} steps ({ev.steps * cfg.sim.dt:g} s) "
+            "per scenario, the same initial states and noise draws for every controller; metrics on the "
+            "true state.",
+        ]
+        L += ["- **Evaluation rules** (changed since the first reproduction; the paper preset's "
+              "training is unchanged, its numbers moved only through these): the scenarios share "
+              "their initial states and differ only by their disturbances; the rigorous parameter "
+              f"check counts a margin only above {RIGOROUS_TOL:g}; per-episode paired ratios "
+              "against the naive PID; the thrust-limited floor as a yardstick (docs/tuning.md §4-§5)."]
+        tuned = [v for v in cfg.trained_variants() if cfg.for_variant(v).optimizer.name != "cem"]
+        for v in tuned:
+            vc = cfg.for_variant(v)
+            L += [f"- **Tuning of `{v}`**: {_OPT_NAMES[vc.optimizer.name]} ({vc.cmaes.resolved_covariance(19 if vc.policy.parameterization == 'constant' else 2918)} "
+                  f"covariance, sigma0 {vc.cmaes.sigma0:g}), {vc.train.epochs} generations, every candidate "
+                  f"on the same {vc.train.episodes_per_candidate} episodes of {vc.train.steps} steps "
+                  f"({'a fixed set' if vc.train.fixed_episodes else 'fresh each generation'}) from "
+                  f"{', '.join(vc.train.scenario_mix)}; the optimiser's mean scored every "
+                  f"{vc.train.validation_every} generations on {vc.train.validation_episodes} validation "
+                  "episodes, the best one kept."]
+        if total < 10 ** 6 or ev.steps < 2000 or ev.episodes < 20:
+            L += ["- **Budget**: reduced (the paper trains for 10^6 control steps and evaluates 2000-step "
+                  "episodes); the numbers below are a smoke test, not the reproduction.", ""]
+        else:
+            L += [""]
+        L += ["Scenarios (the paper gives no noise levels; these are ours):", "",
+              "| scenario | sensor sigma position [m] | sensor sigma orientation [rad] | "
+              "actuator sigma [N] | current |", "|---|---|---|---|---|"]
+        L += [_scenario_row(s, cfg.scenario(s)) for s in metrics if s in cfg.scenarios]
+        L += [""]
+    any_m = next((c for per in metrics.values() for c in per.values()), None)
+    if any_m is not None:
+        L += [f"Each metric is the mean ± standard deviation over {any_m.get('episodes', '?')} episodes of "
+              f"{any_m.get('steps', '?')} steps.", ""]
+    walls = {k: v for k, v in info.items() if k.endswith("wall_s")}
+    if "train_wall_s" not in walls:
+        logs = read_train_logs(run / "train")
+        if logs:
+            walls["train_wall_s"] = {v: float(d["wall_s"][-1]) for v, d in logs.items() if "wall_s" in d}
+    if walls:
+        names = {"train_wall_s": "training", "eval_wall_s": "evaluation", "plot_wall_s": "figures",
+                 "total_wall_s": "total"}
+        L += ["Wall times: " + "; ".join(f"{names.get(k, k.removesuffix('_wall_s'))} {_fmt_wall(v)}"
+                                         for k, v in walls.items()) + ".", ""]
+    rest = {k: v for k, v in info.items() if not k.endswith("wall_s")}
+    if rest:
+        L += ["Run information: " + ", ".join(f"{k} = `{v}`" for k, v in rest.items()) + ".", ""]
+    return L
+
+
+# ---------------------------------------------------------------------------------------------
+# The report
+
+
+def _table(per: dict) -> list[str]:
+    L = ["| controller | MSE [m², rad²] | MSE / naive, paired (better episodes) | MSE / floor | "
+         "final MSE (last 10 %) | state stability [%] | parameter stability, paper's check [%] | "
+         "parameter stability, rigorous [%] (smallest margin) |",
+         "|---|---|---|---|---|---|---|---|"]
+    for c in _order(controllers_of(per)):
+        m = per[c]
+        pv = m.get("paired_vs_naive")
+        paired = (f"{_f(pv['gmean_ratio'], '.3f')} ({pv['better_episodes']}/{pv['episodes']})"
+                  if pv else ("1" if c == "naive" else "n/a"))
+        mm = m.get("min_margin")
+        L.append(f"| {_c(c)} | {_pm(m, 'mse', '.3g')} | {paired} | {_f(m.get('mse_over_floor'), '.2f')} | "
+                 f"{_pm(m, 'final_mse', '.3g')} | {_pm(m, 'state_stability_pct', '.1f')} | "
+                 f"{_pm(m, 'param_stability_paper_pct', '.1f')} | "
+                 f"{_pm(m, 'param_stability_rigorous_pct', '.1f')} ({_f(mm, '.2g')}) |")
+    fl = per.get("floor")
+    if fl:
+        pv = fl.get("paired_vs_naive")
+        paired = f"{_f(pv['gmean_ratio'], '.3f')} ({pv['better_episodes']}/{pv['episodes']})" if pv else "n/a"
+        L.append(f"| thrust-limited floor (idealised bound, not a controller) | {_pm(fl, 'mse', '.3g')} | "
+                 f"{paired} | 1 | | | | |")
+    div = [c for c in _order(controllers_of(per)) if (per[c].get("diverged") or 0) > 0]
+    if div:
+        L += ["", "Diverged episodes (the simulated state left the bounds of `uuvpid.control.closed_loop`: "
+              "non-finite, runaway or at the pitch singularity; left out of the means above and of "
+              "the paired ratios; n/a when every episode diverged): " + "; ".join(
+                  f"{c} {int(per[c]['diverged'])}/{per[c].get('episodes', '?')}" for c in div) + "."]
+    diag = [c for c in _order(controllers_of(per)) if "P_posdef_pct" in per[c]]
+    if diag:
+        L += ["", "Lyapunov diagnostics (% of steps): sym(P) of V positive definite / the local "
+              "V_dot form Q positive definite / analytic V_dot and the frozen-gain finite difference "
+              "of the same sign: " + "; ".join(
+                  f"{c} {per[c]['P_posdef_pct']:.1f} / {per[c]['Q_posdef_pct']:.1f} / "
+                  f"{per[c]['fd_sign_agreement_pct']:.1f}" for c in diag) + "."]
+    return L
+
+
+def _fig(run: Path, name: str, caption: str, used: set) -> list[str]:
+    if not (run / "figures" / name).is_file():
+        return []
+    used.add(name)
+    return [f"![{caption}](figures/{name})", ""]
+
+
+def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
+    """Write ``run_dir/report.md`` and return its path.
+
+    Parameters
+    ----------
+    run_dir : path
+        A run directory with ``metrics.json`` (and optionally ``timeseries.npz``, ``config.toml``,
+        ``run.json``, ``train/*/train_log.csv``, ``figures/*.png`` from `uuvpid.study.plots.plot_run`).
+    run_info : dict, optional
+        Extra run facts, e.g. ``{"train_wall_s": {"lb": 4.2}, "eval_wall_s": 3.1,
+        "total_wall_s": 9.0}``; merged over ``run.json`` (keys given here win).
+    """
+    run = Path(run_dir)
+    mpath = run / "metrics.json"
+    if not mpath.is_file():
+        raise ValueError(f"{run}: no metrics.json (not an evaluated run directory)")
+    metrics = _null_as_nan(json.loads(mpath.read_text()))
+    info: dict = {}
+    if (run / "run.json").is_file():
+        try:
+            info.update(json.loads((run / "run.json").read_text()))
+        except json.JSONDecodeError:
+            pass
+    info.update(run_info or {})
+    ts = None
+    if (run / "timeseries.npz").is_file():
+        from .evaluate import load_timeseries
+
+        ts = load_timeseries(run / "timeseries.npz")
+    cfg, _ = _load_run_config(run)
+
+    L = ["# uuvpid report: PID tuning by Cross-Entropy deep learning, a Lyapunov stability analysis", "",
+         "Reproduction of Kohler, Clement, Chaffre and Le Chenadec, *PID Tuning using Cross-Entropy Deep "
+         "Learning: a Lyapunov Stability Analysis*, on the fast batched simulator of uuvpid. "
+         "Controllers: " + ", ".join(_c(c) for c in _order({c for p in metrics.values()
+                                                             for c in controllers_of(p)}))
+         + ". Scenarios: " + ", ".join(f"`{s}`" for s in metrics) + ".", ""]
+    L += _setup(run, metrics, info)
+
+    used: set[str] = set()
+    L += ["## Results", ""]
+    L += ["MSE is the mean over steps of 1/6 sum_i e_i^2 on the true pose (angles wrapped; m² and rad² "
+          "mixed, as in the paper's cost). State stability: % of steps with V > 0 and dV/dt < 0. "
+          "Parameter stability, paper's check: % of steps whose 19 sampled parameters are all positive; "
+          "rigorous check: % of steps at which the five constraints of the paper hold as matrix "
+          f"inequalities, each margin (smallest eigenvalue of each symmetric part, and alpha) above "
+          f"the tolerance {RIGOROUS_TOL:g} (eigenvalues of these ~1e3-norm matrices carry ~1e-12 of "
+          "rounding, so a margin of ±1e-12 proves nothing); in brackets the smallest margin seen "
+          "over all steps and episodes. MSE / naive is the geometric mean over episodes of the "
+          "per-episode ratio (the same episodes for every controller), with the number of episodes "
+          "in which the controller beats the naive PID. The floor is the idealised thrust-limited "
+          "bound of each episode: the best open-loop thrust sequence on the model linearised at "
+          "rest, thrusters clipped at their limits, no rotor lag and no quadratic damping, the "
+          "initial state and the current known in advance (docs/tuning.md §4); it is a yardstick, "
+          "not a controller, and it ignores sensor and actuator noise.", ""]
+    if (run / "figures" / "training_curve.png").is_file():
+        L += ["### Training", ""]
+        L += _fig(run, "training_curve.png", "CEM training curves", used)
+    if not (run / "figures").is_dir():
+        L += ["(No figures yet: run `uuvpid plot RUN_DIR` to draw them.)", ""]
+    for s, per in metrics.items():
+        L += [f"### Scenario `{s}`: {scenario_title(s)}", ""]
+        L += _table(per) + [""]
+        mse_f, stab_f, *err_f = figure_names([s], controllers_of(per), training=False)[s]
+        L += _fig(run, mse_f, f"Squared setpoint error vs step, {s}", used)
+        L += _fig(run, stab_f, f"Running state and parameter stability, {s}", used)
+        for c, fname in zip(_order(controllers_of(per)), err_f):  # figure_names' order
+            L += _fig(run, fname, f"Position and orientation errors, {c}, {s}", used)
+    extra = sorted(p.name for p in (run / "figures").glob("*.png")) if (run / "figures").is_dir() else []
+    extra = [n for n in extra if n not in used]
+    if extra:
+        L += ["### Other figures", ""]
+        for n in extra:
+            L += _fig(run, n, n.removesuffix(".png").replace("_", " "), used)
+
+    L += ["## The paper's claims", "",
+          "Each claim is judged from this run's numbers (thresholds: \"similar\" = within "
+          f"{SIMILAR_PP:g} percentage points; \"well above\" = more than {GAP_PP:g} points).", ""]
+    for cl in evaluate_claims(metrics, ts, cfg):
+        L += [f"**({cl.key}) {cl.statement}** — *{cl.verdict}*.", "", cl.evidence, ""]
+
+    L += _tuned_section(metrics)
+    L += ["## Beyond the paper", ""]
+    beyond = _beyond(metrics, ts)
+    L += [p + "\n" for p in beyond] if beyond else [
+        "No variant beyond the paper's two controllers was evaluated in this run.", ""]
+
+    files = {"config.toml": "resolved configuration", "metrics.json": "metrics per scenario and controller",
+             "timeseries.npz": "per-step time series", "run.json": "run facts",
+             "figures": "PNG figures", "train": "per variant: training log, policy, checkpoint"}
+    L += ["## Files", ""] + [f"- `{k}{'/' if (run / k).is_dir() else ''}`: {v}" for k, v in files.items()
+                             if (run / k).exists()] + ["- `report.md`: this report", ""]
+    out = run / "report.md"
+    from ..fileio import atomic_write_text
+
+    atomic_write_text(out, "\n".join(L))
+    return out
