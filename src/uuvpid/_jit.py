@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -24,6 +25,7 @@ import numba
 _ROOT = Path(__file__).resolve().parent
 # the files that define or feed compiled kernels
 _KERNEL_GLOBS = ("physics/*.py", "control/*.py", "constants.py", "_jit.py")
+_STALE_AFTER_S = 3600.0  # an older cache directory is removed an hour after its last use
 
 
 def kernel_sources() -> list[Path]:
@@ -47,8 +49,9 @@ def _configure() -> None:
     target = base / tag
     try:
         target.mkdir(parents=True, exist_ok=True)
-        for old in base.glob("numba-*"):  # caches of earlier sources are dead weight
-            if old.name != tag:
+        for old in base.glob("numba-*"):  # caches of earlier sources are dead weight, once no
+            # process started before the edit can still be reading them
+            if old.name != tag and time.time() - old.stat().st_mtime > _STALE_AFTER_S:
                 shutil.rmtree(old, ignore_errors=True)
     except OSError:  # a read-only install: a per-user cache instead
         target = Path.home() / ".cache" / "uuvpid" / tag
