@@ -49,6 +49,7 @@ def _configure() -> None:
     target = base / tag
     try:
         target.mkdir(parents=True, exist_ok=True)
+        os.utime(target)  # marks its last use
         for old in base.glob("numba-*"):  # caches of earlier sources are dead weight, once no
             # process started before the edit can still be reading them
             if old.name != tag and time.time() - old.stat().st_mtime > _STALE_AFTER_S:
