@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -17,10 +18,12 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
 import uuvpid.interop.envs as E  # noqa: E402
 from uuvpid.control.closed_loop import LoopStepper  # noqa: E402
 from uuvpid.control.controllers import ActionPID  # noqa: E402
+from uuvpid.control.lyapunov import make_P  # noqa: E402
 from uuvpid.physics.kinematics import wrap  # noqa: E402
 from uuvpid.control.policy import DEFAULT_INPUT_SCALE  # noqa: E402
 from uuvpid.physics.scenarios import sample_episodes  # noqa: E402
 from uuvpid.physics.simulator import BatchSimulator  # noqa: E402
+from uuvpid.physics.vehicle import load_vehicle  # noqa: E402
 
 # check_env's advice on unbounded observation boxes and a non-[-1, 1] gains box: by design
 EXPECTED_WARNINGS = ("Box observation space minimum value is -infinity",
@@ -344,3 +347,75 @@ def test_bad_actions_and_num_envs():
         env.reset(options={"eta0": [1.0, 2.0]})
     obs, info = env.reset(options={"eta0": [0.5, 0, 0, 0, 0, 0.2]})
     np.testing.assert_array_equal(info["eta"], [0.5, 0, 0, 0, 0, 0.2])
+
+
+
+# ============================================================================ stepper state API
+# The environment moves rows in and out of the library's steppers through get_state / set_state
+# only; a state taken and put back must replay the same steps bit for bit.
+
+
+def test_loop_stepper_state_round_trip():
+    B, T = 3, 8
+    plant = load_vehicle("rexrov2")
+    ep = sample_episodes("actuator_noise_current", B, T, plant.n_thrusters, np.random.default_rng(7))
+    ls = LoopStepper(plant, ActionPID(make_P("uniform", 0)), B)
+    with pytest.raises(RuntimeError, match="reset"):
+        ls.get_state()
+    ls.reset(ep)
+    a = np.random.default_rng(0).uniform(0.1, 2.0, (T, B, 19))
+    for k in range(3):
+        ls.step(a[k])
+    saved = ls.get_state()
+    assert saved.k == 3 and saved.diverged_step.tolist() == [-1] * B
+    first = [ls.step(a[k], metrics=True) for k in range(3, 6)]
+    end = ls.get_state()
+    probe = ls.get_state()
+    probe.eta[:] = 1e6  # a copy: changing it changes nothing in the stepper
+    assert not np.any(ls.eta == 1e6)
+    ls.set_state(saved)
+    again = [ls.step(a[k], metrics=True) for k in range(3, 6)]
+    other = LoopStepper(plant, ActionPID(make_P("uniform", 0)), B)
+    other.set_state(saved, ep)  # a fresh stepper, put on the same episodes
+    fresh = [other.step(a[k], metrics=True) for k in range(3, 6)]
+    for o1, o2, o3 in zip(first, again, fresh):
+        assert set(o1) == set(o2) == set(o3)
+        for key in o1:
+            np.testing.assert_array_equal(o2[key], o1[key])
+            np.testing.assert_array_equal(o3[key], o1[key])
+    for st in (ls.get_state(), other.get_state()):
+        for f in ("eta", "nu", "omega", "integral", "diverged_step"):
+            np.testing.assert_array_equal(getattr(st, f), getattr(end, f))
+        assert st.k == end.k == 6
+    for bad, match in ((replace(saved, eta=np.zeros((B, 5))), "state.eta"),
+                       (replace(saved, omega=np.zeros((2, plant.n_thrusters))), "state.omega"),
+                       (replace(saved, k=T + 1), "state.k"), (replace(saved, k=1.5), "state.k")):
+        with pytest.raises(ValueError, match=match):
+            ls.set_state(bad)
+    with pytest.raises(RuntimeError, match="reset"):
+        LoopStepper(plant, ActionPID(make_P("uniform", 0)), B).set_state(saved)
+
+
+def test_batch_simulator_state_round_trip():
+    sim = BatchSimulator("rexrov2", 2, "actuator_noise_current")
+    with pytest.raises(RuntimeError, match="reset"):
+        sim.get_state()
+    sim.reset(3, steps=6)
+    tau = np.random.default_rng(2).uniform(-500.0, 500.0, (6, 2, 6))
+    for k in range(2):
+        sim.step(tau[k])
+    saved = sim.get_state()
+    first = [sim.step(tau[k]) for k in (2, 3)]
+    end = sim.get_state()
+    sim.set_state(saved)
+    assert sim.k == 2 and sim.t == 2 * sim.dt
+    again = [sim.step(tau[k]) for k in (2, 3)]
+    for m1, m2 in zip(first, again):
+        np.testing.assert_array_equal(m2, m1)
+    for f in ("eta", "nu", "omega"):
+        np.testing.assert_array_equal(getattr(sim.get_state(), f), getattr(end, f))
+    for bad, match in ((replace(saved, omega=np.zeros((2, 5))), "state.omega"),
+                       (replace(saved, nu=np.zeros(6)), "state.nu"),
+                       (replace(saved, k=7), "state.k"), (replace(saved, k=True), "state.k")):
+        with pytest.raises(ValueError, match=match):
+            sim.set_state(bad)

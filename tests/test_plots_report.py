@@ -14,7 +14,8 @@ import pytest
 
 from uuvpid.config import load_config
 from uuvpid.study.plots import plot_errors, plot_mse, plot_run, plot_stability, plot_training_curves
-from uuvpid.study.report import NOT_REPRODUCED, NOT_TESTABLE, REPRODUCED, evaluate_claims, write_report
+from uuvpid.study.claims import NOT_REPRODUCED, NOT_TESTABLE, REPRODUCED, evaluate_claims
+from uuvpid.study.report import write_report
 
 SCENARIOS = ("nominal", "sensor_noise", "actuator_noise_current")
 CONTROLLERS = ("naive", "lb", "lb_constrained", "naive_alpha_paper")

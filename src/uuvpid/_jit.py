@@ -57,7 +57,7 @@ def _configure() -> None:
     except OSError:  # a read-only install: a per-user cache instead
         target = Path.home() / ".cache" / "uuvpid" / tag
         target.mkdir(parents=True, exist_ok=True)
-    numba.config.CACHE_DIR = str(target)
+    numba.config.CACHE_DIR = str(target)  # type: ignore[attr-defined]  # set at runtime by numba
 
 
 _configure()

@@ -478,13 +478,15 @@ def config_from_dict(d: dict, check_variants: bool = True) -> Config:
                    ("train", TrainConfig), ("evaluate", EvalConfig), ("optimizer", OptimizerConfig)):
         if k in d:
             kw[k] = _sub(cls, d[k], k)
-    for k, cls in (("cem", CEMConfig), ("cmaes", CMAESConfig)):
+    opt_tables: tuple[tuple[str, type[CEMConfig] | type[CMAESConfig]], ...] = (
+        ("cem", CEMConfig), ("cmaes", CMAESConfig))
+    for k, opt_cls in opt_tables:
         if k in d:
             _check(isinstance(d[k], dict), f"[{k}] must be a table")
             try:
-                kw[k] = cls.from_dict(d[k])
+                kw[k] = opt_cls.from_dict(d[k])
             except (TypeError, ValueError) as exc:
-                raise ValueError(_prefixed(k, cls, str(exc))) from None
+                raise ValueError(_prefixed(k, opt_cls, str(exc))) from None
     if "variants" in d:
         kw["variants"] = d["variants"]
     scen = dict(SCENARIOS)

@@ -38,6 +38,7 @@ from .._jit import njit
 from numba import prange
 
 from .controllers import KIND_FIXED_GAINS, _control
+from ..physics.kernels import damping as _damping
 from ..physics.kernels import jacobian_inv as _jacobian_inv
 from ..physics.kernels import new_workspace as _new_workspace
 from ..physics.kernels import nu_dot as _nu_dot
@@ -45,12 +46,12 @@ from ..physics.kernels import thruster_command as _command
 from ..physics.kernels import thruster_period as _thruster_period
 from ..physics.kernels import thruster_wrench as _wrench
 from ..physics.kernels import wrap_angle as _wrap
-from .lyapunov import _V, _V_dot, _margins
+from .lyapunov import GW_JINV, GW_KD, GW_KI, GW_KP, GW_M_ETA, N_GW, _V, _V_dot, _margins
 from ..physics.scenarios import Episodes
 from ..constants import CONTROL_DT, DEFAULT_SUBSTEPS, N_ACTION
 
-__all__ = ["ANGLE_MAX", "PITCH_MAX", "POSITION_MAX", "VELOCITY_MAX", "RolloutLog", "rollout",
-           "state_within_bounds"]
+__all__ = ["ANGLE_MAX", "PITCH_MAX", "POSITION_MAX", "VELOCITY_MAX", "LoopState", "LoopStepper",
+           "RolloutLog", "rollout", "state_within_bounds"]
 
 # Divergence bounds on the true state (module docstring); compiled in as constants.
 POSITION_MAX = 1.0e4  # m, |x|, |y|, |z|
@@ -89,10 +90,10 @@ def _lmin_P_Q(model, nu, gw, alpha, diag):
     """lmin sym(P) (18x18, the V matrix) and lmin(Q) (12x12, the local V_dot form) into diag (2,).
 
     Q = [[sym(kd + D_eta) - alpha M_eta, alpha/2 (kd + D_eta)^T + skw(kp)/2], [., alpha sym(kp) - sym(ki)]]
-    with D_eta = J^-T D(nu) J^-1 of the controller's model (docs/lyapunov.md §4.3); needs J^-1 of
-    the pose in gw[0] and the gains of the step in gw.
+    with D_eta = J^-T D(nu) J^-1 of the controller's model (docs/lyapunov.md §4.3); reads J^-1 of
+    the pose (GW_JINV) and the step's gains (GW_M_ETA, GW_KD, GW_KI, GW_KP) from gw.
     """
-    Ji, Me, kd, ki, kp = gw[0], gw[1], gw[3], gw[4], gw[5]
+    Ji, Me, kd, ki, kp = gw[GW_JINV], gw[GW_M_ETA], gw[GW_KD], gw[GW_KI], gw[GW_KP]
     Minv_eta = np.linalg.inv(Me)
     P = np.zeros((18, 18))
     for i in range(6):
@@ -105,10 +106,7 @@ def _lmin_P_Q(model, nu, gw, alpha, diag):
     diag[0] = np.linalg.eigvalsh(P)[0]
     # D_eta = Ji^T D(nu) Ji, D(nu) = D_lin + diag(D_quad |nu|)
     D = np.empty((6, 6))
-    for i in range(6):
-        for j in range(6):
-            D[i, j] = model.D_lin[i, j]
-        D[i, i] += model.D_quad[i] * abs(nu[i])
+    _damping(model, nu, D)
     DJ = D @ Ji
     De = Ji.T @ DJ
     Q = np.empty((12, 12))
@@ -130,14 +128,15 @@ def _metrics_now(plant, model, gw, dJi, alpha, eta, nu, omega, integral, v_c, ws
     """V(x_k; g_k), the frozen-gain V_dot, the margins (into marg) and lmin(P), lmin(Q) (into
     diag) on the true state.
 
-    The gains of this step must be in gw (from `_control`). nu_dot is the plant's at t_k: the
+    The gains of this step must be in gw (from `_control`); GW_JINV is rewritten for the true
+    pose, GW_TMP and GW_X are scratch. nu_dot is the plant's at t_k: the
     thrust of the rotor speeds at t_k (continuous through the lag, so command k acts from t_k on)
     and the current of the step: V_dot is the Lie derivative at the sampling instant.
     """
     _margins(gw, alpha, marg)
     for i in range(6):
         z[i] = -integral[i]
-    _jacobian_inv(eta, gw[0])
+    _jacobian_inv(eta, gw[GW_JINV])
     V = _V(model.M, eta, nu, z, gw, alpha, v6)
     _lmin_P_Q(model, nu, gw, alpha, diag)
     _wrench(plant, omega, omega, 0.0, tau_thr)  # thrust now depends on the rotor state only
@@ -147,11 +146,14 @@ def _metrics_now(plant, model, gw, dJi, alpha, eta, nu, omega, integral, v_c, ws
 
 @njit
 def _V_next(model, eta, nu, integral, sensor_next, dt, gw, alpha, v6, z):
-    """V(x_{k+1}; g_k): z advances as the controller's integral would at step k + 1."""
+    """V(x_{k+1}; g_k): z advances as the controller's integral would at step k + 1.
+
+    Rewrites GW_JINV for the new pose; the gains of step k stay in gw.
+    """
     for i in range(6):
         em = eta[i] + sensor_next[i]
         z[i] = -(integral[i] + dt * (-em if i < 3 else -_wrap(em)))
-    _jacobian_inv(eta, gw[0])
+    _jacobian_inv(eta, gw[GW_JINV])
     return _V(model.M, eta, nu, z, gw, alpha, v6)
 
 
@@ -174,7 +176,7 @@ def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, 
     lyap = ck.kind >= KIND_FIXED_GAINS
     for b in prange(B):
         ws, J, R = _new_workspace()
-        gw = np.zeros((12, 6, 6))
+        gw = np.zeros((N_GW, 6, 6))
         dJi = np.empty((3, 6, 6))
         cw = np.zeros((6, 32))
         v6 = np.empty((4, 6))
@@ -428,7 +430,7 @@ def _loop_step(plant, model, ck, eta, nu, omega, integral, actions, sensor, sens
                 nu[b, i] = np.nan
         else:
             ws, J, R = _new_workspace()
-            gw = np.zeros((12, 6, 6))
+            gw = np.zeros((N_GW, 6, 6))
             dJi = np.empty((3, 6, 6))
             cw = np.zeros((6, 32))
             v6 = np.empty((4, 6))
@@ -463,23 +465,54 @@ def _loop_step(plant, model, ck, eta, nu, omega, integral, actions, sensor, sens
                                        alpha, v6, z)
 
 
+@dataclass(frozen=True)
+class LoopState:
+    """The stepped state of a `LoopStepper` of batch B (arrays are copies, owned by the state).
+
+    Attributes
+    ----------
+    eta, nu : ndarray, shape (B, 6)
+        True pose (m, rad; angles not wrapped) and body velocity (m/s, rad/s); NaN on a row that
+        has diverged.
+    omega : ndarray, shape (B, n)
+        Rotor speeds of the n thrusters [rad/s].
+    integral : ndarray, shape (B, 6)
+        The controller's integral I of e = wrap(eta_d - eta) (m s, rad s).
+    k : int
+        Index of the next control step in the stepper's episodes (0 right after `reset`).
+    diverged_step : ndarray of int64, shape (B,), optional
+        As `LoopStepper.diverged_step`; None means every row is running (all -1).
+    """
+
+    eta: np.ndarray
+    nu: np.ndarray
+    omega: np.ndarray
+    integral: np.ndarray
+    k: int = 0
+    diverged_step: np.ndarray | None = None
+
+
 class LoopStepper:
     """B closed loops advanced one control step at a time, the controller's action given per step.
 
-    The state is the true (eta, nu), the rotor speeds and the controller's integral. The
-    observation at step k is the LB policy's input x_k = [p, eta, I] (B, 18) on the measured
-    state, with I already including dt e_k (as the policy sees it).
+    The state is the true (eta, nu), the rotor speeds and the controller's integral (`LoopState`:
+    `get_state` reads it, `set_state` puts the loops in a given one). The observation at step k is
+    the LB policy's input x_k = [p, eta, I] (B, 18) on the measured state, with I already
+    including dt e_k (as the policy sees it).
 
     A row whose state leaves the divergence bounds (module docstring) stops: ``diverged_step``
     (B,) records the step (-1 while running; k when the state at step k was already outside,
     k + 1 when step k's period took it out), its state becomes NaN (so is its observation) and
     later steps leave it alone, with NaN outputs.
 
+    The attributes ``eta``, ``nu``, ``omega``, ``integral``, ``k`` and ``diverged_step`` are for
+    reading; the compiled step updates them in place.
+
     Parameters
     ----------
     plant, model : Vehicle
-    controller : object with ``kernel(B)`` (`uuvpid.control.controllers.ActionPID`, or ``LyapunovPID.naive()`` whose
-        action is ignored)
+    controller : object with ``kernel(B)``
+        `uuvpid.control.controllers.ActionPID`, or ``LyapunovPID.naive()`` whose action is ignored
     batch : int
     """
 
@@ -492,15 +525,50 @@ class LoopStepper:
 
     def reset(self, episodes: Episodes) -> np.ndarray:
         """Start the episodes; returns the first observation (B, 18)."""
-        if episodes.batch != self.batch:
-            raise ValueError(f"episodes: batch {episodes.batch} != {self.batch}")
-        self.episodes = episodes
-        self.eta, self.nu = episodes.eta0.copy(), episodes.nu0.copy()
-        self.omega = np.zeros((self.batch, self.plant.n_thrusters))
-        self.integral = np.zeros((self.batch, 6))
-        self.k = 0
-        self.diverged_step = np.full(self.batch, -1, np.int64)
+        B = self.batch
+        self.set_state(LoopState(eta=episodes.eta0, nu=episodes.nu0,
+                                 omega=np.zeros((B, self.plant.n_thrusters)), integral=np.zeros((B, 6))),
+                       episodes)
         return self.observe()
+
+    def get_state(self) -> LoopState:
+        """A copy of the current state (what `set_state` takes back)."""
+        if self.episodes is None:
+            raise RuntimeError("call reset() first")
+        return LoopState(eta=self.eta.copy(), nu=self.nu.copy(), omega=self.omega.copy(),
+                         integral=self.integral.copy(), k=self.k,
+                         diverged_step=self.diverged_step.copy())
+
+    def set_state(self, state: LoopState, episodes: Episodes | None = None) -> None:
+        """Put the loops in ``state`` (copied), on ``episodes`` if given, else on the current ones.
+
+        With ``episodes`` this is `reset` from an arbitrary state and without computing the
+        observation: step ``state.k`` of those episodes (their noise and current) is the next.
+        """
+        ep = self.episodes if episodes is None else episodes
+        if ep is None:
+            raise RuntimeError("call reset() first, or give the episodes")
+        B, n = self.batch, self.plant.n_thrusters
+        if ep.batch != B:
+            raise ValueError(f"episodes: batch {ep.batch} != {B}")
+
+        def arr(name, shape, dtype=float):
+            # a C-contiguous copy of our own: the compiled step updates it in place
+            a = np.array(getattr(state, name), dtype=dtype, order="C")
+            if a.shape != shape:
+                raise ValueError(f"state.{name}: expected shape {shape}, got {a.shape}")
+            return a
+
+        eta, nu = arr("eta", (B, 6)), arr("nu", (B, 6))
+        omega, integral = arr("omega", (B, n)), arr("integral", (B, 6))
+        d = (np.full(B, -1, np.int64) if state.diverged_step is None
+             else arr("diverged_step", (B,), np.int64))
+        k = state.k
+        if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or not 0 <= k <= ep.steps:
+            raise ValueError(f"state.k: expected an integer from 0 to {ep.steps}, got {k!r}")
+        self.episodes = ep
+        self.eta, self.nu, self.omega, self.integral = eta, nu, omega, integral
+        self.k, self.diverged_step = int(k), d
 
     def measured(self) -> tuple[np.ndarray, np.ndarray]:
         """Measured (eta, nu) at the current step."""
@@ -535,8 +603,6 @@ class LoopStepper:
             raise RuntimeError(f"episode horizon of {self.episodes.steps} steps reached; reset()")
         a = np.array(actions, dtype=float, copy=True).reshape(self.batch, N_ACTION)
         ep, k, B = self.episodes, self.k, self.batch
-        if getattr(self, "diverged_step", None) is None or self.diverged_step.shape != (B,):
-            self.diverged_step = np.full(B, -1, np.int64)
         if not np.all(np.isfinite(a[self.diverged_step < 0])):  # diverged rows ignore theirs
             raise ValueError("actions: contains NaN or inf")
         out = {"tau_cmd": np.full((B, 6), np.nan), "alpha": np.full(B, np.nan),

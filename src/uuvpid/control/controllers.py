@@ -24,8 +24,8 @@ from ..physics.kernels import jacobian as _jacobian
 from ..physics.kernels import jacobian_inv as _jacobian_inv
 from ..physics.kernels import restoring as _restoring
 from ..physics.kernels import wrap_angle as _wrap
-from .lyapunov import (ALPHA_MODES, CERT_FLOOR, NAIVE_EPS, N_ACTION, _fill_from_lambda, _gains,
-                       naive_matrices)
+from .lyapunov import (ALPHA_MODES, CERT_FLOOR, GW_J, GW_JINV, GW_KD, GW_KI, GW_KP, GW_M1, GW_M3,
+                       NAIVE_EPS, N_ACTION, _fill_from_lambda, _gains, naive_matrices)
 from .policy import DEFAULT_INPUT_SCALE, N_IN, N_WEIGHTS, _forward, _softplus
 
 __all__ = ["ActionPID", "ConstantGains", "FixedWrench", "LBPolicy", "LyapunovPID", "PD",
@@ -277,9 +277,9 @@ class ActionPID:
 
 @njit
 def _jinv_T_M_nu(M, eta, nu, gw, out):
-    """p = J^-T M nu into out[:6] (uses gw[0] for J^-1)."""
-    _jacobian_inv(eta, gw[0])
-    Ji = gw[0]
+    """p = J^-T M nu into out[:6]; writes J^-1 into gw[GW_JINV]."""
+    Ji = gw[GW_JINV]
+    _jacobian_inv(eta, Ji)
     for i in range(6):
         s = 0.0
         for j in range(6):
@@ -295,10 +295,12 @@ def _control(ck, vm, b, eta, nu, integral, xi, dt, gw, dJi, cw, action, tau):
     """Body wrench command tau (6,) from the measured eta, nu (6,); updates ``integral`` in place.
 
     ``vm`` is the controller's model (VehicleKernel); xi (19,) the action noise of this step; the
-    applied action is written to ``action`` (19,). ``cw`` (6, 32) and gw, dJi are scratch.
+    applied action is written to ``action`` (19,). ``cw`` (6, 32) and dJi are scratch. The
+    Lyapunov kinds leave the step's gains in gw (GW_JINV .. GW_M3, docs/architecture.md §4) for the
+    metrics; every kind may overwrite gw[GW_J] (J(eta)) and the policy gw[GW_JINV].
     Returns (alpha, paper_check); alpha is NaN for the non-Lyapunov kinds.
     """
-    e, ed, u, J = cw[0, :6], cw[0, 6:12], cw[0, 12:18], gw[11]
+    e, ed, u, J = cw[0, :6], cw[0, 6:12], cw[0, 12:18], gw[GW_J]
     for i in range(6):
         e[i] = -eta[i] if i < 3 else -_wrap(eta[i])
         integral[i] += dt * e[i]
@@ -319,7 +321,7 @@ def _control(ck, vm, b, eta, nu, integral, xi, dt, gw, dJi, cw, action, tau):
             u[i] = ck.kp_diag[i] * e[i] - ck.kd_diag[i] * ed[i]
     else:
         if ck.kind == KIND_FIXED_GAINS:
-            gw[6:9] = ck.M_fixed
+            gw[GW_M1:GW_M3 + 1] = ck.M_fixed
             eps = ck.eps
             ok = ck.fixed_params_positive
             for i in range(N_ACTION):
@@ -348,16 +350,16 @@ def _control(ck, vm, b, eta, nu, integral, xi, dt, gw, dJi, cw, action, tau):
                 action[i] = a
                 ok = ok and a > 0.0
             for k in range(3):
-                _fill_from_lambda(ck.P, ck.P_inv, action[6 * k:6 * k + 6], gw[6 + k])
-            eps = action[18]
+                _fill_from_lambda(ck.P, ck.P_inv, action[6 * k:6 * k + 6], gw[GW_M1 + k])
+            eps = action[N_ACTION - 1]
         alpha = _gains(vm.M, eta, gw, dJi, eps, ck.alpha_mode)
-        kd, ki, kp = gw[3], gw[4], gw[5]
+        kd, ki, kp = gw[GW_KD], gw[GW_KI], gw[GW_KP]
         for i in range(6):
             s = 0.0
             for j in range(6):
                 s += kp[i, j] * e[j] + ki[i, j] * integral[j] - kd[i, j] * ed[j]
             u[i] = s
-        _jacobian(eta, J)  # gw[11] was scratch in the gain map
+        _jacobian(eta, J)  # gw[GW_J] was scratch in the gain map
     _restoring(vm.W, vm.B, vm.r_g, vm.r_b, eta[3], eta[4], tau)
     for i in range(6):  # tau = g + J^T u
         s = 0.0

@@ -41,7 +41,7 @@ from ..physics.vehicle import load_vehicle
 from ..constants import (ALPHA_MODES, CERT_EPS_MIN, CERT_LAMBDA_MIN, EPS_MAX, EPS_MIN, N_ACTION,
                          NAIVE_EPS, P_KINDS, RIGOROUS_TOL)
 
-__all__ = ["Gains", "constraint_margins", "gains_from_action", "lyapunov_derivative",
+__all__ = ["Gains", "N_GW", "constraint_margins", "gains_from_action", "lyapunov_derivative",
            "lyapunov_function", "make_P", "mass_matrix_ned", "mass_matrix_ned_derivatives",
            "naive_gains", "naive_matrices", "random_P", "certified_action", "certified_raw",
            "ALPHA_MODES", "CERT_LAMBDA_MIN", "CERT_EPS_MIN", "P_KINDS", "RIGOROUS_TOL"]
@@ -50,7 +50,7 @@ __all__ = ["Gains", "constraint_margins", "gains_from_action", "lyapunov_derivat
 # The certified parameterisation (docs/tuning.md §2): Lambda_i = CERT_LAMBDA_MIN + softplus(a),
 # eps = CERT_EPS_MIN + softplus(a_eps), with an orthogonal P (or P = I). Then, at every step,
 # c1..c3 >= CERT_LAMBDA_MIN, c4 >= (1 - exp(-CERT_EPS_MIN)) CERT_LAMBDA_MIN / 2 and c5 = alpha > 0.
-CERT_FLOOR = np.array([CERT_LAMBDA_MIN] * 18 + [CERT_EPS_MIN])
+CERT_FLOOR = np.array([CERT_LAMBDA_MIN] * (N_ACTION - 1) + [CERT_EPS_MIN])
 
 
 def naive_matrices() -> np.ndarray:
@@ -177,14 +177,33 @@ def _lmin_sym(A, tmp):
 
 
 # ---------------------------------------------------------------------------------------------
-# Gain map kernels. Workspace gw (12, 6, 6): 0 Ji, 1 M_eta, 2 S, 3 kd, 4 ki, 5 kp, 6-8 M1..M3,
-# 9-11 scratch; dJi (3, 6, 6).
+# The gain workspace gw (N_GW, 6, 6) of one vehicle (docs/architecture.md §4), shared by the gain
+# map and Lyapunov kernels below, the control law (controllers._control) and the closed loop.
+# Numba compiles module-level integers in as constants, so a named slot costs nothing.
+GW_JINV = 0  # J^-1(eta) of the pose evaluated (_mass_ned, _V_many and the loop write it)
+GW_M_ETA = 1  # M_eta = J^-T M J^-1, M the controller's model
+GW_S = 2  # S = sum_a wrap(eta_a) dM_eta/deta_a, a = phi, theta, psi
+GW_KD = 3  # kd = M_eta + M1
+GW_KI = 4  # ki = M2
+GW_KP = 5  # kp = kd + (2 / alpha) ki + M3
+GW_M1 = 6  # M1, M2, M3: fixed, or P diag(Lambda_i) P^-1 of the action; the inputs of _gains
+GW_M2 = 7
+GW_M3 = 8
+GW_TMP = 9  # scratch: M J^-1 (_mass_ned, _dM_many), the Cholesky factor L (_alpha), the
+#             symmetrised copy for eigvalsh (_lmin_sym in _margins), dJ^-1/dt (_V_dot)
+GW_X = 10  # scratch: dJ^-1/deta_a^T M J^-1 (_mass_ned, _dM_many), the pencil matrix C (_alpha),
+#            the c4 matrix (_margins)
+GW_J = 11  # J(eta) of the control law; _alpha overwrites it (its B), so _control forms J after _gains
+N_GW = 12
+# gw[GW_M_ETA:GW_M3 + 1] is one step's gains in this order: what _gains_many returns and
+# _V_many, _margins_many take back. dJi (3, 6, 6), dJ^-1/deta_a, is a separate array.
+_GAIN_FIELDS = ("M_eta", "S", "kd", "ki", "kp", "M1", "M2", "M3")
 
 
 @njit
 def _mass_ned(M, eta, gw, dJi, with_S):
-    """M_eta (gw[1]) and, if with_S, S (gw[2]) at eta; J^-1 left in gw[0]."""
-    Ji, Me, S, tmp, X = gw[0], gw[1], gw[2], gw[9], gw[10]
+    """M_eta and, if with_S, S at eta; writes GW_JINV, GW_M_ETA, GW_TMP and (with_S) GW_S, GW_X."""
+    Ji, Me, S, tmp, X = gw[GW_JINV], gw[GW_M_ETA], gw[GW_S], gw[GW_TMP], gw[GW_X]
     _jacobian_inv(eta, Ji)
     _mm(M, Ji, tmp)
     _mtm(Ji, tmp, Me)
@@ -201,8 +220,11 @@ def _mass_ned(M, eta, gw, dJi, with_S):
 
 @njit
 def _alpha(gw, eps, mode):
-    """alpha from kd (gw[3]), M_eta (gw[1]), S (gw[2]) by the corrected or the paper formula."""
-    Me, S, kd, L, C = gw[1], gw[2], gw[3], gw[9], gw[10]
+    """alpha by the corrected or the paper formula.
+
+    Reads GW_KD, GW_M_ETA, GW_S; the corrected formula overwrites GW_TMP, GW_X and GW_J.
+    """
+    Me, S, kd, L, C = gw[GW_M_ETA], gw[GW_S], gw[GW_KD], gw[GW_TMP], gw[GW_X]
     if mode == 1:  # paper: elementwise ratio, max-abs, + eps
         a = 0.0
         for i in range(6):
@@ -215,7 +237,7 @@ def _alpha(gw, eps, mode):
             a = 1e-12 if a >= 0.0 else -1e-12
         return a
     e = min(max(eps, EPS_MIN), EPS_MAX)
-    Bm = gw[11]
+    Bm = gw[GW_J]
     for i in range(6):
         for j in range(6):
             Bm[i, j] = 0.25 * (kd[i, j] + kd[j, i]) + 0.5 * (Me[i, j] + Me[j, i]) - 0.25 * (S[i, j] + S[j, i])
@@ -260,9 +282,13 @@ def _fill_from_lambda(P, Pinv, lam, out):
 
 @njit
 def _gains(M, eta, gw, dJi, eps, mode):
-    """kd, ki, kp (gw[3..5]) from M1..M3 already in gw[6..8]; returns alpha."""
+    """The gains at eta from GW_M1..GW_M3; returns alpha.
+
+    Writes GW_JINV, GW_M_ETA, GW_S, GW_KD, GW_KI, GW_KP (the gains) and GW_TMP, GW_X, GW_J (scratch).
+    """
     _mass_ned(M, eta, gw, dJi, True)
-    Me, kd, ki, kp, M1, M2, M3 = gw[1], gw[3], gw[4], gw[5], gw[6], gw[7], gw[8]
+    Me, kd, ki, kp = gw[GW_M_ETA], gw[GW_KD], gw[GW_KI], gw[GW_KP]
+    M1, M2, M3 = gw[GW_M1], gw[GW_M2], gw[GW_M3]
     for i in range(6):
         for j in range(6):
             kd[i, j] = Me[i, j] + M1[i, j]
@@ -276,11 +302,14 @@ def _gains(M, eta, gw, dJi, eps, mode):
 
 @njit
 def _margins(gw, alpha, out):
-    """The five constraint margins c1..c5 into out (5,)."""
-    Me, S, kd, tmp, X = gw[1], gw[2], gw[3], gw[9], gw[10]
-    out[0] = _lmin_sym(gw[6], tmp)
-    out[1] = _lmin_sym(gw[7], tmp)
-    out[2] = _lmin_sym(gw[8], tmp)
+    """The five constraint margins c1..c5 into out (5,).
+
+    Reads GW_M1..GW_M3, GW_KD, GW_M_ETA, GW_S; overwrites GW_TMP, GW_X.
+    """
+    Me, S, kd, tmp, X = gw[GW_M_ETA], gw[GW_S], gw[GW_KD], gw[GW_TMP], gw[GW_X]
+    out[0] = _lmin_sym(gw[GW_M1], tmp)
+    out[1] = _lmin_sym(gw[GW_M2], tmp)
+    out[2] = _lmin_sym(gw[GW_M3], tmp)
     for i in range(6):
         for j in range(6):
             X[i, j] = 0.5 * (1.0 - alpha) * kd[i, j] - alpha * Me[i, j] + 0.5 * alpha * S[i, j]
@@ -298,7 +327,7 @@ def _error_state(eta, out):
 
 @njit
 def _V(M, eta, nu, z, gw, alpha, v6):
-    """V(x_L; gains) with kp, ki in gw[5], gw[4]; J^-1 must be in gw[0] for this eta."""
+    """V(x_L; gains); reads GW_KP, GW_KI and GW_JINV (which must hold J^-1 of this eta)."""
     et, Mn = v6[0], v6[1]
     _error_state(eta, et)
     for i in range(6):
@@ -309,16 +338,20 @@ def _V(M, eta, nu, z, gw, alpha, v6):
     kin = 0.0
     for i in range(6):
         kin += nu[i] * Mn[i]
-    cross = _quad(Mn, gw[0], et)  # nu^T M J^-1 eta_tilde
+    cross = _quad(Mn, gw[GW_JINV], et)  # nu^T M J^-1 eta_tilde
     # sym() drops out of x^T A x; the mixed term needs it: et^T sym(ki) z
-    return (0.5 * kin + alpha * cross + 0.5 * _quad(et, gw[5], et) + _sym_quad(et, gw[4], z)
-            + 0.5 * alpha * _quad(z, gw[4], z))
+    kp, ki = gw[GW_KP], gw[GW_KI]
+    return (0.5 * kin + alpha * cross + 0.5 * _quad(et, kp, et) + _sym_quad(et, ki, z)
+            + 0.5 * alpha * _quad(z, ki, z))
 
 
 @njit
 def _V_dot(M, eta, nu, nu_dot, z, gw, dJi, alpha, v6, J):
-    """Frozen-gain Lie derivative of V (docs/lyapunov.md §4.1); needs J^-1 in gw[0], kp, ki set."""
-    et, Mn, Mnd, ed, Jd = v6[0], v6[1], v6[2], v6[3], gw[9]
+    """Frozen-gain Lie derivative of V (docs/lyapunov.md §4.1).
+
+    Reads GW_JINV (J^-1 of this eta), GW_KP, GW_KI; overwrites GW_TMP. J (6, 6) is scratch.
+    """
+    et, Mn, Mnd, ed, Jd = v6[0], v6[1], v6[2], v6[3], gw[GW_TMP]
     _error_state(eta, et)
     _jacobian(eta, J)
     for i in range(6):
@@ -334,7 +367,7 @@ def _V_dot(M, eta, nu, nu_dot, z, gw, dJi, alpha, v6, J):
     for i in range(6):  # J^-1_dot = sum_a dJ^-1/deta_a eta_dot_a
         for j in range(6):
             Jd[i, j] = dJi[0, i, j] * ed[3] + dJi[1, i, j] * ed[4] + dJi[2, i, j] * ed[5]
-    kp, ki, Ji = gw[5], gw[4], gw[0]
+    kp, ki, Ji = gw[GW_KP], gw[GW_KI], gw[GW_JINV]
     nMn = 0.0
     nMnd = 0.0
     for i in range(6):
@@ -375,12 +408,13 @@ class Gains:
 
 @njit
 def _gains_many(M, eta, Ms, eps, mode, out, alpha):
-    gw = np.empty((12, 6, 6))
+    """Gains (N, 8, 6, 6) in the order of _GAIN_FIELDS and alpha (N,) from M1..M3 (N, 3, 6, 6)."""
+    gw = np.empty((N_GW, 6, 6))
     dJi = np.empty((3, 6, 6))
     for n in range(eta.shape[0]):
-        gw[6:9] = Ms[n]
+        gw[GW_M1:GW_M3 + 1] = Ms[n]
         alpha[n] = _gains(M, eta[n], gw, dJi, eps[n], mode)
-        out[n] = gw[1:9]
+        out[n] = gw[GW_M_ETA:GW_M3 + 1]
 
 
 def _gain_batch(vehicle, eta, Ms, eps, alpha_mode) -> Gains:
@@ -395,8 +429,7 @@ def _gain_batch(vehicle, eta, Ms, eps, alpha_mode) -> Gains:
     alpha = np.empty(n)
     _gains_many(v.M, e, Ms, eps, ALPHA_MODES[alpha_mode], out, alpha)
     out = out.reshape(lead + (8, 6, 6))
-    Me, S, kd, ki, kp, M1, M2, M3 = (out[..., i, :, :] for i in range(8))
-    return Gains(kp=kp, ki=ki, kd=kd, alpha=alpha.reshape(lead), M_eta=Me, S=S, M1=M1, M2=M2, M3=M3)
+    return Gains(alpha=alpha.reshape(lead), **{f: out[..., i, :, :] for i, f in enumerate(_GAIN_FIELDS)})
 
 
 def naive_gains(vehicle, eta, alpha_mode: str = "corrected") -> Gains:
@@ -426,10 +459,11 @@ def gains_from_action(vehicle, eta, action, P, alpha_mode: str = "corrected",
     elif positive_actions:
         a = np.logaddexp(0.0, a)
     Pinv = np.linalg.inv(P)
-    lam = a[:, :18].reshape(-1, 3, 6)
+    lam = a[:, :N_ACTION - 1].reshape(-1, 3, 6)
     Ms = np.einsum("ik,nak,kj->naij", P, lam, Pinv)
     e = np.broadcast_to(eta, lead + (6,))
-    return _gain_batch(vehicle, e, Ms.reshape(lead + (3, 6, 6)), a[:, 18].reshape(lead), alpha_mode)
+    return _gain_batch(vehicle, e, Ms.reshape(lead + (3, 6, 6)), a[:, N_ACTION - 1].reshape(lead),
+                       alpha_mode)
 
 
 def mass_matrix_ned(vehicle, eta) -> np.ndarray:
@@ -439,15 +473,16 @@ def mass_matrix_ned(vehicle, eta) -> np.ndarray:
 
 @njit
 def _dM_many(M, eta, out):
-    gw = np.empty((12, 6, 6))
+    gw = np.empty((N_GW, 6, 6))
     dJi = np.empty((3, 6, 6))
+    MJi, X = gw[GW_TMP], gw[GW_X]
     for n in range(eta.shape[0]):
         _mass_ned(M, eta[n], gw, dJi, False)
-        _mm(M, gw[0], gw[9])
+        _mm(M, gw[GW_JINV], MJi)
         _jacobian_inv_derivatives(eta[n], dJi)
         for a in range(3):
-            _mtm(dJi[a], gw[9], gw[10])
-            out[n, 3 + a] = gw[10] + gw[10].T
+            _mtm(dJi[a], MJi, X)
+            out[n, 3 + a] = X + X.T
 
 
 def mass_matrix_ned_derivatives(vehicle, eta) -> np.ndarray:
@@ -460,21 +495,20 @@ def mass_matrix_ned_derivatives(vehicle, eta) -> np.ndarray:
 
 
 def _gain_arrays(gains: Gains, n: int) -> tuple[np.ndarray, np.ndarray]:
-    stack = np.stack([gains.M_eta, gains.S, gains.kd, gains.ki, gains.kp, gains.M1, gains.M2,
-                      gains.M3], axis=-3)
+    stack = np.stack([getattr(gains, f) for f in _GAIN_FIELDS], axis=-3)
     return (np.ascontiguousarray(np.broadcast_to(stack, (n, 8, 6, 6)).reshape(n, 8, 6, 6)),
             np.ascontiguousarray(np.broadcast_to(gains.alpha, (n,)).reshape(n), dtype=float))
 
 
 @njit
 def _V_many(M, eta, nu, z, nud, G, alpha, want_dot, out):
-    gw = np.empty((12, 6, 6))
+    gw = np.empty((N_GW, 6, 6))
     dJi = np.empty((3, 6, 6))
     v6 = np.empty((4, 6))
     J = np.empty((6, 6))
     for n in range(eta.shape[0]):
-        gw[1:9] = G[n]
-        _jacobian_inv(eta[n], gw[0])
+        gw[GW_M_ETA:GW_M3 + 1] = G[n]
+        _jacobian_inv(eta[n], gw[GW_JINV])
         if want_dot:
             out[n] = _V_dot(M, eta[n], nu[n], nud[n], z[n], gw, dJi, alpha[n], v6, J)
         else:
@@ -487,7 +521,8 @@ def _V_common(vehicle, eta, nu, integral, gains, nu_dot=None):
     n = e.shape[0]
     nu_, _ = as_batch(np.broadcast_to(nu, lead + (6,)), 6, "nu")
     z, _ = as_batch(-np.broadcast_to(integral, lead + (6,)), 6, "integral")
-    nud = np.zeros_like(e) if nu_dot is None else as_batch(np.broadcast_to(nu_dot, lead + (6,)), 6, "nu_dot")[0]
+    nud = (np.zeros_like(e) if nu_dot is None
+           else as_batch(np.broadcast_to(nu_dot, lead + (6,)), 6, "nu_dot")[0])
     G, alpha = _gain_arrays(gains, n)
     out = np.empty(n)
     _V_many(v.M, e, nu_, z, nud, G, alpha, nu_dot is not None, out)
@@ -521,10 +556,29 @@ def lyapunov_derivative(vehicle, eta, nu, nu_dot, integral, gains: Gains) -> np.
     return _V_common(vehicle, eta, nu, integral, gains, nu_dot)
 
 
+@njit
+def _margins_many(G, alpha, out):
+    """Margins (N, 5) of the gains G (N, 8, 6, 6) (order of _GAIN_FIELDS) and alpha (N,)."""
+    gw = np.empty((N_GW, 6, 6))
+    for n in range(G.shape[0]):
+        gw[GW_M_ETA:GW_M3 + 1] = G[n]
+        _margins(gw, alpha[n], out[n])
+
+
 def constraint_margins(gains: Gains) -> np.ndarray:
     """The rigorous margins c1..c5 (..., 5): lmin sym(M1), sym(M2), sym(M3), the c4 matrix, alpha."""
-    sym = lambda A: 0.5 * (A + np.swapaxes(A, -1, -2))  # noqa: E731
-    a = np.asarray(gains.alpha)[..., None, None]
-    c4 = 0.5 * (1 - a) * gains.kd - a * gains.M_eta + 0.5 * a * gains.S
-    cs = [np.linalg.eigvalsh(sym(m))[..., 0] for m in (gains.M1, gains.M2, gains.M3, c4)]
-    return np.stack(cs + [np.asarray(gains.alpha, dtype=float) * np.ones_like(cs[0])], axis=-1)
+    mats = [np.asarray(getattr(gains, f), dtype=float) for f in _GAIN_FIELDS]
+    alpha = np.asarray(gains.alpha, dtype=float)
+    lead = np.broadcast_shapes(alpha.shape, *(m.shape[:-2] for m in mats))
+    n = math.prod(lead)
+    G = np.ascontiguousarray(np.stack([np.broadcast_to(m, lead + (6, 6)) for m in mats], axis=-3)
+                             .reshape(n, 8, 6, 6))
+    a = np.ascontiguousarray(np.broadcast_to(alpha, lead).reshape(n))
+    # the compiled eigvalsh refuses NaN and inf: non-finite gains read NaN (c5 is still alpha)
+    ok = np.all(np.isfinite(G), axis=(1, 2, 3)) & np.isfinite(a)
+    sub = np.empty((int(ok.sum()), 5))
+    _margins_many(G[ok], a[ok], sub)
+    out = np.full((n, 5), np.nan)
+    out[ok] = sub
+    out[:, 4] = a
+    return out.reshape(lead + (5,))

@@ -1,4 +1,5 @@
-"""The LB-PID gain policy: a small MLP on one flat weight vector (paper §5, docs/training_and_evaluation.md §1).
+"""The LB-PID gain policy: a small MLP on one flat weight vector (paper §5,
+docs/training_and_evaluation.md §1).
 
     x (18) = [p, eta, I] (raw SI; optionally scaled per component)
     h1 = sigmoid(W1 x + b1) (32),  h2 = sigmoid(W2 h1 + b2) (32)

@@ -60,9 +60,10 @@ def bundle_from_controller(controller, model="rexrov2", dt: float = CONTROL_DT,
         w = np.asarray(controller.weights, dtype=float)
         if w.ndim != 1:
             raise ValueError("export one policy (weights of shape (2918,)), not a population")
-        for k, a in (("weights", w), ("P", controller.P), ("offset", controller.offset),
-                     ("offset_scale", controller.offset_scale)):
-            if a is not None and not np.all(np.isfinite(np.asarray(a, dtype=float))):
+        arrays = {"weights": w, "P": controller.P, "offset": controller.offset,
+                  "offset_scale": controller.offset_scale}
+        for k, arr in arrays.items():
+            if arr is not None and not np.all(np.isfinite(np.asarray(arr, dtype=float))):
                 raise ValueError(f"cannot export {controller.name!r}: its {k} contain NaN or inf")
         b["controller"] = {"kind": "policy", "name": controller.name}
         b["policy"] = {"layers": [dict(layer) for layer in LAYERS], "weights": w.tolist(),

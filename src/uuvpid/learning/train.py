@@ -37,6 +37,8 @@ import math
 import time
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -88,7 +90,7 @@ class Parameterization:
 
     dim: int
     x0: np.ndarray | None  # start of the search (None: the optimiser's default)
-    build: object  # callable (X (n, D) or (D,), name) -> controller with kernel(batch, member)
+    build: Callable[[np.ndarray, str], Any]  # (X (n, D) or (D,), name) -> controller with kernel()
 
 
 LOG_PARAM_CLIP = (-30.0, 25.0)  # log-coordinates of the constant search: exp() stays finite
@@ -139,7 +141,7 @@ def parameterization(config: Config, base=None) -> Parameterization:
     """The search space of a variant's resolved config; ``base`` is a residual's constant."""
     pc = config.policy
     P = make_P(pc)
-    common = dict(P=P, alpha_mode=pc.alpha_mode, positive_actions=pc.positive_actions,
+    common: dict[str, Any] = dict(P=P, alpha_mode=pc.alpha_mode, positive_actions=pc.positive_actions,
                   certified=pc.certified)
     if pc.parameterization == "constant":
         x0 = (naive_start(pc) if pc.start_omega == 0 else
@@ -397,7 +399,7 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
             best, rows[-1]["validation_cost"] = score(len(rows), best)
         if not math.isfinite(best[0]):
             raise ValueError(f"training {variant}: every validated solution failed (cost inf or NaN)")
-        x, vbest, selected = best[1], best[0], f"mean@{best[2]}"
+        x, vbest, selected = np.asarray(best[1]), best[0], f"mean@{best[2]}"
     else:  # the paper preset: the final mean or the best candidate ever seen
         r = opt.result
         cands = np.stack([r.mean, r.best_x if r.best_x is not None else r.mean])

@@ -8,13 +8,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ["TWO_PI", "wrap"]
 
 TWO_PI = 2.0 * math.pi
 
 
-def wrap(angle: np.typing.ArrayLike) -> np.ndarray:
+def wrap(angle: ArrayLike) -> np.ndarray:
     """Wrap angles to (-pi, pi]; any shape [rad]."""
     a = np.asarray(angle, dtype=float)
     return a - TWO_PI * np.ceil((a - math.pi) / TWO_PI)

@@ -20,9 +20,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 from .._jit import njit
 
 from .kinematics import _jacobian, _rotation, _rotation_trig, _safe_cos, as_batch
+from .vehicle import VehicleLike, load_vehicle
 
 __all__ = ["coriolis_matrix", "damping_matrix", "restoring_forces", "state_derivative"]
 
@@ -66,6 +68,15 @@ def _coriolis_times(A, nu, out):
     out[3] = (v * a2 - w * a1) + (q * a5 - r * a4)
     out[4] = (w * a0 - u * a2) + (r * a3 - p * a5)
     out[5] = (u * a1 - v * a0) + (p * a4 - q * a3)
+
+
+@njit
+def _damping(vk, nu_r, D):
+    """D(nu_r) = D_l + diag(D_q |nu_r|) (6, 6) into D for the relative velocity nu_r (6,)."""
+    for i in range(6):
+        for j in range(6):
+            D[i, j] = vk.D_lin[i, j]
+        D[i, i] += vk.D_quad[i] * abs(nu_r[i])
 
 
 @njit
@@ -179,6 +190,12 @@ def _coriolis_many(A, nu, out):
 
 
 @njit
+def _damping_many(vk, nu_r, out):
+    for n in range(nu_r.shape[0]):
+        _damping(vk, nu_r[n], out[n])
+
+
+@njit
 def _restoring_many(vk, eta, out):
     for n in range(eta.shape[0]):
         _restoring(vk.W, vk.B, vk.r_g, vk.r_b, eta[n, 3], eta[n, 4], out[n])
@@ -194,7 +211,7 @@ def _state_derivative_many(vk, eta, nu, tau, v_c, eta_dot, nu_dot):
         _nu_dot(vk, eta[n], nu[n], tau[n], v_c[n], nu_dot[n], work, R)
 
 
-def coriolis_matrix(M, nu) -> np.ndarray:
+def coriolis_matrix(M: ArrayLike, nu: ArrayLike) -> np.ndarray:
     """Coriolis-centripetal matrix C(nu) of a symmetric mass matrix.
 
     Parameters
@@ -218,24 +235,26 @@ def coriolis_matrix(M, nu) -> np.ndarray:
     return out.reshape(lead + (6, 6))
 
 
-def damping_matrix(vehicle, nu_r) -> np.ndarray:
+def damping_matrix(vehicle: VehicleLike, nu_r: ArrayLike) -> np.ndarray:
     """D(nu_r) = D_l + diag(D_q |nu_r|): (..., 6) relative velocity -> (..., 6, 6)."""
+    vk = load_vehicle(vehicle).kernel()
     v, lead = as_batch(nu_r, 6, "nu_r")
-    out = np.repeat(vehicle.D_lin[None], v.shape[0], axis=0)
-    idx = np.arange(6)
-    out[:, idx, idx] += vehicle.D_quad * np.abs(v)
+    out = np.empty((v.shape[0], 6, 6))
+    _damping_many(vk, v, out)
     return out.reshape(lead + (6, 6))
 
 
-def restoring_forces(vehicle, eta) -> np.ndarray:
+def restoring_forces(vehicle: VehicleLike, eta: ArrayLike) -> np.ndarray:
     """Restoring forces and moments g(eta) (weight and buoyancy): (..., 6) -> (..., 6) [N, N m]."""
+    vk = load_vehicle(vehicle).kernel()
     e, lead = as_batch(eta, 6, "eta")
     out = np.empty_like(e)
-    _restoring_many(vehicle.kernel(), e, out)
+    _restoring_many(vk, e, out)
     return out.reshape(lead + (6,))
 
 
-def state_derivative(vehicle, eta, nu, tau, current=None) -> tuple[np.ndarray, np.ndarray]:
+def state_derivative(vehicle: VehicleLike, eta: ArrayLike, nu: ArrayLike, tau: ArrayLike,
+                     current: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
     """State derivative of the plant.
 
     Parameters
@@ -254,9 +273,7 @@ def state_derivative(vehicle, eta, nu, tau, current=None) -> tuple[np.ndarray, n
     -------
     eta_dot, nu_dot : ndarray, shape (..., 6)
     """
-    from .vehicle import load_vehicle
-
-    vehicle = load_vehicle(vehicle)  # a Vehicle, a built-in name or a TOML path, like elsewhere
+    vk = load_vehicle(vehicle).kernel()  # a Vehicle, a built-in name or a TOML path, like elsewhere
     e, lead = as_batch(eta, 6, "eta")
     shape = lead
     v, _ = as_batch(np.broadcast_to(nu, shape + (6,)), 6, "nu")
@@ -264,5 +281,5 @@ def state_derivative(vehicle, eta, nu, tau, current=None) -> tuple[np.ndarray, n
     c = np.zeros((e.shape[0], 3)) if current is None else as_batch(
         np.broadcast_to(current, shape + (3,)), 3, "current")[0]
     eta_dot, nu_dot = np.empty_like(e), np.empty_like(e)
-    _state_derivative_many(vehicle.kernel(), e, v, t, c, eta_dot, nu_dot)
+    _state_derivative_many(vk, e, v, t, c, eta_dot, nu_dot)
     return eta_dot.reshape(shape + (6,)), nu_dot.reshape(shape + (6,))

@@ -12,6 +12,7 @@ jacobian_inv_derivatives   dJ^-1/d(phi, theta, psi) (3, 6, 6) into dJi (docs/lya
 wrap_angle(a)              a wrapped to (-pi, pi]
 restoring(W, B, r_g, r_b,  restoring forces g(eta) (6,) into g (Fossen 2011, eq. 4.6)
   phi, theta, g)
+damping(vk, nu_r, D)       D(nu_r) = D_l + diag(D_q |nu_r|) (6, 6) into D (docs/vehicle_model.md §5)
 nu_dot(vk, eta, nu, tau,   body acceleration (6,) into out (docs/vehicle_model.md §8)
   v_c, out, work, R)
 thruster_command(vk, tau,  rotor set-points (n,) from a commanded wrench, allocation + saturation
@@ -27,6 +28,7 @@ thruster_period(vk, eta,   advance (eta, nu, omega) in place over one control pe
 
 from __future__ import annotations
 
+from .dynamics import _damping as damping
 from .dynamics import _nu_dot as nu_dot
 from .dynamics import _restoring as restoring
 from .kinematics import _jacobian as jacobian
@@ -38,5 +40,5 @@ from .simulator import _thruster_period as thruster_period
 from .thrusters import _command as thruster_command
 from .thrusters import _wrench as thruster_wrench
 
-__all__ = ["jacobian", "jacobian_inv", "jacobian_inv_derivatives", "new_workspace", "nu_dot",
+__all__ = ["damping", "jacobian", "jacobian_inv", "jacobian_inv_derivatives", "new_workspace", "nu_dot",
            "restoring", "thruster_command", "thruster_period", "thruster_wrench", "wrap_angle"]

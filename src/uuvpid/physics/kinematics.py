@@ -16,10 +16,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 from .._jit import njit
 from .angles import TWO_PI, wrap
 
-__all__ = ["POSE_COS_MIN", "check_pose", "euler_rate_matrix", "euler_rate_matrix_inv", "jacobian", "jacobian_inv", "rotation", "wrap"]
+__all__ = ["POSE_COS_MIN", "check_pose", "euler_rate_matrix", "euler_rate_matrix_inv", "jacobian",
+           "jacobian_inv", "rotation", "wrap"]
 
 _TWO_PI = TWO_PI
 _COS_MIN = 1e-9  # guards 1/cos(theta) at theta = +-90 deg, where T is singular
@@ -188,12 +190,12 @@ def _jacobian_many(eta, out, inverse):
             _jacobian(eta[n], out[n])
 
 
-def _brief(x, n: int = 60) -> str:
+def _brief(x: object, n: int = 60) -> str:
     r = repr(x)
     return r if len(r) <= n else r[:n - 3] + "..."
 
 
-def broadcast(x, shape: tuple, name: str) -> np.ndarray:
+def broadcast(x: ArrayLike, shape: tuple[int, ...], name: str) -> np.ndarray:
     """``np.broadcast_to(x, shape)`` whose error names the argument."""
     try:
         return np.broadcast_to(np.asarray(x, dtype=float), shape)
@@ -202,7 +204,7 @@ def broadcast(x, shape: tuple, name: str) -> np.ndarray:
                          f"{_brief(x)}") from None
 
 
-def as_batch(x, last: int, name: str) -> tuple[np.ndarray, tuple[int, ...]]:
+def as_batch(x: ArrayLike, last: int, name: str) -> tuple[np.ndarray, tuple[int, ...]]:
     """Check ``x[..., last]``, reject NaN, return it as contiguous float64 (N, last) and the lead shape."""
     if isinstance(x, (str, bytes)):
         raise ValueError(f"{name}: expected numbers of shape (..., {last}), got {_brief(x)}")
@@ -220,7 +222,7 @@ def as_batch(x, last: int, name: str) -> tuple[np.ndarray, tuple[int, ...]]:
 POSE_COS_MIN = 1e-3  # |cos(pitch)| below this (within ~0.057 deg of +-90 deg) is refused as a pose
 
 
-def check_pose(eta, name: str = "eta0") -> tuple[np.ndarray, tuple[int, ...]]:
+def check_pose(eta: ArrayLike, name: str = "eta0") -> tuple[np.ndarray, tuple[int, ...]]:
     """The pose guard: ``eta`` (..., 6) finite, pitch not within ~0.06 deg of +-90 deg.
 
     At pitch = +-90 deg the zyx Euler angles are singular (T(Theta) has 1/cos(theta)), so a
@@ -239,7 +241,7 @@ def check_pose(eta, name: str = "eta0") -> tuple[np.ndarray, tuple[int, ...]]:
     return e, lead
 
 
-def rotation(angles) -> np.ndarray:
+def rotation(angles: ArrayLike) -> np.ndarray:
     """Rotation matrix body -> NED: (..., 3) Euler angles [phi, theta, psi] (rad) -> (..., 3, 3)."""
     a, lead = as_batch(angles, 3, "angles")
     out = np.empty((a.shape[0], 3, 3))
@@ -247,7 +249,7 @@ def rotation(angles) -> np.ndarray:
     return out.reshape(lead + (3, 3))
 
 
-def euler_rate_matrix(angles) -> np.ndarray:
+def euler_rate_matrix(angles: ArrayLike) -> np.ndarray:
     """T(phi, theta) with Theta_dot = T omega: (..., 3) -> (..., 3, 3). Singular at theta = +-pi/2."""
     a, lead = as_batch(angles, 3, "angles")
     out = np.empty((a.shape[0], 3, 3))
@@ -255,7 +257,7 @@ def euler_rate_matrix(angles) -> np.ndarray:
     return out.reshape(lead + (3, 3))
 
 
-def euler_rate_matrix_inv(angles) -> np.ndarray:
+def euler_rate_matrix_inv(angles: ArrayLike) -> np.ndarray:
     """T^-1(phi, theta): (..., 3) -> (..., 3, 3)."""
     a, lead = as_batch(angles, 3, "angles")
     out = np.empty((a.shape[0], 3, 3))
@@ -263,7 +265,7 @@ def euler_rate_matrix_inv(angles) -> np.ndarray:
     return out.reshape(lead + (3, 3))
 
 
-def jacobian(eta) -> np.ndarray:
+def jacobian(eta: ArrayLike) -> np.ndarray:
     """J(eta) = blockdiag(R, T) with eta_dot = J nu: (..., 6) -> (..., 6, 6)."""
     e, lead = as_batch(eta, 6, "eta")
     out = np.empty((e.shape[0], 6, 6))
@@ -271,7 +273,7 @@ def jacobian(eta) -> np.ndarray:
     return out.reshape(lead + (6, 6))
 
 
-def jacobian_inv(eta) -> np.ndarray:
+def jacobian_inv(eta: ArrayLike) -> np.ndarray:
     """J^-1(eta) = blockdiag(R^T, T^-1): (..., 6) -> (..., 6, 6)."""
     e, lead = as_batch(eta, 6, "eta")
     out = np.empty((e.shape[0], 6, 6))

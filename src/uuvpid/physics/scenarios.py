@@ -5,10 +5,10 @@ ahead of time from that episode's own generator, spawned from the one generator 
 draws of episode i do not depend on the batch size, and controllers compared on the same
 `Episodes` see identical initial states, noise and currents (common random numbers).
 
-Currents (docs/vehicle_model.md §7): v_c = V_c (cos b cos g, sin b cos g, sin g) in NED, from the speed V_c, the
-horizontal angle b (from north towards east) and the vertical angle g (positive down), each a
-first-order Gauss-Markov process dX = -mu (X - mean) dt + sigma dW, discretised exactly at the
-control period and clipped to [lo, hi]:
+Currents (docs/vehicle_model.md §7): v_c = V_c (cos b cos g, sin b cos g, sin g) in NED, from the
+speed V_c, the horizontal angle b (from north towards east) and the vertical angle g (positive
+down), each a first-order Gauss-Markov process dX = -mu (X - mean) dt + sigma dW, discretised
+exactly at the control period and clipped to [lo, hi]:
 
     X_{k+1} = mean + (X_k - mean) a + sigma sqrt((1 - a^2) / (2 mu)) xi,   a = exp(-mu dt).
 """
@@ -17,8 +17,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+from ..constants import CONTROL_DT, N_ACTION
 
 __all__ = ["Episodes", "GaussMarkov", "SCENARIOS", "Scenario", "gauss_markov", "get_scenario",
            "sample_episodes"]
@@ -35,7 +39,7 @@ class GaussMarkov:
     hi: float = math.inf
     init_range: tuple[float, float] | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for k in ("mean", "mu", "sigma", "lo", "hi"):
             v = getattr(self, k)
             # the bounds may be infinite (no clipping); the mean, rate and noise may not
@@ -56,11 +60,11 @@ class GaussMarkov:
             object.__setattr__(self, "init_range", (float(r[0]), float(r[1])))
 
 
-def _is_real(v) -> bool:
+def _is_real(v: object) -> bool:
     return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
 
 
-def _is_count(v) -> bool:
+def _is_count(v: object) -> bool:
     return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
 
 
@@ -69,7 +73,7 @@ def _is_count(v) -> bool:
 MAX_INIT_ROLL_PITCH = 1.5  # rad (86 deg)
 
 
-def gauss_markov(process: GaussMarkov, x0: np.ndarray, xi: np.ndarray, dt: float) -> np.ndarray:
+def gauss_markov(process: GaussMarkov, x0: ArrayLike, xi: ArrayLike, dt: float) -> np.ndarray:
     """Sample paths of a Gauss-Markov process.
 
     Parameters
@@ -86,6 +90,7 @@ def gauss_markov(process: GaussMarkov, x0: np.ndarray, xi: np.ndarray, dt: float
     ndarray, shape (B, T)
         X_0 .. X_{T-1} (X_0 = clip(x0)).
     """
+    xi = np.asarray(xi, dtype=float)
     B, T = xi.shape
     if process.sigma == 0 and process.mu == 0:  # a constant: no loop needed
         return np.repeat(np.clip(np.asarray(x0, dtype=float), process.lo, process.hi)[:, None], T, axis=1)
@@ -119,7 +124,7 @@ class Scenario:
     init_roll_pitch: float = 0.1
     init_yaw: float = 0.5
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name == "name":
@@ -143,7 +148,7 @@ class Scenario:
         return s.mean != 0 or s.sigma != 0 or (s.init_range is not None and s.init_range != (0.0, 0.0))
 
     @classmethod
-    def from_dict(cls, d: dict, base: "Scenario | None" = None) -> "Scenario":
+    def from_dict(cls, d: dict[str, Any], base: Scenario | None = None) -> Scenario:
         """Build from a TOML table (unknown keys are an error); ``base`` supplies the defaults."""
         base = base or cls(name=d.get("name", "custom"))
         known = {f.name for f in fields(cls)}
@@ -173,7 +178,7 @@ class Scenario:
         except (TypeError, ValueError) as exc:
             raise ValueError(f"scenario: {exc}") from None
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """Plain-dict form (for TOML/JSON output)."""
         d = asdict(self)
         for k in ("current_speed", "current_horizontal_angle", "current_vertical_angle"):
@@ -194,7 +199,7 @@ SCENARIOS: dict[str, Scenario] = {
 }
 
 
-def get_scenario(name_or_scenario: "str | Scenario") -> Scenario:
+def get_scenario(name_or_scenario: str | Scenario) -> Scenario:
     """A built-in scenario by name (``nominal``, ``sensor_noise``, ``actuator_noise_current``)."""
     if isinstance(name_or_scenario, Scenario):
         return name_or_scenario
@@ -246,9 +251,9 @@ class Episodes:
         return self.current.shape[1]
 
 
-def sample_episodes(scenario: "str | Scenario", n: int, steps: int, n_thrusters: int,
-                    rng: np.random.Generator, dt: float = 0.05, n_action: int = 19,
-                    eta0: np.ndarray | None = None) -> Episodes:
+def sample_episodes(scenario: str | Scenario, n: int, steps: int, n_thrusters: int,
+                    rng: np.random.Generator, dt: float = CONTROL_DT, n_action: int = N_ACTION,
+                    eta0: ArrayLike | None = None) -> Episodes:
     """Draw the randomness of ``n`` episodes of ``steps`` control steps, one child generator each.
 
     ``eta0`` (n, 6) overrides the random initial poses.

@@ -10,24 +10,28 @@ below 1e-5 over 20 s (tests/test_physics.py measures it).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import math
 import numbers
 
 import numpy as np
+from numpy.typing import ArrayLike
 from .._jit import njit
 from numba import prange
 
 from .dynamics import _rhs
 from .kinematics import as_batch, broadcast, check_pose
+from .scenarios import Episodes, Scenario
 from .thrusters import _command, _lag, _wrench
-from .vehicle import Vehicle, load_vehicle
+from .vehicle import VehicleLike, load_vehicle
 from ..constants import CONTROL_DT, DEFAULT_SUBSTEPS
 
-__all__ = ["CONTROL_DT", "DEFAULT_SUBSTEPS", "BatchSimulator", "Trajectory", "simulate_open_loop"]
-
+__all__ = ["CONTROL_DT", "DEFAULT_SUBSTEPS", "BatchSimulator", "SimulatorState", "Trajectory",
+           "simulate_open_loop"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -120,7 +124,7 @@ class Trajectory:
     nu: np.ndarray
     extras: dict = field(default_factory=dict)
 
-    def __getattr__(self, name):
+    def __getattr__(self, name: str) -> Any:
         extras = self.__dict__.get("extras", {})
         if name in extras:
             return extras[name]
@@ -151,15 +155,16 @@ class Trajectory:
 MAX_OPEN_LOOP_SAMPLES = 10_000_000  # steps of simulate_open_loop (its output is (..., n + 1, 6))
 
 
-def _finite_real(x) -> bool:
+def _finite_real(x: object) -> bool:
     return isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x)
 
 
-def _count(x) -> bool:
+def _count(x: object) -> bool:
     return isinstance(x, numbers.Integral) and not isinstance(x, bool)
 
 
-def simulate_open_loop(vehicle, eta0, nu0, wrench, duration: float, dt: float) -> Trajectory:
+def simulate_open_loop(vehicle: VehicleLike, eta0: ArrayLike, nu0: ArrayLike, wrench: ArrayLike,
+                       duration: float, dt: float) -> Trajectory:
     """Integrate the plant under a constant body wrench (no thrusters, no current) with RK4 at ``dt``.
 
     Parameters
@@ -197,11 +202,34 @@ def simulate_open_loop(vehicle, eta0, nu0, wrench, duration: float, dt: float) -
     return Trajectory(t=t, eta=out_e.reshape(lead + (n + 1, 6)), nu=out_n.reshape(lead + (n + 1, 6)))
 
 
+@dataclass(frozen=True)
+class SimulatorState:
+    """The stepped state of a `BatchSimulator` of batch B (arrays are copies, owned by the state).
+
+    Attributes
+    ----------
+    eta, nu : ndarray, shape (B, 6)
+        True pose (m, rad; angles not wrapped) and body velocity (m/s, rad/s).
+    omega : ndarray, shape (B, n)
+        Rotor speeds of the n thrusters [rad/s].
+    k : int
+        Index of the next control step in the simulator's episodes (0 right after `reset`).
+    """
+
+    eta: np.ndarray
+    nu: np.ndarray
+    omega: np.ndarray
+    k: int = 0
+
+
 class BatchSimulator:
     """B vehicles stepped together at the control period, with per-vehicle disturbance streams.
 
     The randomness of each episode is drawn at `reset` (see `uuvpid.physics.scenarios.sample_episodes`).
     A controller is any callable ``(eta_measured (B, 6), nu_measured (B, 6)) -> wrench (B, 6)``.
+    The true state (``eta``, ``nu``, ``omega``, ``k``: read them, the step updates them in place)
+    is also available as a `SimulatorState` copy (`get_state`), and `set_state` puts the
+    vehicles in a given one.
 
     Parameters
     ----------
@@ -215,8 +243,14 @@ class BatchSimulator:
         RK4 steps per control period.
     """
 
-    def __init__(self, vehicle: Vehicle | str = "rexrov2", batch_size: int = 1,
-                 scenario="nominal", *, dt: float = CONTROL_DT, substeps: int = DEFAULT_SUBSTEPS):
+    eta: np.ndarray  # (B, 6), set by reset
+    nu: np.ndarray  # (B, 6)
+    omega: np.ndarray  # (B, n)
+    k: int
+
+    def __init__(self, vehicle: VehicleLike = "rexrov2", batch_size: int = 1,
+                 scenario: str | Scenario = "nominal", *, dt: float = CONTROL_DT,
+                 substeps: int = DEFAULT_SUBSTEPS) -> None:
         from .scenarios import get_scenario
 
         if not _count(batch_size) or batch_size < 1:
@@ -231,24 +265,30 @@ class BatchSimulator:
                              "wrenches through them (use simulate_open_loop for a direct wrench)")
         self.batch_size, self.dt, self.substeps = int(batch_size), float(dt), int(substeps)
         self.scenario = get_scenario(scenario)
-        self.episodes = None
+        self.episodes: Episodes | None = None
+
+    def _episodes(self) -> Episodes:
+        if self.episodes is None:
+            raise RuntimeError("call reset() first")
+        return self.episodes
 
     def reset(self, rng: np.random.Generator | int | None = None, steps: int = 2000,
-              eta0=None, nu0=None, episodes=None):
+              eta0: ArrayLike | None = None, nu0: ArrayLike | None = None,
+              episodes: Episodes | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Start new episodes: draw ``steps`` control steps of randomness (or use ``episodes``).
 
         Returns the measured (eta, nu), each (B, 6).
         """
         from .scenarios import sample_episodes
 
-        from .scenarios import Episodes
-
         B = self.batch_size
+        e0: np.ndarray | None = None
+        v0: np.ndarray | None = None
         if eta0 is not None:
             e, _ = check_pose(eta0, "eta0")
-            eta0 = broadcast(e.reshape(np.shape(eta0)), (B, 6), "eta0")
+            e0 = broadcast(e.reshape(np.shape(eta0)), (B, 6), "eta0")
         if nu0 is not None:
-            nu0, _ = as_batch(broadcast(nu0, (B, 6), "nu0"), 6, "nu0")
+            v0, _ = as_batch(broadcast(nu0, (B, 6), "nu0"), 6, "nu0")
         if episodes is None:
             if not _count(steps) or steps < 1:
                 raise ValueError(f"steps: expected an integer >= 1, got {steps!r}")
@@ -259,10 +299,10 @@ class BatchSimulator:
             except ValueError as exc:  # a negative seed
                 raise ValueError(f"rng: {exc}") from None
             episodes = sample_episodes(self.scenario, B, int(steps),
-                                       self.vehicle.n_thrusters, rng, self.dt, eta0=eta0)
+                                       self.vehicle.n_thrusters, rng, self.dt, eta0=e0)
         elif not isinstance(episodes, Episodes):
             raise ValueError(f"episodes: expected an Episodes, got {type(episodes).__name__}")
-        elif eta0 is not None:
+        elif e0 is not None:
             raise ValueError("eta0: give the initial poses in episodes.eta0, not both")
         if episodes.batch != B:
             raise ValueError(f"episodes: batch {episodes.batch} != batch_size {B}")
@@ -273,10 +313,34 @@ class BatchSimulator:
         as_batch(episodes.nu0, 6, "episodes.nu0")
         self.episodes = episodes
         self.eta = episodes.eta0.copy()
-        self.nu = episodes.nu0.copy() if nu0 is None else nu0.copy()
+        self.nu = episodes.nu0.copy() if v0 is None else v0.copy()
         self.omega = np.zeros((self.batch_size, self.vehicle.n_thrusters))
         self.k = 0
         return self.measure()
+
+    def get_state(self) -> SimulatorState:
+        """A copy of the current state (what `set_state` takes back)."""
+        self._episodes()
+        return SimulatorState(eta=self.eta.copy(), nu=self.nu.copy(), omega=self.omega.copy(),
+                              k=self.k)
+
+    def set_state(self, state: SimulatorState) -> None:
+        """Put the vehicles in ``state`` (copied) within the current episodes."""
+        ep = self._episodes()
+        B, n = self.batch_size, self.vehicle.n_thrusters
+
+        def arr(name: str, shape: tuple[int, ...]) -> np.ndarray:
+            # a C-contiguous copy of our own: the compiled step updates it in place
+            a = np.array(getattr(state, name), dtype=float, order="C")
+            if a.shape != shape:
+                raise ValueError(f"state.{name}: expected shape {shape}, got {a.shape}")
+            return a
+
+        eta, nu, omega = arr("eta", (B, 6)), arr("nu", (B, 6)), arr("omega", (B, n))
+        k = state.k
+        if not _count(k) or not 0 <= k <= ep.steps:
+            raise ValueError(f"state.k: expected an integer from 0 to {ep.steps}, got {k!r}")
+        self.eta, self.nu, self.omega, self.k = eta, nu, omega, int(k)
 
     @property
     def t(self) -> float:
@@ -285,33 +349,31 @@ class BatchSimulator:
 
     def measure(self) -> tuple[np.ndarray, np.ndarray]:
         """Measured (eta, nu) of the current state: truth plus the scenario's sensor noise."""
-        ep = self.episodes
+        ep = self._episodes()
         return self.eta + ep.sensor[:, self.k], self.nu + ep.sensor_nu[:, self.k]
 
-    def step(self, wrench_cmd) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, wrench_cmd: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Send body wrench commands (B, 6) through the thrusters and advance one control period.
 
         Returns the measured (eta, nu) at the new time.
         """
-        if self.episodes is None:
-            raise RuntimeError("call reset() first")
-        if self.k >= self.episodes.steps:
-            raise RuntimeError(f"episode horizon of {self.episodes.steps} steps reached; reset()")
+        ep = self._episodes()
+        if self.k >= ep.steps:
+            raise RuntimeError(f"episode horizon of {ep.steps} steps reached; reset()")
         tau, _ = as_batch(np.broadcast_to(wrench_cmd, (self.batch_size, 6)), 6, "wrench_cmd")
-        ep = self.episodes
         _step_batch(self.vehicle.kernel(), self.eta, self.nu, self.omega, tau.copy(),
                     np.ascontiguousarray(ep.actuator[:, self.k]),
                     np.ascontiguousarray(ep.current[:, self.k]), self.dt, self.substeps)
         self.k += 1
         return self.measure()
 
-    def run(self, controller, steps: int | None = None) -> Trajectory:
+    def run(self, controller: Callable[[np.ndarray, np.ndarray], ArrayLike],
+            steps: int | None = None) -> Trajectory:
         """Run ``controller`` for ``steps`` control steps from the current state; true states sampled."""
-        if self.episodes is None:
-            raise RuntimeError("call reset() first")
-        steps = self.episodes.steps - self.k if steps is None else steps
-        if not _count(steps) or not 0 <= steps <= self.episodes.steps - self.k:
-            raise ValueError(f"steps: expected an integer from 0 to {self.episodes.steps - self.k} "
+        ep = self._episodes()
+        steps = ep.steps - self.k if steps is None else steps
+        if not _count(steps) or not 0 <= steps <= ep.steps - self.k:
+            raise ValueError(f"steps: expected an integer from 0 to {ep.steps - self.k} "
                              f"(the rest of the episode), got {steps!r}")
         eta = np.empty((self.batch_size, steps + 1, 6))
         nu = np.empty_like(eta)

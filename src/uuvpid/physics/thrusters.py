@@ -1,4 +1,4 @@
-"""The thruster chain: allocation, saturation, rotor-speed lag and quadratic thrust (docs/vehicle_model.md §9).
+"""The thruster chain: allocation, saturation, rotor-speed lag, quadratic thrust (docs/vehicle_model.md §9).
 
     f_cmd = B_thr^+ tau_cmd (+ actuator noise)        pseudo-inverse allocation (thruster manager)
     f_cmd <- clip(f_cmd, -f_max, f_max)                per thruster, not rescaled as a vector
@@ -15,27 +15,57 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 from .._jit import njit
 
-from .kinematics import as_batch
+from .kinematics import _brief, as_batch
+from .vehicle import VehicleLike, load_vehicle
 
 __all__ = ["allocate", "rotor_speed", "thrust"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Compiled kernels (one vehicle ``vk``, a VehicleKernel; thruster i of its n)
+
+
+@njit
+def _force_command(vk, tau_cmd, f_noise, i):
+    """Saturated force command of thruster i [N]: clip(B^+_i tau_cmd (6,) + f_noise, +-f_max,i)."""
+    f = f_noise
+    for j in range(6):
+        f += vk.allocation_pinv[i, j] * tau_cmd[j]
+    fmax = vk.max_thrust[i]
+    if f > fmax:
+        f = fmax
+    elif f < -fmax:
+        f = -fmax
+    return f
+
+
+@njit
+def _rotor_speed(vk, i, f):
+    """Rotor speed [rad/s] of thruster i with the steady thrust f [N]: sign(f) sqrt(|f| / k_i)."""
+    w = math.sqrt(abs(f) / vk.rotor_constant[i])
+    return w if f >= 0.0 else -w
+
+
+@njit
+def _thrust(vk, i, w):
+    """Thrust [N] of thruster i at rotor speed w [rad/s]: k_i |w| w."""
+    return vk.rotor_constant[i] * abs(w) * w
+
+
+@njit
+def _lagged(vk, i, w0, w_cmd, t):
+    """Rotor speed of thruster i t seconds after the set-point w_cmd was applied at speed w0."""
+    return w_cmd + (w0 - w_cmd) * math.exp(-t / vk.time_constant[i])
 
 
 @njit
 def _command(vk, tau_cmd, f_noise, omega_cmd):
     """Rotor set-points (n,) into omega_cmd from a commanded body wrench (6,) plus force noise (n,)."""
     for i in range(vk.allocation_pinv.shape[0]):
-        f = f_noise[i]
-        for j in range(6):
-            f += vk.allocation_pinv[i, j] * tau_cmd[j]
-        fmax = vk.max_thrust[i]
-        if f > fmax:
-            f = fmax
-        elif f < -fmax:
-            f = -fmax
-        w = math.sqrt(abs(f) / vk.rotor_constant[i])
-        omega_cmd[i] = w if f >= 0.0 else -w
+        omega_cmd[i] = _rotor_speed(vk, i, _force_command(vk, tau_cmd, f_noise[i], i))
 
 
 @njit
@@ -44,8 +74,7 @@ def _wrench(vk, omega0, omega_cmd, t, tau):
     for j in range(6):
         tau[j] = 0.0
     for i in range(omega0.shape[0]):
-        w = omega_cmd[i] + (omega0[i] - omega_cmd[i]) * math.exp(-t / vk.time_constant[i])
-        f = vk.rotor_constant[i] * abs(w) * w
+        f = _thrust(vk, i, _lagged(vk, i, omega0[i], omega_cmd[i], t))
         for j in range(6):
             tau[j] += vk.allocation[j, i] * f
 
@@ -54,26 +83,63 @@ def _wrench(vk, omega0, omega_cmd, t, tau):
 def _lag(vk, omega, omega_cmd, t):
     """Advance the rotor speeds (n,) in place by t seconds of first-order lag (exact)."""
     for i in range(omega.shape[0]):
-        omega[i] = omega_cmd[i] + (omega[i] - omega_cmd[i]) * math.exp(-t / vk.time_constant[i])
+        omega[i] = _lagged(vk, i, omega[i], omega_cmd[i], t)
 
 
-def allocate(vehicle, tau_cmd) -> np.ndarray:
+# ---------------------------------------------------------------------------------------------
+# Public, broadcasting wrappers
+
+
+@njit
+def _allocate_many(vk, tau, out):
+    for n in range(tau.shape[0]):
+        for i in range(out.shape[1]):
+            out[n, i] = _force_command(vk, tau[n], 0.0, i)
+
+
+@njit
+def _per_thruster_many(vk, x, out, to_speed):
+    for n in range(x.shape[0]):
+        for i in range(x.shape[1]):
+            out[n, i] = _rotor_speed(vk, i, x[n, i]) if to_speed else _thrust(vk, i, x[n, i])
+
+
+def _per_thruster(x: ArrayLike, n: int, name: str) -> tuple[np.ndarray, tuple[int, ...]]:
+    """``x`` broadcast to (..., n) as numpy would broadcast it against a (n,) array, as_batch'ed."""
+    try:
+        if isinstance(x, (str, bytes)):
+            raise TypeError
+        a = np.asarray(x, dtype=float)
+        shape = np.broadcast_shapes(a.shape, (n,))
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name}: expected numbers of shape (..., {n}), got {_brief(x)}") from None
+    if n == 0:  # a vehicle without thrusters: (..., 0) in and out (as_batch cannot reshape it)
+        return np.empty((math.prod(shape[:-1]), 0)), shape[:-1]
+    return as_batch(np.broadcast_to(a, shape), n, name)
+
+
+def allocate(vehicle: VehicleLike, tau_cmd: ArrayLike) -> np.ndarray:
     """Saturated thruster force commands f (..., n) [N] for body wrenches tau_cmd (..., 6) [N, N m]."""
+    v = load_vehicle(vehicle)
     t, lead = as_batch(tau_cmd, 6, "tau_cmd")
-    f = t @ vehicle.allocation_pinv.T
-    lim = np.array([th.max_thrust for th in vehicle.thrusters])
-    return np.clip(f, -lim, lim).reshape(lead + (vehicle.n_thrusters,))
+    out = np.empty((t.shape[0], v.n_thrusters))
+    _allocate_many(v.kernel(), t, out)
+    return out.reshape(lead + (v.n_thrusters,))
 
 
-def rotor_speed(vehicle, force) -> np.ndarray:
+def rotor_speed(vehicle: VehicleLike, force: ArrayLike) -> np.ndarray:
     """Rotor speed w (..., n) [rad/s] that produces a steady thrust ``force`` (..., n) [N]."""
-    f = np.asarray(force, dtype=float)
-    k = np.array([th.rotor_constant for th in vehicle.thrusters])
-    return np.sign(f) * np.sqrt(np.abs(f) / k)
+    v = load_vehicle(vehicle)
+    f, lead = _per_thruster(force, v.n_thrusters, "force")
+    out = np.empty_like(f)
+    _per_thruster_many(v.kernel(), f, out, True)
+    return out.reshape(lead + (v.n_thrusters,))
 
 
-def thrust(vehicle, omega) -> np.ndarray:
+def thrust(vehicle: VehicleLike, omega: ArrayLike) -> np.ndarray:
     """Thrust f = k |w| w (..., n) [N] of rotor speeds omega (..., n) [rad/s]."""
-    w = np.asarray(omega, dtype=float)
-    k = np.array([th.rotor_constant for th in vehicle.thrusters])
-    return k * np.abs(w) * w
+    v = load_vehicle(vehicle)
+    w, lead = _per_thruster(omega, v.n_thrusters, "omega")
+    out = np.empty_like(w)
+    _per_thruster_many(v.kernel(), w, out, False)
+    return out.reshape(lead + (v.n_thrusters,))

@@ -30,11 +30,12 @@ from dataclasses import dataclass
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple, TypeAlias
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-__all__ = ["Thruster", "Vehicle", "VehicleKernel", "builtin_vehicles", "load_vehicle"]
+__all__ = ["Thruster", "Vehicle", "VehicleKernel", "VehicleLike", "builtin_vehicles", "load_vehicle"]
 
 _REQUIRED = ("name", "mass", "gravity", "density", "volume", "inertia", "cog", "cob",
              "added_mass", "linear_damping", "quadratic_damping")
@@ -42,8 +43,9 @@ _OPTIONAL = ("thrusters",)
 _THRUSTER_KEYS = ("position", "axis", "max_thrust", "time_constant", "rotor_constant")
 
 
-def skew(a: np.ndarray) -> np.ndarray:
+def skew(a: ArrayLike) -> np.ndarray:
     """Skew-symmetric matrix S(a) with S(a) b = a x b; (3,) -> (3, 3)."""
+    a = np.asarray(a, dtype=float)
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
@@ -159,7 +161,7 @@ class Vehicle:
                 rotor_constant=np.array([t.rotor_constant for t in th], dtype=float)))
         return self.__dict__["_kernel"]
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """The vehicle in the TOML file layout (plain Python types)."""
         d = {"name": self.name, "mass": self.mass, "gravity": self.gravity,
              "density": self.density, "volume": self.volume, "inertia": self.inertia.tolist(),
@@ -210,13 +212,13 @@ def _array(d: dict, key: str, shapes: tuple[tuple[int, ...], ...], where: str = 
     return a
 
 
-def _has_bool(x) -> bool:
+def _has_bool(x: object) -> bool:
     if isinstance(x, bool):
         return True
     return isinstance(x, (list, tuple)) and any(_has_bool(y) for y in x)
 
 
-def _check_keys(d: dict, required: tuple, optional: tuple, where: str) -> None:
+def _check_keys(d: dict, required: tuple[str, ...], optional: tuple[str, ...], where: str) -> None:
     missing = [k for k in required if k not in d]
     if missing:
         raise ValueError(f"{where}missing key(s): {', '.join(missing)}")
@@ -234,7 +236,7 @@ def _spd(A: np.ndarray, field: str, semi: bool = False) -> None:
         raise ValueError(f"{field}: must be {kind} (smallest eigenvalue {lmin:.6g})")
 
 
-def vehicle_from_dict(d: dict, source: str = "vehicle") -> Vehicle:
+def vehicle_from_dict(d: dict[str, Any], source: str = "vehicle") -> Vehicle:
     """Build and validate a `Vehicle` from a dict in the TOML layout; raises ValueError naming the field."""
     where = f"{source}: "
     if not isinstance(d, dict):
@@ -304,7 +306,11 @@ def builtin_vehicles() -> list[str]:
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
 
 
-def load_vehicle(name_or_path: str | Path | Vehicle = "rexrov2") -> Vehicle:
+# what every function taking a vehicle accepts (`load_vehicle`)
+VehicleLike: TypeAlias = Vehicle | str | Path
+
+
+def load_vehicle(name_or_path: VehicleLike = "rexrov2") -> Vehicle:
     """Load a built-in vehicle by name (``"rexrov2"``, ``"rexrov2-simple"``) or a TOML file by path.
 
     Raises

@@ -24,6 +24,8 @@ None (JSON null) for them, and `add_paired_statistics` leaves them out of the co
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ..constants import RIGOROUS_TOL
@@ -169,7 +171,7 @@ def summarize(per_episode: dict[str, np.ndarray], steps: int) -> dict[str, float
         v = np.asarray(v, dtype=float)
         return v if n_keep == len(v) else v[keep]
 
-    out: dict[str, float | int] = {}
+    out: dict[str, Any] = {}  # floats and ints, per-DOF and per-episode lists
     for k in METRIC_KEYS:
         v = kept(per_episode[k])
         out[k] = float(np.mean(v)) if n_keep else float("nan")

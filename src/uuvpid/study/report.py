@@ -3,68 +3,74 @@
 `write_report` reads ``metrics.json`` (and, when present, ``timeseries.npz``, ``config.toml``,
 ``run.json``, ``train/*/train_log.csv`` and ``figures/*.png``) and writes ``report.md``.
 
-The paper's claims are judged by `evaluate_claims` from the numbers of the run, never hard-coded.
-Each gets one of three verdicts: *reproduced*, *not reproduced*, or *not testable here* (a needed
-controller or scenario was not evaluated). The thresholds are module constants and are stated in
-the report:
-
-- ``SIMILAR_PP`` (10 percentage points): two stability percentages closer than this are "similar";
-  a gap larger than ``GAP_PP`` (10 points) is "well above".
-- Claim (a) ("overall") holds when the naive PID has the lower MSE in a majority of the scenarios.
-- Claim (b) holds when the ratio MSE(LB) / MSE(naive) is lower in every disturbed scenario than in
-  the undisturbed one.
+This module only writes: the verdicts on the paper's claims and the numbers behind them come from
+`uuvpid.study.claims` (whose names are re-exported here), the tables from `uuvpid.study.tables`.
+The sections beyond the paper (extra variants, the tuned PID) are comparisons written as prose,
+never verdicts on the paper.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ..control.registry import order as _order
+from .claims import (
+    FULL_PCT,
+    GAP_PP,
+    MATCH_FACTOR,
+    NOT_REPRODUCED,
+    NOT_TESTABLE,
+    REPRODUCED,
+    SIMILAR_PP,
+    Claim,
+    evaluate_claims,
+)
 from .metrics import RIGOROUS_TOL, controllers_of
 from .plots import controller_label, figure_names, read_train_logs, scenario_title
-from ..control.registry import order as _order
+from .tables import fmt as _f
+from .tables import fmt_pm, markdown_table
 
 __all__ = ["Claim", "GAP_PP", "NOT_REPRODUCED", "NOT_TESTABLE", "REPRODUCED", "SIMILAR_PP",
-           "evaluate_claims", "write_report"]
+           "evaluate_claims", "render_claim", "write_report"]
 
-REPRODUCED = "reproduced"
-NOT_REPRODUCED = "not reproduced"
-NOT_TESTABLE = "not testable here"
-SIMILAR_PP = 10.0
-GAP_PP = 10.0
-MATCH_FACTOR = 2.0  # "the LB PID matches the naive PID" while its mean squared error is within 2x
-_FULL = 100.0 - 1e-9
 _OPT_NAMES = {"cem": "CEM", "cmaes": "CMA-ES"}
-REGULATED_TOL = 0.02  # m or rad: a DOF whose final mean |error| is below this is "regulated"
 
-
-@dataclass(frozen=True)
-class Claim:
-    """One claim of the paper and its verdict on this run."""
-
-    key: str  # "a" .. "e"
-    statement: str
-    verdict: str  # REPRODUCED, NOT_REPRODUCED or NOT_TESTABLE
-    evidence: str
+# Fixed text of the report (templates; the numbers in braces are constants of the package)
+_TITLE = "# uuvpid report: PID tuning by Cross-Entropy deep learning, a Lyapunov stability analysis"
+_PAPER = ("Reproduction of Kohler, Clement, Chaffre and Le Chenadec, *PID Tuning using Cross-Entropy Deep "
+          "Learning: a Lyapunov Stability Analysis*, on the fast batched simulator of uuvpid. ")
+_RESULTS_INTRO = (
+    "MSE is the mean over steps of 1/6 sum_i e_i^2 on the true pose (angles wrapped; m² and rad² "
+    "mixed, as in the paper's cost). State stability: % of steps with V > 0 and dV/dt < 0. "
+    "Parameter stability, paper's check: % of steps whose 19 sampled parameters are all positive; "
+    "rigorous check: % of steps at which the five constraints of the paper hold as matrix "
+    "inequalities, each margin (smallest eigenvalue of each symmetric part, and alpha) above "
+    "the tolerance {tol:g} (eigenvalues of these ~1e3-norm matrices carry ~1e-12 of "
+    "rounding, so a margin of ±1e-12 proves nothing); in brackets the smallest margin seen "
+    "over all steps and episodes. MSE / naive is the geometric mean over episodes of the "
+    "per-episode ratio (the same episodes for every controller), with the number of episodes "
+    "in which the controller beats the naive PID. The floor is the idealised thrust-limited "
+    "bound of each episode: the best open-loop thrust sequence on the model linearised at "
+    "rest, thrusters clipped at their limits, no rotor lag and no quadratic damping, the "
+    "initial state and the current known in advance (docs/tuning.md §4); it is a yardstick, "
+    "not a controller, and it ignores sensor and actuator noise.")
+_CLAIMS_INTRO = ("Each claim is judged from this run's numbers (thresholds: \"similar\" = within "
+                 "{similar:g} percentage points; \"well above\" = more than {gap:g} points).")
+_FILES = {"config.toml": "resolved configuration", "metrics.json": "metrics per scenario and controller",
+          "timeseries.npz": "per-step time series", "run.json": "run facts",
+          "figures": "PNG figures", "train": "per variant: training log, policy, checkpoint"}
 
 
 # ---------------------------------------------------------------------------------------------
 # Small helpers
 
 
-def _f(x: float, spec: str = ".3g") -> str:
-    return "n/a" if x is None or not math.isfinite(x) else format(x, spec)
-
-
 def _pm(m: dict, key: str, spec: str) -> str:
-    v, s = m.get(key, float("nan")), m.get(f"{key}_std", float("nan"))
-    if v is None or not math.isfinite(v):
-        return "n/a"
-    return f"{format(v, spec)} ± {_f(s, spec)}"
+    return fmt_pm(m.get(key, float("nan")), m.get(f"{key}_std", float("nan")), spec)
 
 
 def _gmean(xs) -> float:
@@ -84,36 +90,6 @@ def _null_as_nan(x):
 
 def _c(name: str) -> str:
     return f"{controller_label(name)} (`{name}`)"
-
-
-def _disturbed(scenario: str, config) -> bool:
-    """Whether a scenario has any disturbance (from the config when known, else by name)."""
-    if config is not None and scenario in config.scenarios:
-        sc = config.scenarios[scenario]
-        return bool(sc.sensor_sigma_position or sc.sensor_sigma_orientation
-                    or sc.sensor_sigma_velocity or sc.actuator_sigma or sc.has_current)
-    return scenario != "nominal"
-
-
-def _e2_mean(ts: dict | None, scenario: str, controller: str) -> np.ndarray | None:
-    """Mean over episodes of the per-step squared error, steps 0..T (None without time series)."""
-    if ts is None or f"{scenario}__{controller}" not in ts:
-        return None
-    from .metrics import squared_error
-
-    return squared_error(ts[f"{scenario}__{controller}"]["eta"]).mean(axis=0)
-
-
-def _match_horizon(ts, scenario: str) -> int | None:
-    """First step >= 1 at which the LB PID's mean squared error exceeds MATCH_FACTOR x the naive's.
-
-    Returns T + 1 if it never does, None without time series.
-    """
-    lb, nv = _e2_mean(ts, scenario, "lb"), _e2_mean(ts, scenario, "naive")
-    if lb is None or nv is None:
-        return None
-    bad = np.nonzero(lb[1:] > MATCH_FACTOR * nv[1:])[0]
-    return int(bad[0]) + 1 if bad.size else len(lb)
 
 
 def _violations(ts, scenario: str, controller: str) -> np.ndarray | None:
@@ -168,159 +144,87 @@ def _viol_text(v: np.ndarray | None) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-# The paper's claims
+# The paper's claims: the evidence of each `Claim` (its keys: `uuvpid.study.claims.evaluate_claims`)
+# as one paragraph
 
 
-def evaluate_claims(metrics: dict, timeseries: dict | None = None, config=None) -> list[Claim]:
-    """Judge the paper's claims (a)-(e) from a run's numbers.
+def _ev_a(ev: dict) -> str:
+    both, mse, fin = ev["scenarios"], ev["mse"], ev["final_mse"]
+    parts = [f"{s}: naive {_f(mse[s]['naive'])} vs LB {_f(mse[s]['lb'])} "
+             f"(LB/naive = {_f(ev['ratio'][s], '.3f')}x; final MSE "
+             f"{_f(fin[s]['naive'])} vs {_f(fin[s]['lb'])})" for s in both]
+    return (f"The naive PID has the lower MSE in {len(ev['naive_wins'])} of {len(both)} scenarios "
+            f"(criterion: a majority). " + "; ".join(parts) + ".")
 
-    Parameters
-    ----------
-    metrics : dict
-        ``{scenario: {controller: {mse, state_stability_pct, ...}}}`` (``metrics.json``).
-    timeseries : dict, optional
-        `uuvpid.study.evaluate.load_timeseries` output; adds supporting evidence (when the LB PID stops
-        matching the naive PID), never changes a verdict.
-    config : Config, optional
-        Tells which scenarios are disturbed (otherwise every scenario but ``nominal`` is).
 
-    Returns
-    -------
-    list of Claim
-        In the order (a) .. (f).
-    """
-    both = [s for s, per in metrics.items() if "naive" in per and "lb" in per]
-    why_missing = None
-    if not both:
-        have = sorted({c for per in metrics.values() for c in per})
-        why_missing = (f"needs both the naive PID (`naive`) and the LB PID (`lb`) in the same "
-                       f"scenario; this run evaluated {', '.join(f'`{c}`' for c in have) or 'nothing'}.")
-    m = lambda s, c, k: float(metrics[s][c].get(k, float("nan")))  # noqa: E731
-    claims: list[Claim] = []
+def _ev_b(ev: dict) -> str:
+    r0, dist, ratio = ev["reference"], ev["disturbed"], ev["ratio"]
+    txt = (f"MSE(LB)/MSE(naive) is {_f(ratio[r0], '.3f')} in {r0}, and "
+           + ", ".join(f"{_f(ratio[s], '.3f')} in {s}" for s in dist)
+           + f": lower than in {r0} in {len(ev['better'])} of {len(dist)} disturbed scenarios "
+           "(criterion: all).")
+    hz, T = ev["match_horizon"], ev["steps"]
+    if hz is not None:
+        txt += (f" Supporting detail (not part of the verdict; the paper saw about 500 steps with "
+                f"disturbance, fewer without): the LB PID's mean squared error first exceeds "
+                f"{MATCH_FACTOR:g}x the naive PID's at step "
+                + ", ".join((f"{hz[s]} ({s})" if hz[s] <= T else f"never within {T} ({s})")
+                            for s in hz) + ".")
+    return txt
 
-    # (a) naive tracks better overall
-    st = "The naive PID tracks the setpoint better than the LB PID overall (lower MSE)."
-    if why_missing:
-        claims.append(Claim("a", st, NOT_TESTABLE, why_missing))
-    else:
-        wins = [s for s in both if m(s, "naive", "mse") < m(s, "lb", "mse")]
-        parts = [f"{s}: naive {_f(m(s, 'naive', 'mse'))} vs LB {_f(m(s, 'lb', 'mse'))} "
-                 f"(LB/naive = {_f(m(s, 'lb', 'mse') / m(s, 'naive', 'mse'), '.3f')}x; final MSE "
-                 f"{_f(m(s, 'naive', 'final_mse'))} vs {_f(m(s, 'lb', 'final_mse'))})" for s in both]
-        ok = len(wins) > len(both) / 2
-        claims.append(Claim("a", st, REPRODUCED if ok else NOT_REPRODUCED,
-                            f"The naive PID has the lower MSE in {len(wins)} of {len(both)} scenarios "
-                            f"(criterion: a majority). " + "; ".join(parts) + "."))
 
-    # (b) LB's relative performance improves with uncertainty
-    st = ("The LB PID's performance relative to the naive PID improves with more uncertainty "
-          "(MSE ratio LB/naive lower in the disturbed scenarios than without disturbance).")
-    ref = [s for s in both if not _disturbed(s, config)]
-    dist = [s for s in both if _disturbed(s, config)]
-    if why_missing:
-        claims.append(Claim("b", st, NOT_TESTABLE, why_missing))
-    elif not ref or not dist:
-        claims.append(Claim("b", st, NOT_TESTABLE,
-                            "needs an undisturbed scenario (nominal) and at least one disturbed one with "
-                            f"both controllers; this run has {', '.join(both)}."))
-    else:
-        r0 = ref[0]
-        ratio = {s: m(s, "lb", "mse") / m(s, "naive", "mse") for s in both}
-        better = [s for s in dist if ratio[s] < ratio[r0]]
-        ok = len(better) == len(dist)
-        ev = (f"MSE(LB)/MSE(naive) is {_f(ratio[r0], '.3f')} in {r0}, and "
-              + ", ".join(f"{_f(ratio[s], '.3f')} in {s}" for s in dist)
-              + f": lower than in {r0} in {len(better)} of {len(dist)} disturbed scenarios "
-              "(criterion: all).")
-        hz = {s: _match_horizon(timeseries, s) for s in [r0, *dist]}
-        if all(v is not None for v in hz.values()):
-            T = len(_e2_mean(timeseries, r0, "naive")) - 1
-            ev += (f" Supporting detail (not part of the verdict; the paper saw about 500 steps with "
-                   f"disturbance, fewer without): the LB PID's mean squared error first exceeds "
-                   f"{MATCH_FACTOR:g}x the naive PID's at step "
-                   + ", ".join((f"{hz[s]} ({s})" if hz[s] <= T else f"never within {T} ({s})")
-                               for s in hz) + ".")
-        claims.append(Claim("b", st, REPRODUCED if ok else NOT_REPRODUCED, ev))
+def _ev_c(ev: dict) -> str:
+    both, st, d = ev["scenarios"], ev["state_stability_pct"], ev["difference"]
+    return "State stability naive vs LB: " + "; ".join(
+        f"{s}: {_f(st[s]['naive'], '.1f')} % vs {_f(st[s]['lb'], '.1f')} % "
+        f"(difference {_f(d[s], '+.1f')} points)" for s in both
+    ) + f". Within {SIMILAR_PP:g} points in {len(ev['close'])} of {len(both)} scenarios."
 
-    # (c) similar state stability
-    st = (f"Both controllers reach a similar state stability (here: within {SIMILAR_PP:g} "
-          "percentage points in every scenario).")
-    if why_missing:
-        claims.append(Claim("c", st, NOT_TESTABLE, why_missing))
-    else:
-        d = {s: m(s, "lb", "state_stability_pct") - m(s, "naive", "state_stability_pct") for s in both}
-        close = [s for s in both if abs(d[s]) <= SIMILAR_PP]
-        ok = len(close) == len(both)
-        ev = "State stability naive vs LB: " + "; ".join(
-            f"{s}: {_f(m(s, 'naive', 'state_stability_pct'), '.1f')} % vs "
-            f"{_f(m(s, 'lb', 'state_stability_pct'), '.1f')} % (difference {_f(d[s], '+.1f')} points)"
-            for s in both) + f". Within {SIMILAR_PP:g} points in {len(close)} of {len(both)} scenarios."
-        claims.append(Claim("c", st, REPRODUCED if ok else NOT_REPRODUCED, ev))
 
-    # (d) naive always satisfies the parameter constraints, LB does not
-    st = ("The naive PID always satisfies the parameter constraints and the LB PID does not "
-          "(naive at 100 % on both checks, LB below 100 %).")
-    if why_missing:
-        claims.append(Claim("d", st, NOT_TESTABLE, why_missing))
-    else:
-        pk, rk = "param_stability_paper_pct", "param_stability_rigorous_pct"
-        naive_bad = [s for s in both if not (m(s, "naive", pk) >= _FULL and m(s, "naive", rk) >= _FULL)]
-        lb_full = [s for s in both if min(m(s, "lb", pk), m(s, "lb", rk)) >= _FULL]
-        ok = not naive_bad and not lb_full
-        ev = "Parameter stability (paper's check / rigorous check), naive vs LB: " + "; ".join(
-            f"{s}: {_f(m(s, 'naive', pk), '.1f')} / {_f(m(s, 'naive', rk), '.1f')} % vs "
-            f"{_f(m(s, 'lb', pk), '.1f')} / {_f(m(s, 'lb', rk), '.1f')} %" for s in both) + "."
-        if naive_bad:
-            ev += f" The naive PID falls below 100 % in {', '.join(naive_bad)}."
-        if lb_full:
-            ev += f" The LB PID satisfies every constraint at every step in {', '.join(lb_full)}."
-        claims.append(Claim("d", st, REPRODUCED if ok else NOT_REPRODUCED, ev))
+def _ev_d(ev: dict) -> str:
+    pk, rk = ev["paper_pct"], ev["rigorous_pct"]
+    txt = "Parameter stability (paper's check / rigorous check), naive vs LB: " + "; ".join(
+        f"{s}: {_f(pk[s]['naive'], '.1f')} / {_f(rk[s]['naive'], '.1f')} % vs "
+        f"{_f(pk[s]['lb'], '.1f')} / {_f(rk[s]['lb'], '.1f')} %" for s in ev["scenarios"]) + "."
+    if ev["naive_below_full"]:
+        txt += f" The naive PID falls below 100 % in {', '.join(ev['naive_below_full'])}."
+    if ev["lb_full"]:
+        txt += f" The LB PID satisfies every constraint at every step in {', '.join(ev['lb_full'])}."
+    return txt
 
-    # (e) state and parameter stability disagree for LB
-    st = ("State stability and parameter stability disagree for the LB PID (its state stability is "
-          f"well above its parameter stability: here by more than {GAP_PP:g} percentage points, "
-          "paper's check, in every scenario).")
-    if why_missing:
-        claims.append(Claim("e", st, NOT_TESTABLE, why_missing))
-    else:
-        gap = {s: m(s, "lb", "state_stability_pct") - m(s, "lb", "param_stability_paper_pct") for s in both}
-        wide = [s for s in both if gap[s] > GAP_PP]
-        ok = len(wide) == len(both)
-        ev = "LB PID state vs parameter stability (paper's check; rigorous in brackets): " + "; ".join(
-            f"{s}: {_f(m(s, 'lb', 'state_stability_pct'), '.1f')} % vs "
-            f"{_f(m(s, 'lb', 'param_stability_paper_pct'), '.1f')} % "
-            f"({_f(m(s, 'lb', 'param_stability_rigorous_pct'), '.1f')} %), gap {_f(gap[s], '+.1f')} points"
-            for s in both) + f". Gap above {GAP_PP:g} points in {len(wide)} of {len(both)} scenarios."
-        claims.append(Claim("e", st, REPRODUCED if ok else NOT_REPRODUCED, ev))
 
-    # (f) depth and yaw are not regulated by either controller; LB regulates more DOFs
-    st = ("Neither controller regulates depth (z) and yaw (psi), and the LB PID regulates more degrees "
-          f"of freedom than the naive PID (here: a DOF is regulated when its mean |error| over the "
-          f"last 10 % of the steps is below {REGULATED_TOL:g} m or rad, averaged over the episodes).")
-    have = [s for s in both if all("final_abs_error_per_dof" in metrics[s][c] for c in ("naive", "lb"))]
-    if why_missing or not have:
-        claims.append(Claim("f", st, NOT_TESTABLE, why_missing or
-                            "needs the per-DOF final errors (final_abs_error_per_dof) of both controllers"))
-    else:
-        dofs = ("x", "y", "z", "phi", "theta", "psi")
-        reg = {s: {c: [d for d, e in zip(dofs, metrics[s][c]["final_abs_error_per_dof"])
-                       if e < REGULATED_TOL] for c in ("naive", "lb")} for s in have}
-        z_psi_bad = all("z" not in reg[s][c] and "psi" not in reg[s][c] for s in have for c in reg[s])
-        more = all(len(reg[s]["lb"]) > len(reg[s]["naive"]) for s in have)
-        ev = "Regulated DOFs (final mean |error|): " + "; ".join(
-            f"{s}: naive {', '.join(reg[s]['naive']) or 'none'} vs LB {', '.join(reg[s]['lb']) or 'none'}"
-            f" (z: {_f(metrics[s]['naive']['final_abs_error_per_dof'][2], '.2g')} m vs "
-            f"{_f(metrics[s]['lb']['final_abs_error_per_dof'][2], '.2g')} m; psi: "
-            f"{_f(metrics[s]['naive']['final_abs_error_per_dof'][5], '.2g')} vs "
-            f"{_f(metrics[s]['lb']['final_abs_error_per_dof'][5], '.2g')} rad)" for s in have) + "."
-        ev += (" Depth and yaw stay unregulated by both in every scenario." if z_psi_bad else
-               " At least one controller regulates depth or yaw here (the paper attributes its drift "
-               "to the vehicle sinking between Gazebo episodes, which a fresh simulated episode does "
-               "not have).")
-        ev += (" The LB PID regulates more DOFs in every scenario." if more else
-               " The LB PID does not regulate more DOFs than the naive PID in every scenario.")
-        claims.append(Claim("f", st, REPRODUCED if (z_psi_bad and more) else NOT_REPRODUCED, ev))
-    return claims
+def _ev_e(ev: dict) -> str:
+    both, gap = ev["scenarios"], ev["gap"]
+    return "LB PID state vs parameter stability (paper's check; rigorous in brackets): " + "; ".join(
+        f"{s}: {_f(ev['state_pct'][s], '.1f')} % vs {_f(ev['paper_pct'][s], '.1f')} % "
+        f"({_f(ev['rigorous_pct'][s], '.1f')} %), gap {_f(gap[s], '+.1f')} points" for s in both
+    ) + f". Gap above {GAP_PP:g} points in {len(ev['wide'])} of {len(both)} scenarios."
+
+
+def _ev_f(ev: dict) -> str:
+    reg, err = ev["regulated"], ev["final_abs_error"]
+    txt = "Regulated DOFs (final mean |error|): " + "; ".join(
+        f"{s}: naive {', '.join(reg[s]['naive']) or 'none'} vs LB {', '.join(reg[s]['lb']) or 'none'}"
+        f" (z: {_f(err[s]['naive'][2], '.2g')} m vs {_f(err[s]['lb'][2], '.2g')} m; psi: "
+        f"{_f(err[s]['naive'][5], '.2g')} vs {_f(err[s]['lb'][5], '.2g')} rad)"
+        for s in ev["scenarios"]) + "."
+    txt += (" Depth and yaw stay unregulated by both in every scenario." if ev["z_psi_unregulated"] else
+            " At least one controller regulates depth or yaw here (the paper attributes its drift "
+            "to the vehicle sinking between Gazebo episodes, which a fresh simulated episode does "
+            "not have).")
+    txt += (" The LB PID regulates more DOFs in every scenario." if ev["lb_regulates_more"] else
+            " The LB PID does not regulate more DOFs than the naive PID in every scenario.")
+    return txt
+
+
+_EVIDENCE = {"a": _ev_a, "b": _ev_b, "c": _ev_c, "d": _ev_d, "e": _ev_e, "f": _ev_f}
+
+
+def render_claim(claim: Claim) -> list[str]:
+    """The Markdown lines of one claim: statement and verdict in bold, then its evidence (or, when
+    not testable, why)."""
+    body = claim.note if claim.verdict == NOT_TESTABLE else _EVIDENCE[claim.key](claim.evidence)
+    return [f"**({claim.key}) {claim.statement}** — *{claim.verdict}*.", "", body, ""]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -381,7 +285,7 @@ def _beyond(metrics: dict, ts: dict | None) -> list[str]:
             txt += (" Sampling is therefore not what costs the LB PID its stability (the paper's "
                     "explanation)" if abs(dss) < 5.0 else " Sampling changes the LB PID's stability")
             txt += f": without it, state stability moves by {_f(dss, '+.1f')} points."
-        if viol is not None and avg(v, "param_stability_rigorous_pct", scen) < _FULL:
+        if viol is not None and avg(v, "param_stability_rigorous_pct", scen) < FULL_PCT:
             txt += " " + _why_rigorous(viol, _worst_margin(ts, scen, v), "orth" in v or v == "lb_improved")
         out.append(txt)
 
@@ -417,6 +321,21 @@ def _beyond(metrics: dict, ts: dict | None) -> list[str]:
     return out
 
 
+def _tuned_table(metrics: dict, scen: list[str]) -> str:
+    rows = []
+    for s in scen:
+        t, n = metrics[s]["tuned"], metrics[s]["naive"]
+        pv = t.get("paired_vs_naive", {})
+        rows.append([f"`{s}`", _f(t["mse"] / n["mse"], ".3f"),
+                     f"{_f(pv.get('gmean_ratio'), '.3f')} ({pv.get('better_episodes', '?')}/"
+                     f"{pv.get('episodes', '?')})",
+                     _f(t.get("mse_over_floor"), ".2f"), _f(n.get("mse_over_floor"), ".2f"),
+                     f"{_f(t['param_stability_rigorous_pct'], '.1f')} ({_f(t.get('min_margin'), '.2g')})"])
+    return markdown_table(["scenario", "MSE tuned / naive (ratio of means)",
+                           "paired, geometric mean (better episodes)", "tuned / floor", "naive / floor",
+                           "rigorous parameter stability [%] (smallest margin)"], rows)
+
+
 def _tuned_section(metrics: dict) -> list[str]:
     """What the tuned PID achieves against the naive PID and the floor, and whether the
     state-dependent residual adds anything over the constant gains."""
@@ -428,17 +347,7 @@ def _tuned_section(metrics: dict) -> list[str]:
          f"`tuned` is **{controller_label(variant)}** (`{variant}`), the certified tuned variant with "
          "the lower validation cost (the choice never looks at the evaluation episodes). Every Lyapunov "
          "constraint holds with a positive margin at every step by construction (docs/tuning.md §2).", "",
-         "| scenario | MSE tuned / naive (ratio of means) | paired, geometric mean (better episodes) | "
-         "tuned / floor | naive / floor | rigorous parameter stability [%] (smallest margin) |",
-         "|---|---|---|---|---|---|"]
-    for s in scen:
-        t, n = metrics[s]["tuned"], metrics[s]["naive"]
-        pv = t.get("paired_vs_naive", {})
-        L.append(f"| `{s}` | {_f(t['mse'] / n['mse'], '.3f')} | {_f(pv.get('gmean_ratio'), '.3f')} "
-                 f"({pv.get('better_episodes', '?')}/{pv.get('episodes', '?')}) | "
-                 f"{_f(t.get('mse_over_floor'), '.2f')} | {_f(n.get('mse_over_floor'), '.2f')} | "
-                 f"{_f(t['param_stability_rigorous_pct'], '.1f')} ({_f(t.get('min_margin'), '.2g')}) |")
-    L.append("")
+         _tuned_table(metrics, scen), ""]
     both = [s for s in scen if "constant_certified" in metrics[s] and "residual_certified" in metrics[s]]
     if both:
         r = [metrics[s]["residual_certified"]["mse"] / metrics[s]["constant_certified"]["mse"] for s in both]
@@ -446,8 +355,8 @@ def _tuned_section(metrics: dict) -> list[str]:
         verdict = ("adds a measurable improvement over the constant gains" if g < 0.98 else
                    "adds nothing measurable over the constant gains" if g <= 1.02 else
                    "does worse than the constant gains")
-        L += [f"State-dependent adaptation: the certified residual policy (a network correcting the tuned "
-              f"constant parameters, starting exactly at them) reaches "
+        L += ["State-dependent adaptation: the certified residual policy (a network correcting the tuned "
+              "constant parameters, starting exactly at them) reaches "
               + ", ".join(f"{_f(x, '.3f')}x ({s})" for x, s in zip(r, both))
               + f" the constant gains' MSE (geometric mean {_f(g, '.3f')}): it {verdict} here.", ""]
     return L
@@ -469,7 +378,7 @@ def _load_run_config(run: Path):
     return None, None
 
 
-def _scenario_row(name: str, sc) -> str:
+def _scenario_row(name: str, sc) -> list[str]:
     cur = "none"
     if sc.has_current:
         s = sc.current_speed
@@ -478,8 +387,8 @@ def _scenario_row(name: str, sc) -> str:
                    if ang.init_range else f"horizontal angle {ang.mean:g} rad")
         cur = (f"speed Gauss-Markov mean {s.mean:g} m/s, mu {s.mu:g} 1/s, sigma {s.sigma:g} m/s/√s, "
                f"clipped to [{s.lo:g}, {s.hi:g}] m/s; {ang_txt}")
-    return (f"| `{name}` | {sc.sensor_sigma_position:g} | {sc.sensor_sigma_orientation:g} | "
-            f"{sc.actuator_sigma:g} | {cur} |")
+    return [f"`{name}`", f"{sc.sensor_sigma_position:g}", f"{sc.sensor_sigma_orientation:g}",
+            f"{sc.actuator_sigma:g}", cur]
 
 
 def _fmt_wall(v) -> str:
@@ -532,7 +441,9 @@ def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
         tuned = [v for v in cfg.trained_variants() if cfg.for_variant(v).optimizer.name != "cem"]
         for v in tuned:
             vc = cfg.for_variant(v)
-            L += [f"- **Tuning of `{v}`**: {_OPT_NAMES[vc.optimizer.name]} ({vc.cmaes.resolved_covariance(19 if vc.policy.parameterization == 'constant' else 2918)} "
+            n_params = 19 if vc.policy.parameterization == "constant" else 2918
+            L += [f"- **Tuning of `{v}`**: {_OPT_NAMES[vc.optimizer.name]} "
+                  f"({vc.cmaes.resolved_covariance(n_params)} "
                   f"covariance, sigma0 {vc.cmaes.sigma0:g}), {vc.train.epochs} generations, every candidate "
                   f"on the same {vc.train.episodes_per_candidate} episodes of {vc.train.steps} steps "
                   f"({'a fixed set' if vc.train.fixed_episodes else 'fresh each generation'}) from "
@@ -545,10 +456,10 @@ def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
         else:
             L += [""]
         L += ["Scenarios (the paper gives no noise levels; these are ours):", "",
-              "| scenario | sensor sigma position [m] | sensor sigma orientation [rad] | "
-              "actuator sigma [N] | current |", "|---|---|---|---|---|"]
-        L += [_scenario_row(s, cfg.scenario(s)) for s in metrics if s in cfg.scenarios]
-        L += [""]
+              markdown_table(["scenario", "sensor sigma position [m]", "sensor sigma orientation [rad]",
+                              "actuator sigma [N]", "current"],
+                             [_scenario_row(s, cfg.scenario(s)) for s in metrics if s in cfg.scenarios]),
+              ""]
     any_m = next((c for per in metrics.values() for c in per.values()), None)
     if any_m is not None:
         L += [f"Each metric is the mean ± standard deviation over {any_m.get('episodes', '?')} episodes of "
@@ -573,27 +484,30 @@ def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
 # The report
 
 
+_RESULT_HEADER = ["controller", "MSE [m², rad²]", "MSE / naive, paired (better episodes)", "MSE / floor",
+                  "final MSE (last 10 %)", "state stability [%]", "parameter stability, paper's check [%]",
+                  "parameter stability, rigorous [%] (smallest margin)"]
+
+
+def _paired(pv: dict | None, default: str) -> str:
+    return f"{_f(pv['gmean_ratio'], '.3f')} ({pv['better_episodes']}/{pv['episodes']})" if pv else default
+
+
 def _table(per: dict) -> list[str]:
-    L = ["| controller | MSE [m², rad²] | MSE / naive, paired (better episodes) | MSE / floor | "
-         "final MSE (last 10 %) | state stability [%] | parameter stability, paper's check [%] | "
-         "parameter stability, rigorous [%] (smallest margin) |",
-         "|---|---|---|---|---|---|---|---|"]
+    """The result table of one scenario and the notes under it (diverged episodes, diagnostics)."""
+    rows = []
     for c in _order(controllers_of(per)):
         m = per[c]
-        pv = m.get("paired_vs_naive")
-        paired = (f"{_f(pv['gmean_ratio'], '.3f')} ({pv['better_episodes']}/{pv['episodes']})"
-                  if pv else ("1" if c == "naive" else "n/a"))
-        mm = m.get("min_margin")
-        L.append(f"| {_c(c)} | {_pm(m, 'mse', '.3g')} | {paired} | {_f(m.get('mse_over_floor'), '.2f')} | "
-                 f"{_pm(m, 'final_mse', '.3g')} | {_pm(m, 'state_stability_pct', '.1f')} | "
-                 f"{_pm(m, 'param_stability_paper_pct', '.1f')} | "
-                 f"{_pm(m, 'param_stability_rigorous_pct', '.1f')} ({_f(mm, '.2g')}) |")
+        paired = _paired(m.get("paired_vs_naive"), "1" if c == "naive" else "n/a")
+        rows.append([_c(c), _pm(m, "mse", ".3g"), paired,
+                     _f(m.get("mse_over_floor"), ".2f"), _pm(m, "final_mse", ".3g"),
+                     _pm(m, "state_stability_pct", ".1f"), _pm(m, "param_stability_paper_pct", ".1f"),
+                     f"{_pm(m, 'param_stability_rigorous_pct', '.1f')} ({_f(m.get('min_margin'), '.2g')})"])
     fl = per.get("floor")
-    if fl:
-        pv = fl.get("paired_vs_naive")
-        paired = f"{_f(pv['gmean_ratio'], '.3f')} ({pv['better_episodes']}/{pv['episodes']})" if pv else "n/a"
-        L.append(f"| thrust-limited floor (idealised bound, not a controller) | {_pm(fl, 'mse', '.3g')} | "
-                 f"{paired} | 1 | | | | |")
+    if fl:  # a bound, not a controller: no stability columns
+        rows.append(["thrust-limited floor (idealised bound, not a controller)", _pm(fl, "mse", ".3g"),
+                     _paired(fl.get("paired_vs_naive"), "n/a"), "1", "", "", "", ""])
+    L = [markdown_table(_RESULT_HEADER, rows)]
     div = [c for c in _order(controllers_of(per)) if (per[c].get("diverged") or 0) > 0]
     if div:
         L += ["", "Diverged episodes (the simulated state left the bounds of `uuvpid.control.closed_loop`: "
@@ -648,30 +562,14 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
         ts = load_timeseries(run / "timeseries.npz")
     cfg, _ = _load_run_config(run)
 
-    L = ["# uuvpid report: PID tuning by Cross-Entropy deep learning, a Lyapunov stability analysis", "",
-         "Reproduction of Kohler, Clement, Chaffre and Le Chenadec, *PID Tuning using Cross-Entropy Deep "
-         "Learning: a Lyapunov Stability Analysis*, on the fast batched simulator of uuvpid. "
-         "Controllers: " + ", ".join(_c(c) for c in _order({c for p in metrics.values()
-                                                             for c in controllers_of(p)}))
+    ctrls = _order({c for p in metrics.values() for c in controllers_of(p)})
+    L = [_TITLE, "", _PAPER + "Controllers: " + ", ".join(map(_c, ctrls))
          + ". Scenarios: " + ", ".join(f"`{s}`" for s in metrics) + ".", ""]
     L += _setup(run, metrics, info)
 
     used: set[str] = set()
     L += ["## Results", ""]
-    L += ["MSE is the mean over steps of 1/6 sum_i e_i^2 on the true pose (angles wrapped; m² and rad² "
-          "mixed, as in the paper's cost). State stability: % of steps with V > 0 and dV/dt < 0. "
-          "Parameter stability, paper's check: % of steps whose 19 sampled parameters are all positive; "
-          "rigorous check: % of steps at which the five constraints of the paper hold as matrix "
-          f"inequalities, each margin (smallest eigenvalue of each symmetric part, and alpha) above "
-          f"the tolerance {RIGOROUS_TOL:g} (eigenvalues of these ~1e3-norm matrices carry ~1e-12 of "
-          "rounding, so a margin of ±1e-12 proves nothing); in brackets the smallest margin seen "
-          "over all steps and episodes. MSE / naive is the geometric mean over episodes of the "
-          "per-episode ratio (the same episodes for every controller), with the number of episodes "
-          "in which the controller beats the naive PID. The floor is the idealised thrust-limited "
-          "bound of each episode: the best open-loop thrust sequence on the model linearised at "
-          "rest, thrusters clipped at their limits, no rotor lag and no quadratic damping, the "
-          "initial state and the current known in advance (docs/tuning.md §4); it is a yardstick, "
-          "not a controller, and it ignores sensor and actuator noise.", ""]
+    L += [_RESULTS_INTRO.format(tol=RIGOROUS_TOL), ""]
     if (run / "figures" / "training_curve.png").is_file():
         L += ["### Training", ""]
         L += _fig(run, "training_curve.png", "CEM training curves", used)
@@ -692,11 +590,9 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
         for n in extra:
             L += _fig(run, n, n.removesuffix(".png").replace("_", " "), used)
 
-    L += ["## The paper's claims", "",
-          "Each claim is judged from this run's numbers (thresholds: \"similar\" = within "
-          f"{SIMILAR_PP:g} percentage points; \"well above\" = more than {GAP_PP:g} points).", ""]
+    L += ["## The paper's claims", "", _CLAIMS_INTRO.format(similar=SIMILAR_PP, gap=GAP_PP), ""]
     for cl in evaluate_claims(metrics, ts, cfg):
-        L += [f"**({cl.key}) {cl.statement}** — *{cl.verdict}*.", "", cl.evidence, ""]
+        L += render_claim(cl)
 
     L += _tuned_section(metrics)
     L += ["## Beyond the paper", ""]
@@ -704,10 +600,7 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
     L += [p + "\n" for p in beyond] if beyond else [
         "No variant beyond the paper's two controllers was evaluated in this run.", ""]
 
-    files = {"config.toml": "resolved configuration", "metrics.json": "metrics per scenario and controller",
-             "timeseries.npz": "per-step time series", "run.json": "run facts",
-             "figures": "PNG figures", "train": "per variant: training log, policy, checkpoint"}
-    L += ["## Files", ""] + [f"- `{k}{'/' if (run / k).is_dir() else ''}`: {v}" for k, v in files.items()
+    L += ["## Files", ""] + [f"- `{k}{'/' if (run / k).is_dir() else ''}`: {v}" for k, v in _FILES.items()
                              if (run / k).exists()] + ["- `report.md`: this report", ""]
     out = run / "report.md"
     from ..fileio import atomic_write_text

@@ -18,11 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fileio import atomic_write_text
 from ..config import Config
+from ..fileio import atomic_write_text
+from ..learning.train import train
 from .evaluate import evaluate, pick_tuned
 from .metrics import METRIC_KEYS, NON_CONTROLLER_KEYS
-from ..learning.train import train
+from .tables import fmt_spread, markdown_table
 
 __all__ = ["seed_study", "summarize_seeds"]
 
@@ -56,8 +57,8 @@ def _plot(summary: dict, per_seed: dict, scenario: str, path: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from .plots import controller_color, controller_label, scenario_title
     from ..control.registry import order as _order
+    from .plots import controller_color, controller_label, scenario_title
 
     per = summary[scenario]
     names = _order(list(per))
@@ -124,6 +125,17 @@ def seed_study(config: Config, seeds, out_dir: str | Path, progress: bool = Fals
     return result
 
 
+# the columns of seeds.md: metric key and number format
+_MD_COLUMNS = (("mse", ".3g"), ("state_stability_pct", ".1f"), ("param_stability_paper_pct", ".1f"),
+               ("param_stability_rigorous_pct", ".1f"))
+_MD_HEADER = ["controller", "MSE", "state stability [%]", "parameter stability, paper [%]", "rigorous [%]"]
+
+
+def _spread(stats: dict, spec: str) -> str:
+    """One cell: mean ± std [min, max] across seeds."""
+    return fmt_spread(stats["mean"], stats["std"], stats["min"], stats["max"], spec)
+
+
 def _write_md(out: Path, result: dict) -> None:
     from ..control.registry import order as _order
 
@@ -132,12 +144,8 @@ def _write_md(out: Path, result: dict) -> None:
          f"seed {result['evaluation_seed']}). Cells: mean ± std across seeds [min, max]. "
          f"Wall time {result['wall_s']:.0f} s.", ""]
     for sc, per in result["summary"].items():
-        L += [f"## `{sc}`", "", "| controller | MSE | state stability [%] | parameter stability, "
-              "paper [%] | rigorous [%] |", "|---|---|---|---|---|"]
-        for c in _order([c for c in per if c not in NON_CONTROLLER_KEYS]):
-            cell = lambda k, f: (f"{per[c][k]['mean']:{f}} ± {per[c][k]['std']:{f}} "  # noqa: E731
-                                 f"[{per[c][k]['min']:{f}}, {per[c][k]['max']:{f}}]")
-            L.append(f"| `{c}` | {cell('mse', '.3g')} | {cell('state_stability_pct', '.1f')} | "
-                     f"{cell('param_stability_paper_pct', '.1f')} | {cell('param_stability_rigorous_pct', '.1f')} |")
-        L += ["", f"![{sc}](figures/seeds_{sc}.png)", ""]
+        rows = [[f"`{c}`", *(_spread(per[c][k], f) for k, f in _MD_COLUMNS)]
+                for c in _order([c for c in per if c not in NON_CONTROLLER_KEYS])]
+        L += [f"## `{sc}`", "", markdown_table(_MD_HEADER, rows), "",
+              f"![{sc}](figures/seeds_{sc}.png)", ""]
     atomic_write_text(out / "seeds.md", "\n".join(L) + "\n")

@@ -7,17 +7,18 @@ control step here is the control step of the paper's loop (20 Hz, thrusters, RK4
 Step k (0-based) of an episode:
 
 - observation x_k = [p, eta, I] (18,) on the *measured* state (sensor noise of the scenario), the
-  LB policy's input (docs/training_and_evaluation.md §1): p = J^-T M nu (M of the controller's ``model``), eta unwrapped,
-  I = sum_{j <= k} dt e_j the controller's integral of e = wrap(eta_d - eta) on the measured pose;
+  LB policy's input (docs/training_and_evaluation.md §1): p = J^-T M nu (M of the controller's
+  ``model``), eta unwrapped, I = sum_{j <= k} dt e_j the controller's integral of
+  e = wrap(eta_d - eta) on the measured pose;
   float32, raw SI units, or multiplied by `uuvpid.control.policy.DEFAULT_INPUT_SCALE` with
   ``scaled_observations=True``;
 - action, ``action_mode="gains"``: the 19 LB-PID parameters a = [Lambda1, Lambda2, Lambda3, eps]
-  (docs/lyapunov.md §2) that the gain map turns into kp, ki, kd; the law tau = g + J^T (kp e + ki I - kd eta_dot)
-  runs on the measured state with the ``model``'s g and M, and tau goes through the thrusters
-  (allocation, actuator noise, saturation, rotor lag). Raw values (like the CEM policy's samples),
-  or softplus(a) with ``positive_actions=True``. The box is [-action_bound, action_bound]^19
-  (default 10: finite, as stable-baselines3 needs; the naive PID sits near 0.5); actions outside
-  it are clipped, non-finite actions are an error;
+  (docs/lyapunov.md §2) that the gain map turns into kp, ki, kd; the law
+  tau = g + J^T (kp e + ki I - kd eta_dot) runs on the measured state with the ``model``'s g and M,
+  and tau goes through the thrusters (allocation, actuator noise, saturation, rotor lag). Raw
+  values (like the CEM policy's samples), or softplus(a) with ``positive_actions=True``. The box
+  is [-action_bound, action_bound]^19 (default 10: finite, as stable-baselines3 needs; the naive
+  PID sits near 0.5); actions outside it are clipped, non-finite actions are an error;
 - action, ``action_mode="wrench"``: a normalised body wrench a in [-1, 1]^6 (clipped), commanded as
   tau_cmd = a * `wrench_limits` (plant) [N, N m] through the same thruster chain, without any
   feed-forward (the agent has to hold the 263.5 N of net buoyancy itself). ``wrench_limits``
@@ -58,14 +59,14 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ...control.closed_loop import LoopStepper, state_within_bounds
+from ...control.closed_loop import LoopState, LoopStepper, state_within_bounds
 from ...control.controllers import ActionPID, FixedWrench
 from ...physics.kinematics import wrap
 from ...control.lyapunov import ALPHA_MODES, N_ACTION
 from ...study.metrics import squared_error
 from ...control.policy import DEFAULT_INPUT_SCALE, N_IN
 from ...physics.scenarios import Episodes, get_scenario, sample_episodes
-from ...physics.simulator import CONTROL_DT, DEFAULT_SUBSTEPS, BatchSimulator
+from ...physics.simulator import CONTROL_DT, DEFAULT_SUBSTEPS, BatchSimulator, SimulatorState
 from ...physics.vehicle import Vehicle, load_vehicle
 
 __all__ = ["ACTION_MODES", "NONFINITE_REWARD", "RexROV2SetpointEnv", "RexROV2SetpointVectorEnv",
@@ -183,8 +184,9 @@ class _RowStepper:
     are the compiled kernels of training and evaluation: gains mode through
     `uuvpid.control.closed_loop.LoopStepper` with `ActionPID`, wrench mode through
     `uuvpid.physics.simulator.BatchSimulator` (thrusters + RK4, the wrench command given). The rows to
-    step are loaded into a stepper of their batch size with a one-step window of their own
-    episodes (their step k, and k + 1 for the next measurement), stepped, and written back.
+    step are loaded into a stepper of their batch size (its ``set_state``) with a one-step window
+    of their own episodes (their step k, and k + 1 for the next measurement), stepped, and their
+    new state read back (``get_state``).
     The observation is `LoopStepper.observe` (the LB policy's input on the measured state).
     In wrench mode the integral of the observation advances as the PID's would (I += dt e_k).
     """
@@ -270,19 +272,21 @@ class _RowStepper:
             ls = self._stepper(n, "loop")
             _load(ls, win, self.omega[rows], self.integral[rows])
             out = ls.step(a)
-            self.eta[rows], self.nu[rows] = ls.eta, ls.nu
-            self.omega[rows], self.integral[rows] = ls.omega, ls.integral
+            st = ls.get_state()
+            self.eta[rows], self.nu[rows] = st.eta, st.nu
+            self.omega[rows], self.integral[rows] = st.omega, st.integral
             tau, alpha, a = out["tau_cmd"], out["alpha"], out["action"]
         else:
             a = np.array(actions, dtype=float).reshape(n, 6)
             sim = self._stepper(n, "sim")
             eta_m, _ = sim.reset(episodes=win)
-            sim.omega = self.omega[rows]
+            sim.set_state(SimulatorState(eta=win.eta0, nu=win.nu0, omega=self.omega[rows]))
             tau = a * self.wrench_scale
             sim.step(tau)
-            self.eta[rows], self.nu[rows], self.omega[rows] = sim.eta, sim.nu, sim.omega
+            st = sim.get_state()
+            self.eta[rows], self.nu[rows], self.omega[rows] = st.eta, st.nu, st.omega
             # diverged (as LoopStepper does in gains mode): the state reads NaN, the episode ends
-            out = ~(state_within_bounds(eta, nu) & state_within_bounds(sim.eta, sim.nu))
+            out = ~(state_within_bounds(eta, nu) & state_within_bounds(st.eta, st.nu))
             self.eta[rows[out]], self.nu[rows[out]] = np.nan, np.nan
             e = -np.concatenate([eta_m[:, :3], wrap(eta_m[:, 3:])], axis=1)
             self.integral[rows] += self.s.dt * e
@@ -293,13 +297,9 @@ class _RowStepper:
 
 def _load(ls: LoopStepper, window: Episodes, omega: np.ndarray, integral: np.ndarray) -> None:
     """Put a LoopStepper in the state (window.eta0, window.nu0, omega, integral) at step 0 of
-    ``window``: what `LoopStepper.reset` does, without the rotor and integral reset and without
-    computing the observation."""
-    ls.episodes = window
-    ls.eta, ls.nu = window.eta0.copy(), window.nu0.copy()
-    ls.omega, ls.integral = np.array(omega, dtype=float), np.array(integral, dtype=float)
-    ls.k = 0
-    ls.diverged_step = np.full(len(ls.eta), -1, np.int64)
+    ``window``, every row running: `LoopStepper.reset` without the rotor and integral reset and
+    without computing the observation."""
+    ls.set_state(LoopState(eta=window.eta0, nu=window.nu0, omega=omega, integral=integral), window)
 
 
 def _stack(episodes: list[Episodes]) -> Episodes:

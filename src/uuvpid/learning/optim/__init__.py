@@ -3,6 +3,7 @@
 from .base import Optimizer, make_optimizer
 from .cem import CEM, CEMConfig, CEMResult
 from .cmaes import CMAES, CMAESConfig, CMAESResult
+from .result import OptimResult
 
 __all__ = [
     "CEM",
@@ -11,6 +12,7 @@ __all__ = [
     "CMAES",
     "CMAESConfig",
     "CMAESResult",
+    "OptimResult",
     "Optimizer",
     "make_optimizer",
 ]

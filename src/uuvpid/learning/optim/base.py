@@ -21,6 +21,7 @@ import numpy as np
 
 from .cem import CEM, CEMConfig
 from .cmaes import CMAES, CMAESConfig
+from .result import OptimResult
 
 __all__ = ["Optimizer", "make_optimizer", "OPTIMIZER_NAMES"]
 
@@ -63,6 +64,11 @@ class Optimizer(Protocol):
 
         Lower is better; non-finite costs mean "failed candidate, worst".
         """
+        ...
+
+    @property
+    def result(self) -> OptimResult:
+        """OptimResult: best solution so far, mean, epoch and evaluation count."""
         ...
 
     def stop(self) -> dict[str, Any]:

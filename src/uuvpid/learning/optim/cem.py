@@ -42,6 +42,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .result import OptimResult, readonly_copy
+
 __all__ = ["CEMConfig", "CEMResult", "CEM"]
 
 _STATE_FORMAT_VERSION = 1
@@ -174,35 +176,9 @@ class CEMConfig:
         return dataclasses.asdict(self)
 
 
-@dataclass(frozen=True)
-class CEMResult:
-    """Snapshot of the optimiser's progress.
-
-    Attributes
-    ----------
-    best_x : ndarray of shape (D,) or None
-        Best solution told so far (read-only copy); ``None`` before any tell.
-    best_cost : float
-        Cost of ``best_x`` (``inf`` before any tell; NaN costs count as inf).
-    mean : ndarray of shape (D,)
-        Current mean of the search distribution (read-only copy).
-    epoch : int
-        Number of completed :meth:`CEM.tell` calls.
-    evaluations : int
-        Total number of cost values told.
-    """
-
-    best_x: np.ndarray | None
-    best_cost: float
-    mean: np.ndarray
-    epoch: int
-    evaluations: int
+CEMResult = OptimResult  # the shared snapshot type (earlier name kept)
 
 
-def _readonly_copy(a: np.ndarray) -> np.ndarray:
-    out = np.array(a, dtype=float, copy=True)
-    out.setflags(write=False)
-    return out
 
 
 def _scalar(x: Any) -> Any:
@@ -320,9 +296,9 @@ class CEM:
     def result(self) -> CEMResult:
         """CEMResult: Best-ever solution/cost, current mean and counters."""
         return CEMResult(
-            best_x=None if self._best_x is None else _readonly_copy(self._best_x),
+            best_x=None if self._best_x is None else readonly_copy(self._best_x),
             best_cost=float(self._best_cost),
-            mean=_readonly_copy(self._mean),
+            mean=readonly_copy(self._mean),
             epoch=self._epoch,
             evaluations=self._evaluations,
         )

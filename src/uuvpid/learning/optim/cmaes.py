@@ -48,6 +48,8 @@ from typing import Any, Mapping
 import cma
 import numpy as np
 
+from .result import OptimResult, readonly_copy
+
 __all__ = ["CMAESConfig", "CMAESResult", "CMAES"]
 
 _STATE_FORMAT_VERSION = 1
@@ -160,33 +162,7 @@ class CMAESConfig:
         return dataclasses.asdict(self)
 
 
-@dataclass(frozen=True)
-class CMAESResult:
-    """Snapshot of the optimiser's progress (mirrors :class:`~uuvpid.learning.optim.cem.CEMResult`).
-
-    Attributes
-    ----------
-    best_x : ndarray of shape (D,) or None
-        Best solution told so far (read-only copy); ``None`` before any tell.
-    best_cost : float
-        Cost of ``best_x`` as told (``inf`` before any tell; non-finite costs
-        count as ``inf``).
-    mean : ndarray of shape (D,)
-        Current distribution mean (read-only copy).
-    epoch : int
-        Number of completed :meth:`CMAES.tell` calls (generations).
-    evaluations : int
-        Total number of cost values told.
-    sigma : float
-        Current overall step size.
-    """
-
-    best_x: np.ndarray | None
-    best_cost: float
-    mean: np.ndarray
-    epoch: int
-    evaluations: int
-    sigma: float
+CMAESResult = OptimResult  # the shared snapshot type (earlier name kept)
 
 
 class _GeneratorRandn:
@@ -204,10 +180,6 @@ class _GeneratorRandn:
         return self.rng.standard_normal(shape)
 
 
-def _readonly_copy(a: np.ndarray) -> np.ndarray:
-    out = np.array(a, dtype=float, copy=True)
-    out.setflags(write=False)
-    return out
 
 
 def _worse_than(finite: np.ndarray) -> float:
@@ -361,9 +333,9 @@ class CMAES:
     def result(self) -> CMAESResult:
         """CMAESResult: Best-ever solution/cost, current mean and counters."""
         return CMAESResult(
-            best_x=None if self._best_x is None else _readonly_copy(self._best_x),
+            best_x=None if self._best_x is None else readonly_copy(self._best_x),
             best_cost=float(self._best_cost),
-            mean=_readonly_copy(self._es.mean),
+            mean=readonly_copy(self._es.mean),
             epoch=self.epoch,
             evaluations=self.epoch * self.popsize,
             sigma=self.sigma,
