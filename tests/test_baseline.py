@@ -44,3 +44,30 @@ def test_baseline_refuses_an_existing_directory(tmp_path, capsys):
     assert main(["baseline", "ppo", "--steps", "10", "--out", str(tmp_path)]) == 2
     assert "already exists" in capsys.readouterr().err
     assert (tmp_path / "keep.txt").read_text() == "x"
+
+
+def test_reproduce_with_a_baseline_evaluates_it_beside_the_study(tmp_path):
+    cfg = tmp_path / "naive_only.toml"
+    cfg.write_text('preset = "quick"\n[evaluate]\ncontrollers = ["naive"]\nscenarios = ["nominal", '
+                   '"actuator_noise_current"]\nepisodes = 2\nsteps = 40\nfloor = false\n')
+    out = tmp_path / "run"
+    assert main(["reproduce", "--config", str(cfg), "--baseline", "ppo", "--baseline-steps", "64",
+                 "--out", str(out), "--quiet"]) == 0
+    info = json.loads((out / "run.json").read_text())
+    assert info["baseline"]["algorithm"] == "ppo" and info["baseline"]["steps"] == 64
+    assert (out / "baseline" / "ppo_agent.zip").is_file() and (out / "baseline" / "baseline.json").is_file()
+    metrics = json.loads((out / "metrics.json").read_text())
+    ts = load_timeseries(out / "timeseries.npz")
+    for s in ("nominal", "actuator_noise_current"):
+        assert set(metrics[s]) == {"naive", "drl_ppo"}
+        np.testing.assert_array_equal(ts[f"{s}__drl_ppo"]["eta"][:, 0], ts[f"{s}__naive"]["eta"][:, 0])
+
+
+def test_the_baseline_extra_checks_its_arguments_when_built():
+    from uuvpid.interop.baseline import DRLBaseline
+
+    with pytest.raises(ValueError, match="unknown algorithm"):
+        DRLBaseline("a2c")
+    with pytest.raises(ValueError, match="--steps"):
+        DRLBaseline("sac", 0)
+    assert DRLBaseline("sac", 10).name == "drl_sac"

@@ -17,25 +17,18 @@ import pytest
 from scipy.special import expit
 
 import reference_scalar as ref
-from uuvpid import load_vehicle
 from uuvpid.cli import main
-from uuvpid.control.closed_loop import rollout
 from uuvpid.config import config_from_dict, load_config, presets
+from uuvpid.control.closed_loop import rollout
 from uuvpid.control.controllers import LBPolicy
 from uuvpid.control.lyapunov import gains_from_action, random_P
-from uuvpid.control.policy import (DEFAULT_INPUT_SCALE, N_WEIGHTS, flatten, forward, sample_actions,
-                           unflatten)
+from uuvpid.control.policy import DEFAULT_INPUT_SCALE, N_WEIGHTS, flatten, forward, sample_actions, unflatten
+from uuvpid.learning.train import LOG_COLUMNS, RunDirError, load_policy, train
 from uuvpid.physics.scenarios import sample_episodes
 from uuvpid.physics.simulator import CONTROL_DT
-from uuvpid.learning.train import LOG_COLUMNS, RunDirError, load_policy, train
 
 SHAPES = [(32, 18), (32,), (32, 32), (32,), (19, 32), (19,), (19, 32), (19,)]
 HEADER = "epoch,best_cost,elite_mean_cost,population_mean_cost,validation_cost,wall_s"
-
-
-@pytest.fixture(scope="module")
-def rexrov2():
-    return load_vehicle("rexrov2")
 
 
 def np_mlp(w, x):
@@ -333,11 +326,7 @@ def test_policy_file_round_trip(tmp_path):
 # CLI
 
 
-def _snapshot(d: Path):
-    return {p.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in sorted(d.iterdir())}
-
-
-def test_cli_train_writes_run_and_refuses_rerun(tmp_path, capsys):
+def test_cli_train_writes_run_and_refuses_rerun(tmp_path, capsys, snapshot):
     out = tmp_path / "run"
     assert main(["train", "--config", "quick", "--epochs", "2", "--out", str(out), "--quiet"]) == 0
     assert capsys.readouterr().out == ""  # --quiet
@@ -349,11 +338,11 @@ def test_cli_train_writes_run_and_refuses_rerun(tmp_path, capsys):
     assert len(text.splitlines()) == 3
     cfg = load_config(out / "config.toml")
     assert cfg.train.epochs == 2 and cfg.name == "quick"
-    snap = _snapshot(out)
+    snap = snapshot(out)
     assert main(["train", "--config", "quick", "--epochs", "2", "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and str(out) in err
-    assert _snapshot(out) == snap
+    assert snapshot(out) == snap
 
 
 def test_cli_resume(tmp_path):
@@ -443,7 +432,8 @@ def test_config_preset_inheritance(tmp_path):
     c = load_config(f)
     s, s0 = c.scenario("actuator_noise_current"), paper.scenario("actuator_noise_current")
     assert s.actuator_sigma == 10.0 and s.current_speed.mean == 0.5
-    assert s.current_speed.mu == s0.current_speed.mu and s.current_horizontal_angle == s0.current_horizontal_angle
+    assert s.current_speed.mu == s0.current_speed.mu
+    assert s.current_horizontal_angle == s0.current_horizontal_angle
 
 
 @pytest.mark.parametrize("name", ["paper", "quick", "improved"])

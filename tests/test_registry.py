@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import re
 
-import numpy as np
 import pytest
 
 from uuvpid import registry
@@ -36,11 +35,4 @@ def test_tables_derive_from_the_registry():
     assert registry.spec("zzz").kind == "external"  # unknown names get a generic record
 
 
-def test_registry_loads_without_numba():
-    import subprocess
-    import sys
-
-    code = ("import sys, uuvpid.control.registry; "
-            "sys.exit(1 if any(m.startswith('numba') for m in sys.modules) else 0)")
-    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
-    assert np.isfinite(1.0)
+# that the registry loads without numba is checked with the other light modules in test_architecture.py

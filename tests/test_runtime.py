@@ -1,8 +1,6 @@
 """The deployable controller: JSON bundle export and the numpy-only runtime against the simulator."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -11,9 +9,9 @@ from uuvpid import load_vehicle
 from uuvpid.cli import main
 from uuvpid.control.closed_loop import rollout
 from uuvpid.control.controllers import LBPolicy, LyapunovPID
-from uuvpid.interop.export import bundle_from_controller, export_onnx
 from uuvpid.control.lyapunov import random_P
 from uuvpid.control.policy import forward
+from uuvpid.interop.export import bundle_from_controller, export_onnx
 from uuvpid.interop.runtime import Controller
 from uuvpid.physics.scenarios import sample_episodes
 
@@ -110,17 +108,11 @@ def test_bundle_is_self_describing_and_tamper_evident(tmp_path):
         Controller(b).step(np.zeros(5), np.zeros(6))
 
 
-def test_runtime_imports_numpy_only():
-    code = ("import sys, uuvpid.interop.runtime; "
-            "bad = [m for m in ('numba', 'scipy', 'matplotlib', 'tqdm') if m in sys.modules]; "
-            "print(','.join(bad))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "", f"uuvpid.interop.runtime pulled in {out.stdout.strip()}"
+# that the runtime imports numpy alone is checked with the other light modules in test_architecture.py
 
 
-def test_export_cli(tmp_path, capsys):
-    run = tmp_path / "run"
-    assert main(["train", "--config", "quick", "--epochs", "2", "--out", str(run), "--quiet"]) == 0
+def test_export_cli(tmp_path, capsys, trained_policy):
+    run = trained_policy.parent  # a quick run trained once per session (conftest.py); export only reads it
     out = tmp_path / "controller.json"
     assert main(["export", str(run), "--out", str(out), "--quiet"]) == 0
     rt = Controller.from_bundle(out)

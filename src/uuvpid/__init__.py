@@ -52,7 +52,8 @@ _PACKAGES = {"physics", "control", "learning", "study", "interop", "config", "ar
 _EXPORTS = {
     "BatchSimulator": "physics.simulator", "Trajectory": "physics.simulator",
     "simulate_open_loop": "physics.simulator", "simulate_closed_loop": "control.simulate",
-"Vehicle": "physics.vehicle",
+    "ClosedLoopResult": "control.simulate", "resolve_controller": "control.resolve",
+    "Vehicle": "physics.vehicle",
     "builtin_vehicles": "physics.vehicle", "load_vehicle": "physics.vehicle",
     "load_config": "config", "reproduce": "study.pipeline",
 }

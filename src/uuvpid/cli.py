@@ -221,12 +221,17 @@ def cmd_train(args) -> int:
 
 
 def _policies(specs: list[str]) -> dict:
-    from .learning.train import load_policy
+    """``--policy [NAME=]PATH`` options -> {name: controller}; a path is a policy file or a run
+    directory (in a reproduce run: its ``train/<NAME>/``), never a controller name."""
+    from .control.resolve import resolve_controller
 
     pols = {}
     for spec in specs or []:
         name, _, path = spec.rpartition("=")
-        pol = load_policy(path, variant=name or "lb")  # in a reproduce run: train/<name>/
+        if not Path(path).exists():  # a name such as 'naive' is not a policy
+            raise UsageError(f"--policy: {path!r} not found (expected a policy.npz file or a run "
+                             "directory)")
+        pol = resolve_controller(path, variant=name or "lb", argument="--policy")
         pols[name or pol.name] = pol
     return pols
 
@@ -299,13 +304,14 @@ def cmd_reproduce(args) -> int:
         if args.config in (None, "paper"):
             cfg = cfg.replace(name="quick")
     out = Path(args.out or f"runs/{cfg.name}")
+    extra = []
     if args.baseline:
-        from .interop.baseline import require_sb3
+        from .interop.baseline import DRLBaseline
 
-        require_sb3()  # the extra 'rl' is there, before hours of training
+        # checks the extra 'rl' is there, before hours of training
+        extra.append(DRLBaseline(args.baseline, args.baseline_steps))
     with _output_dir(out, args.overwrite, "run directory"):
-        res = reproduce(cfg, out, overwrite=args.overwrite, progress=_progress(args),
-                        baseline=args.baseline, baseline_steps=args.baseline_steps,
+        res = reproduce(cfg, out, overwrite=args.overwrite, progress=_progress(args), extra=extra,
                         say=lambda m: _say(args, m))
     _print_table(args, res["metrics"])
     _say(args, f"report: {res['report']}")
@@ -355,12 +361,47 @@ def cmd_seeds(args) -> int:
     return 0
 
 
-def cmd_baseline(args) -> int:
-    from .interop.baseline import train_baseline
-    from .study.evaluate import write_results
+def cmd_sweep(args) -> int:
+    """A sweep file's grid, one Ray task (or, serially, one call) per cell (docs/sweeps.md).
 
+    Everything is checked before a cell runs. --out is a new directory or one this command
+    wrote: a re-run there skips the finished cells. Exit code 1 when cells failed.
+    """
+    from .study.sweep import CellStore, check_sweep_dir, format_cells, load_sweep, make_executor, run_sweep
+
+    _int_flag(args, "cpus_per_cell", 1)
+    _int_flag(args, "max_retries", 0, 100)
+    sweep = load_sweep(args.sweep_file)
+    out = Path(args.out)
+    check_sweep_dir(out)
+    executor = make_executor(args.executor, address=args.address, cpus_per_cell=args.cpus_per_cell)
+    status = {c.id: CellStore(out).status(c.id) for c in sweep.cells}
+    n_done = sum(s == "done" for s in status.values())
+    _say(args, f"[sweep] {sweep.name}: {len(sweep.cells)} cells ({n_done} done, "
+               f"{len(sweep.cells) - n_done} to run), evaluated on {', '.join(sweep.scenarios)} "
+               f"(evaluation seed {sweep.evaluation_seed})")
+    _say(args, format_cells(sweep, status))
+    try:
+        res = run_sweep(sweep, out, executor, max_retries=args.max_retries, progress=_progress(args),
+                        say=lambda m: _say(args, m))
+    except KeyboardInterrupt:
+        print(f"uuvpid sweep: interrupted; the finished cells are kept in {out / 'cells'}: run the same "
+              "command again to continue", file=sys.stderr)
+        raise
+    _say(args, f"[sweep] {len(res.ran) - len(res.failed)} cell(s) run, {len(res.skipped)} already done, "
+               f"{len(res.failed)} failed; {res.wall_s:.1f} s; results: {out / 'results.csv'}, "
+               f"summary: {out / 'summary.md'}")
+    if res.failed:
+        print(f"uuvpid sweep: {len(res.failed)} cell(s) failed (errors in {out / 'summary.md'}); run the "
+              "same command again to retry them", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_baseline(args) -> int:
     from .fileio import atomic_write_text
-    from .interop.baseline import require_sb3
+    from .interop.baseline import require_sb3, train_baseline
+    from .study.evaluate import write_results
 
     _check_flags(args)
     cfg = _config(args)
@@ -432,15 +473,13 @@ def cmd_export(args) -> int:
 
 
 def cmd_simulate(args) -> int:
+    from .control.resolve import FIXED_CONTROLLERS, resolve_controller
     from .control.simulate import simulate_closed_loop
-    from .study.metrics import squared_error
-
-    from .artifacts import load_policy
-
     from .fileio import npz_path
     from .physics.kinematics import check_pose
     from .physics.scenarios import get_scenario
     from .physics.vehicle import load_vehicle
+    from .study.metrics import squared_error
 
     _check_flags(args)
     eta0 = None
@@ -466,15 +505,13 @@ def cmd_simulate(args) -> int:
         if out.exists() and not args.overwrite:
             raise UsageError(f"--out: {out} already exists (pass --overwrite to replace it)")
     ctrl = args.controller
-    if ctrl not in ("naive", "naive_alpha_paper") and not Path(ctrl).exists():
-        raise UsageError(f"--controller: {ctrl!r} is neither naive, naive_alpha_paper nor a policy "
-                         "file or run directory")
+    if ctrl not in FIXED_CONTROLLERS and not Path(ctrl).exists():  # before the vehicle is read
+        resolve_controller(ctrl, argument="--controller")  # raises, naming the option
     load_vehicle(args.vehicle)
     if args.model is not None:
         load_vehicle(args.model)
     get_scenario(args.scenario)
-    if ctrl not in ("naive", "naive_alpha_paper"):
-        ctrl = load_policy(ctrl)
+    ctrl = resolve_controller(ctrl, argument="--controller")
     if eta0 is None:
         rng = np.random.default_rng(args.seed)
         eta0 = rng.uniform(-1, 1, 6) * np.array([1, 1, 1, 0.1, 0.1, 0.5])
@@ -483,19 +520,19 @@ def cmd_simulate(args) -> int:
     e2 = squared_error(tr.eta)
     _say(args, f"{args.steps} steps ({args.steps * 0.05:.1f} s) of {args.controller} on {args.vehicle}, "
                f"scenario {args.scenario if isinstance(args.scenario, str) else args.scenario.name}")
-    k_div = int(np.asarray(tr.extras.get("diverged_step", -1)).ravel()[0])
+    k_div = int(tr.diverged_step)
     if k_div >= 0:  # a result, not a crash: say where it stopped
         _say(args, f"  diverged at step {k_div} ({k_div * 0.05:.2f} s): the state left the bounds of "
                    "uuvpid.control.closed_loop (or became NaN); the trajectory stops there")
         if out is not None:
-            written = tr.save_npz(out)
+            written = tr.save(out)
             _say(args, f"  trajectory: {written}")
         return 0
     _say(args, f"  MSE {e2[1:].mean():.4g}, final MSE {e2[-max(1, args.steps // 10):].mean():.4g}, "
                f"state stability {100 * np.mean((tr.V > 0) & (tr.V_dot < 0)):.1f} %")
     _say(args, "  final eta: " + ", ".join(f"{x:+.4f}" for x in tr.eta[-1]))
     if out is not None:
-        written = tr.save_npz(out)
+        written = tr.save(out)
         _say(args, f"  trajectory: {written}")
     return 0
 
@@ -591,6 +628,21 @@ def _parser() -> argparse.ArgumentParser:
     sd.add_argument("--episodes", type=int, help="override evaluate.episodes")
     sd.add_argument("--overwrite", action="store_true", help="reuse an existing output directory")
     sd.set_defaults(func=cmd_seeds)
+
+    sw = sub.add_parser("sweep", help="a grid of trainings (seeds, variants, config keys) on Ray or "
+                                      "serially; resumable, with statistics across seeds")
+    sw.add_argument("sweep_file", metavar="SWEEP.toml", help="the sweep file (docs/sweeps.md §1)")
+    sw.add_argument("--out", required=True, metavar="DIR",
+                    help="sweep directory; running again with the same DIR skips the finished cells")
+    sw.add_argument("--executor", choices=["ray", "serial"], default="ray",
+                    help="ray (default: one Ray task per cell) or serial (in this process, for debugging)")
+    sw.add_argument("--address", metavar="ADDR",
+                    help="a running Ray cluster: auto or host:port (default: start a local Ray instance)")
+    sw.add_argument("--cpus-per-cell", type=int, default=1, metavar="N", help="CPUs per cell (default 1)")
+    sw.add_argument("--max-retries", type=int, default=2, metavar="K",
+                    help="retries of a cell that fails before it is recorded as failed (default 2)")
+    common(sw, config=False)
+    sw.set_defaults(func=cmd_sweep)
 
     bl = sub.add_parser("baseline", help="DRL baseline: SAC or PPO tunes the same PID (extra 'rl')")
     bl.add_argument("algo", choices=["sac", "ppo"])

@@ -12,16 +12,99 @@ from pathlib import Path
 
 import numpy as np
 
-from ..artifacts import load_policy
 from ..constants import CONTROL_DT, DEFAULT_SUBSTEPS
 from ..physics.kinematics import check_pose
 from ..physics.scenarios import Episodes, sample_episodes
 from ..physics.simulator import Trajectory
 from ..physics.vehicle import load_vehicle
 from .closed_loop import rollout
-from .controllers import LyapunovPID
+from .resolve import resolve_controller
 
-__all__ = ["simulate_closed_loop"]
+__all__ = ["ClosedLoopResult", "LOGGED", "simulate_closed_loop"]
+
+# The quantities a closed-loop result logs besides t, eta and nu (docs/training_and_evaluation.md §7).
+LOGGED = ("tau_cmd", "action", "alpha", "V", "V_dot", "V_next", "margins", "lmin_PQ", "paper_ok",
+          "cost", "diverged_step")
+
+
+def _logged(key: str, doc: str) -> property:
+    """A read-only attribute for one logged quantity, kept in ``extras`` (where `Trajectory` and
+    older scripts look for it)."""
+    def get(self):
+        try:
+            return self.extras[key]
+        except KeyError:  # an AttributeError, so that getattr(result, key, default) works
+            raise AttributeError(f"{type(self).__name__} has no logged {key!r}") from None
+
+    return property(get, doc=doc)
+
+
+class ClosedLoopResult(Trajectory):
+    """Time, states and every logged quantity of a closed-loop run (`simulate_closed_loop`).
+
+    A `Trajectory` (``t``, ``eta``, ``nu``, ``extras``, ``save_npz``, ``load_npz`` work as
+    before) whose logged quantities are also attributes. Shapes: the batch shape ``(...)`` first
+    (empty for one episode), T control steps.
+
+    Attributes
+    ----------
+    t : (T + 1,) sample times [s];  eta, nu : (..., T + 1, 6) true pose [m, rad], velocity [m/s, rad/s]
+    tau_cmd : (..., T, 6) body wrench commands [N, N m];  action : (..., T, 19) applied parameters
+    alpha, V, V_dot, V_next : (..., T);  margins : (..., T, 5);  lmin_PQ : (..., T, 2)
+    paper_ok : (..., T) bool;  cost : (...) [m^2, rad^2];  diverged_step : (...) int, -1 if none
+
+    As python-control's ``TimeResponseData.plot`` delegates to its plotting module, `plot`
+    delegates to `uuvpid.study.plots.plot_closed_loop` (docs/architecture.md §5).
+    """
+
+    tau_cmd = _logged("tau_cmd", "Body wrench commands (..., T, 6) [N, N m].")
+    action = _logged("action", "Applied gain-map parameters (..., T, 19) (NaN for fixed gains).")
+    alpha = _logged("alpha", "alpha of the Lyapunov function per step (..., T).")
+    V = _logged("V", "V(x_k; g_k) (..., T).")
+    V_dot = _logged("V_dot", "Frozen-gain dV/dt (..., T) [V per s].")
+    V_next = _logged("V_next", "V(x_{k+1}; g_k) (..., T).")
+    margins = _logged("margins", "Constraint margins c1..c5 (..., T, 5).")
+    lmin_PQ = _logged("lmin_PQ", "lmin sym(P) of V and lmin(Q) of the local V_dot form (..., T, 2).")
+    paper_ok = _logged("paper_ok", "The paper's check (all 19 parameters > 0) per step (..., T) bool.")
+    cost = _logged("cost", "Sum over the steps of 1/6 sum_i e_i^2 (...) [m^2, rad^2]; inf if diverged.")
+    diverged_step = _logged("diverged_step", "Index in eta of the first state out of bounds (...), "
+                                             "-1 if none.")
+
+    @property
+    def dt(self) -> float:
+        """The control period [s]."""
+        return float(self.t[1] - self.t[0]) if len(self.t) > 1 else CONTROL_DT
+
+    def save(self, path: str | Path) -> Path:
+        """Write the result to an .npz file, atomically (`uuvpid.fileio`); returns the path written.
+
+        ``.npz`` is appended to a name without it, as ``np.savez`` does.
+        """
+        return self.save_npz(path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> ClosedLoopResult:
+        """Read a file written by `save` (or by ``uuvpid simulate --out``).
+
+        Raises ValueError naming the file if it is unreadable or lacks a logged quantity.
+        """
+        from ..fileio import load_npz
+
+        d = load_npz(path, "closed-loop result file")
+        missing = [k for k in ("t", "eta", "nu", *LOGGED) if k not in d]
+        if missing:
+            raise ValueError(f"{path}: not a closed-loop result file (missing {', '.join(missing)})")
+        return cls(t=d.pop("t"), eta=d.pop("eta"), nu=d.pop("nu"), extras=d)
+
+    def plot(self, *, episode: int = 0, title: str | None = None, axes=None, path=None):
+        """Draw pose error, V and V_dot, and alpha against time (`uuvpid.study.plots.plot_closed_loop`).
+
+        ``episode`` picks one episode of a batch; ``axes`` (3 Axes) draws into existing panels;
+        ``path`` also writes the figure (atomically). Returns the matplotlib `Figure`.
+        """
+        from ..study.plots import plot_closed_loop  # the study layer is above this one: import late
+
+        return plot_closed_loop(self, episode=episode, title=title, axes=axes, path=path)
 
 
 def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller="naive",
@@ -39,9 +122,10 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
         Initial body velocity (zero if omitted).
     steps : int
         Control steps (0.05 s each).
-    controller : str or controller object
-        ``"naive"``, ``"naive_alpha_paper"``, a trained policy (an `LBPolicy`, a ``policy.npz``
-        path or a run directory), or any object of `uuvpid.control.controllers` (``PD()``, ``FixedWrench()``).
+    controller : str, path or controller object
+        Anything `uuvpid.control.resolve.resolve_controller` takes: ``"naive"``,
+        ``"naive_alpha_paper"``, a ``policy.npz`` path or a run directory, or a controller object
+        with ``kernel(batch)`` (an `LBPolicy`, ``PD()``, ``FixedWrench()``, ...).
     scenario : str or Scenario
         Disturbances (`uuvpid.physics.scenarios`); the initial pose is ``eta0``, not drawn.
     seed : int
@@ -51,17 +135,20 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
 
     Returns
     -------
-    Trajectory
-        ``t`` (steps + 1,), ``eta``, ``nu`` (..., steps + 1, 6) true states at every control step,
-        and extras ``tau_cmd``, ``action``, ``alpha``, ``V``, ``V_dot``, ``V_next``, ``margins``,
-        ``paper_ok``, ``cost`` and ``diverged_step`` (the batch shape first). ``diverged_step`` is
-        the index in ``eta`` of the first state outside the divergence bounds (module docstring),
-        -1 if none; from there on every array holds NaN and ``cost`` is +inf.
+    ClosedLoopResult
+        A `Trajectory`: ``t`` (steps + 1,), ``eta``, ``nu`` (..., steps + 1, 6) true states at
+        every control step, and the logged quantities (`LOGGED`: ``tau_cmd``, ``action``,
+        ``alpha``, ``V``, ``V_dot``, ``V_next``, ``margins``, ``lmin_PQ``, ``paper_ok``, ``cost``,
+        ``diverged_step``, the batch shape first) as attributes and in ``extras``.
+        ``diverged_step`` is the index in ``eta`` of the first state outside the divergence bounds
+        (`uuvpid.control.closed_loop`), -1 if none; from there on every array holds NaN and
+        ``cost`` is +inf.
 
     Raises
     ------
     ValueError
-        For NaN or inf in ``eta0`` or ``nu0`` (named), bad shapes, or a pitch at +-90 deg.
+        For NaN or inf in ``eta0`` or ``nu0`` (named), bad shapes, a pitch at +-90 deg, or a
+        ``controller`` that names no controller (named).
     """
     plant = load_vehicle(vehicle)
     mdl = plant if model is None else load_vehicle(model)
@@ -85,24 +172,19 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
     check_pose(e0, "eta0")  # the one pose guard: finite, pitch away from +-90 deg
     B = e0.shape[0]
-    if isinstance(controller, str) and controller in ("naive", "naive_alpha_paper"):
-        ctrl = LyapunovPID.naive("paper" if controller == "naive_alpha_paper" else "corrected")
-    elif isinstance(controller, (str, Path)):
-        ctrl = load_policy(controller)
-    else:
-        ctrl = controller
-    if not hasattr(ctrl, "kernel"):
-        raise ValueError(f"controller: expected 'naive', a policy path or a controller object, got {controller!r}")
+    ctrl = resolve_controller(controller, argument="controller")
+    if not hasattr(ctrl, "kernel"):  # a step controller (act) needs the stepped loop of evaluate
+        raise ValueError(f"controller: expected a compiled controller (with kernel(batch)), got "
+                         f"{type(ctrl).__name__}")
     ep = sample_episodes(scenario, B, int(steps), plant.n_thrusters, np.random.default_rng(seed),
                          CONTROL_DT, eta0=e0)
     if nu0 is not None:
         ep = Episodes(**{**ep.__dict__, "nu0": np.broadcast_to(np.asarray(nu0, float), (B, 6)).copy()})
     r = rollout(plant, ctrl.kernel(B), ep, model=mdl, log=2, substeps=substeps)
-    extras = {k: getattr(r, k) for k in ("tau_cmd", "action", "alpha", "V", "V_dot", "V_next",
-                                         "margins", "lmin_PQ", "paper_ok")}
-    extras["cost"] = r.cost
-    extras["diverged_step"] = r.diverged_step
+    extras = {k: getattr(r, k) for k in LOGGED}
+    eta, nu = r.eta, r.nu
+    assert eta is not None and nu is not None  # logged at log=2
     if single:
         extras = {k: v[0] for k, v in extras.items()}
-        return Trajectory(t=r.t, eta=r.eta[0], nu=r.nu[0], extras=extras)
-    return Trajectory(t=r.t, eta=r.eta, nu=r.nu, extras=extras)
+        return ClosedLoopResult(t=r.t, eta=eta[0], nu=nu[0], extras=extras)
+    return ClosedLoopResult(t=r.t, eta=eta, nu=nu, extras=extras)

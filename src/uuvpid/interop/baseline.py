@@ -3,10 +3,15 @@
 The agent (stable-baselines3, optional extra ``rl``) is trained on the gymnasium environment
 `uuvpid.interop.envs.RexROV2SetpointEnv` (gains mode: the action is the LB PID's a = [Lambda1..3, eps],
 the reward minus the paper's per-step cost), on the training scenario of the config. It is then
-evaluated exactly like `uuvpid.study.evaluate`: the same scenarios, the same episodes (the evaluation's
-random streams, so its numbers sit beside the CEM-tuned PID's in one table), the same metrics.
+evaluated by `uuvpid.study.evaluate.evaluate` itself: wrapped as a step controller
+(`AgentController`), it runs on the same scenarios and episodes as the CEM-tuned PID (the
+evaluation's random streams, so its numbers sit beside them in one table), with the same metrics.
 
     uuvpid baseline sac --steps 20000 --out runs/sac
+
+`DRLBaseline` is the same training as an extra controller of `uuvpid.study.pipeline.reproduce`
+(``uuvpid reproduce --baseline sac``): the study layer gets an object that trains and returns a
+controller, and never imports this module (docs/architecture.md §1).
 """
 
 from __future__ import annotations
@@ -17,18 +22,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..control.closed_loop import LoopStepper
 from ..config import Config
 from ..control.controllers import ActionPID
-from ..study.metrics import episode_metrics, summarize
-from ..control.policy import DEFAULT_INPUT_SCALE
-from ..physics.scenarios import sample_episodes
 from ..control.lyapunov import make_P
-from ..physics.vehicle import load_vehicle
+from ..control.policy import DEFAULT_INPUT_SCALE
 
-__all__ = ["ALGORITHMS", "evaluate_agent", "train_baseline"]
+__all__ = ["ALGORITHMS", "AgentController", "DRLBaseline", "require_sb3", "train_agent",
+           "train_baseline"]
 
 ALGORITHMS = ("sac", "ppo")
+ACTION_BOUND = 10.0  # the agents' action space [-10, 10]^19: finite, as stable-baselines3 needs
 
 
 def require_sb3():
@@ -41,67 +44,66 @@ def require_sb3():
     return sb3
 
 
-def evaluate_agent(agent, config: Config, name: str, *, scaled_observations: bool = False,
-                   action_bound: float = 10.0) -> tuple[dict, dict]:
-    """Evaluate a trained agent (``predict(obs (B, 18), deterministic=True)``) like `evaluate`.
+class AgentController:
+    """A trained agent as a step controller of `uuvpid.study.evaluate` (its `StepController`).
 
-    Returns ``({scenario: {name: metrics}}, {"scenario__name": time series})`` in the layout of
-    `uuvpid.study.evaluate` (`uuvpid.study.evaluate.write_results` writes them; `uuvpid plot` reads them).
+    Parameters
+    ----------
+    agent : object
+        ``predict(obs (B, 18) float32, deterministic=True) -> (action (B, 19), state)``, as a
+        stable-baselines3 model has.
+    scale : ndarray, shape (18,)
+        Multiplies the observation before the agent sees it (the scaling it was trained with;
+        ones for raw observations).
+    action_bound : float
+        The agent's actions are clipped to [-bound, bound] (its action space).
+    pid : ActionPID, optional
+        The gain map the actions drive (default: the evaluation config's policy settings).
+    name : str
+        The controller name in metrics.json.
     """
-    plant, model = load_vehicle(config.vehicle.plant), load_vehicle(config.vehicle.model)
+
+    def __init__(self, agent, scale, action_bound: float, *, pid: ActionPID | None = None,
+                 name: str = "drl"):
+        scale = np.asarray(scale, dtype=float)
+        if scale.shape != (18,) or not np.all(np.isfinite(scale)):
+            raise ValueError(f"scale: expected 18 finite numbers, got shape {scale.shape}")
+        if not (np.isfinite(action_bound) and action_bound > 0):
+            raise ValueError(f"action_bound: expected a finite number > 0, got {action_bound!r}")
+        self.agent, self.scale, self.action_bound = agent, scale, float(action_bound)
+        self.pid, self.name = pid, name
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        """The agent's deterministic action (B, 19) for the observations x (B, 18), clipped."""
+        a, _ = self.agent.predict((np.asarray(observation) * self.scale).astype(np.float32),
+                                  deterministic=True)
+        return np.clip(np.asarray(a, dtype=float), -self.action_bound, self.action_bound)
+
+
+def _pid(config: Config) -> ActionPID:
+    """The gain map of the environment the agent was trained on: the config's policy settings."""
     pc = config.policy
-    ctrl = ActionPID(make_P(pc.P_kind, pc.P_seed, pc.P_max_cond), alpha_mode=pc.alpha_mode, positive_actions=pc.positive_actions)
-    E, T = config.evaluate.episodes, config.evaluate.steps
-    scenarios = config.evaluate.scenarios
-    streams = np.random.SeedSequence([config.seed, 1]).spawn(len(scenarios))  # as evaluate()
-    scale = DEFAULT_INPUT_SCALE if scaled_observations else np.ones(18)
-    metrics, series = {}, {}
-    for sname, ss in zip(scenarios, streams):
-        ep = sample_episodes(config.scenario(sname), E, T, plant.n_thrusters,
-                             np.random.default_rng(ss), config.sim.dt)
-        loop = LoopStepper(plant, ctrl, E, model=model, dt=config.sim.dt, substeps=config.sim.substeps)
-        obs = loop.reset(ep)
-        eta = np.empty((E, T + 1, 6))
-        eta[:, 0] = loop.eta
-        logs = {k: np.empty((E, T)) for k in ("V", "V_dot", "V_next", "alpha")}
-        lmin_PQ = np.empty((E, T, 2))
-        margins, paper = np.empty((E, T, 5)), np.empty((E, T), bool)
-        for k in range(T):
-            a, _ = agent.predict((obs * scale).astype(np.float32), deterministic=True)
-            info = loop.step(np.clip(a, -action_bound, action_bound), metrics=True)
-            obs = loop.observe() if k + 1 < T else obs
-            eta[:, k + 1] = loop.eta
-            for key in logs:
-                logs[key][:, k] = info[key]
-            margins[:, k], paper[:, k] = info["margins"], info["paper_ok"]
-            lmin_PQ[:, k] = info["lmin_PQ"]
-        per = episode_metrics(eta, logs["V"], logs["V_dot"], paper, margins)
-        metrics[sname] = {name: summarize(per, T)}
-        fd = (logs["V_next"] - logs["V"]) / config.sim.dt
-        metrics[sname][name].update({"P_posdef_pct": float(100 * np.mean(lmin_PQ[..., 0] > 0)),
-                                     "Q_posdef_pct": float(100 * np.mean(lmin_PQ[..., 1] > 0)),
-                                     "fd_sign_agreement_pct": float(100 * np.mean(np.sign(fd) == np.sign(logs["V_dot"])))})
-        f32 = lambda x: np.asarray(x, dtype=np.float32)  # noqa: E731
-        series[f"{sname}__{name}"] = {"eta": f32(eta), "V": f32(logs["V"]), "V_dot": f32(logs["V_dot"]),
-                                      "V_next": f32(logs["V_next"]), "lmin_PQ": f32(lmin_PQ),
-                                      "alpha": f32(logs["alpha"]), "margins": f32(margins),
-                                      "paper_ok": paper, "rigorous_ok": np.all(margins > 0, axis=-1),
-                                      "state_ok": (logs["V"] > 0) & (logs["V_dot"] < 0)}
-    return metrics, series
+    return ActionPID(make_P(pc.P_kind, pc.P_seed, pc.P_max_cond), alpha_mode=pc.alpha_mode,
+                     positive_actions=pc.positive_actions)
 
 
-def train_baseline(algo: str, config: Config, steps: int, out_dir: str | Path, *,
-                   scaled_observations: bool = True) -> dict:
-    """Train SAC or PPO for ``steps`` environment steps, save the agent in ``out_dir``, evaluate it.
-
-    Returns ``{"metrics", "series", "train_wall_s", "eval_wall_s", ...}``. Observations are scaled
-    to O(1) by default (raw momenta ~1e3 are hard on a neural-network agent); actions are the raw
-    19 parameters.
-    """
+def _check(algo: str, steps) -> None:
     if algo not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algo!r}; choose from {', '.join(ALGORITHMS)}")
-    if steps < 1:
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ValueError(f"--steps must be >= 1, got {steps}")
+
+
+def train_agent(algo: str, config: Config, steps: int, out_dir: str | Path, *,
+                scaled_observations: bool = True) -> tuple[AgentController, dict]:
+    """Train SAC or PPO for ``steps`` environment steps and save it as ``out_dir/<algo>_agent.zip``.
+
+    Returns the agent as an `AgentController` named ``drl_<algo>`` and the facts of the run
+    (``algorithm``, ``steps``, ``train_wall_s``, ``config_hash``, ``scaled_observations``).
+    Observations are scaled to O(1) by default (raw momenta ~1e3 are hard on a neural-network
+    agent); actions are the raw 19 parameters.
+    """
+    _check(algo, steps)
     sb3 = require_sb3()
     from .envs import RexROV2SetpointEnv
 
@@ -112,7 +114,7 @@ def train_baseline(algo: str, config: Config, steps: int, out_dir: str | Path, *
                              vehicle=config.vehicle.plant, model=config.vehicle.model,
                              episode_steps=config.train.steps, scaled_observations=scaled_observations,
                              positive_actions=pc.positive_actions, alpha_mode=pc.alpha_mode,
-                             P_seed=pc.P_seed, P_kind=pc.P_kind)
+                             P_seed=pc.P_seed, P_kind=pc.P_kind, action_bound=ACTION_BOUND)
     cls = {"sac": sb3.SAC, "ppo": sb3.PPO}[algo]
     kw = {"learning_starts": min(1000, max(1, steps // 10))} if algo == "sac" else {
         "n_steps": min(2048, max(64, steps // 4)), "batch_size": 64}
@@ -121,14 +123,57 @@ def train_baseline(algo: str, config: Config, steps: int, out_dir: str | Path, *
     agent.learn(total_timesteps=steps, progress_bar=False)
     train_wall = time.perf_counter() - t0
     agent.save(out / f"{algo}_agent.zip")
-    name = f"drl_{algo}"
-    t1 = time.perf_counter()
-    metrics, series = evaluate_agent(agent, config, name, scaled_observations=scaled_observations,
-                                     action_bound=float(env.action_space.high[0]))
-    info = {"algorithm": algo, "steps": steps, "train_wall_s": round(train_wall, 2),
-            "eval_wall_s": round(time.perf_counter() - t1, 2), "config_hash": config.hash(),
-            "scaled_observations": scaled_observations}
+    ctrl = AgentController(agent, DEFAULT_INPUT_SCALE if scaled_observations else np.ones(18),
+                           ACTION_BOUND, pid=_pid(config), name=f"drl_{algo}")
+    info = {"algorithm": algo, "steps": int(steps), "train_wall_s": round(train_wall, 2),
+            "config_hash": config.hash(), "scaled_observations": scaled_observations}
+    return ctrl, info
+
+
+def _write_facts(out: Path, info: dict) -> None:
     from ..fileio import atomic_write_text
 
     atomic_write_text(out / "baseline.json", json.dumps(info, indent=2) + "\n")
-    return {"metrics": metrics, "series": series, **info}
+
+
+def train_baseline(algo: str, config: Config, steps: int, out_dir: str | Path, *,
+                   scaled_observations: bool = True) -> dict:
+    """Train SAC or PPO (`train_agent`), save the agent in ``out_dir``, evaluate it (`evaluate`).
+
+    Returns ``{"metrics", "series", "algorithm", "steps", "train_wall_s", "eval_wall_s", ...}``:
+    the metrics ``{scenario: {"drl_<algo>": ...}}`` and time series ``{"scenario__drl_<algo>":
+    ...}`` in the layout of `uuvpid.study.evaluate` (no floor; `write_results` writes them).
+    """
+    from ..study.evaluate import evaluate
+
+    ctrl, info = train_agent(algo, config, steps, out_dir, scaled_observations=scaled_observations)
+    res = evaluate(config, controllers={ctrl.name: ctrl}, floor=False, raise_if_all_diverged=False)
+    info["eval_wall_s"] = round(res.wall_s, 2)
+    _write_facts(Path(out_dir), info)
+    return {"metrics": res.metrics, "series": res.timeseries, **info}
+
+
+class DRLBaseline:
+    """A DRL baseline as an extra controller of `uuvpid.study.pipeline.reproduce`.
+
+    Checks the algorithm, the step budget and the optional extra ``rl`` when built (so a study
+    fails before its training, not after); `train` trains the agent into ``out_dir`` and returns
+    it as a step controller with the facts of the run.
+    """
+
+    def __init__(self, algo: str, steps: int = 20000, *, scaled_observations: bool = True):
+        _check(algo, steps)
+        require_sb3()
+        self.algo, self.steps, self.scaled_observations = algo, int(steps), scaled_observations
+        self.name = f"drl_{algo}"
+
+    def describe(self) -> str:
+        """One line of progress for the study."""
+        return f"{self.algo.upper()} for {self.steps} environment steps"
+
+    def train(self, config: Config, out_dir: str | Path) -> tuple[AgentController, dict]:
+        """Train the agent (`train_agent`) into ``out_dir``; returns (controller, run facts)."""
+        ctrl, info = train_agent(self.algo, config, self.steps, out_dir,
+                                 scaled_observations=self.scaled_observations)
+        _write_facts(Path(out_dir), info)
+        return ctrl, info

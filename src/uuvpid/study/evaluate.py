@@ -12,8 +12,8 @@ Files written to the run directory: ``metrics.json`` (``{scenario: {controller: 
 final_mse, ..., episodes, steps}}}``) and ``timeseries.npz`` with, for each ``{scenario}__{controller}``:
 ``eta`` (E, T+1, 6), ``V``, ``V_dot``, ``V_next`` (E, T), ``paper_ok``, ``rigorous_ok``, ``state_ok``
 (E, T) bool, ``margins`` (E, T, 5), ``lmin_PQ`` (E, T, 2), ``alpha`` (E, T), all float32 except the
-flags. Besides the keys of docs/training_and_evaluation.md, ``metrics.json`` carries diagnostics: ``P_posdef_pct`` and
-``Q_posdef_pct`` (% of steps with sym(P) of V, and the local V_dot form Q, positive definite) and
+flags. Besides the keys of docs/training_and_evaluation.md, ``metrics.json`` carries diagnostics:
+``P_posdef_pct`` and ``Q_posdef_pct`` (% of steps with sym(P) of V, and the local V_dot form Q, positive definite) and
 ``fd_sign_agreement_pct`` (analytic V_dot vs the frozen-gain finite difference).
 
 Divergence is a result: an episode whose state leaves the bounds of `uuvpid.control.closed_loop` stops
@@ -23,27 +23,41 @@ are over its other episodes, with ``diverged`` (the count; present only when non
 episodes; paired ratios skip an episode that diverged under either controller. `evaluate` raises
 ValueError only when every episode of every controller diverged. ``metrics.json`` is strict JSON:
 NaN and inf (a mean over no episode, say) are written as null.
+
+Controllers: a name (``naive``, ``lb``, ...; `make_controller` with the trained policies) or any
+object of one of two protocols. A `CompiledController` (``kernel(batch)``: every controller of
+`uuvpid.control.controllers`) runs in the compiled loop, `uuvpid.control.closed_loop.rollout`. A
+`StepController` (``act(observation (B, 18)) -> action (B, 19)``: an RL agent, say) runs step by
+step through `uuvpid.control.closed_loop.LoopStepper`, its actions going through the gain map of an
+`ActionPID`, on the same episodes; its logs are gathered into the same `RolloutLog`, so the metrics
+and the time series come out of the same code.
 """
 
 from __future__ import annotations
 
 import json
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from ..control.closed_loop import rollout
 from ..config import TUNED_VARIANTS, VARIANTS, Config
-from ..control.controllers import ConstantGains, LBPolicy, LyapunovPID
+from ..constants import N_ACTION
+from ..control.closed_loop import LoopStepper, RolloutLog, rollout
+from ..control.controllers import ActionPID, ConstantGains, ControllerKernel, LBPolicy
+from ..control.lyapunov import make_P
+from ..control.resolve import FIXED_CONTROLLERS, resolve_controller
 from ..fileio import atomic_savez, atomic_write_text
-from .metrics import NON_CONTROLLER_KEYS, add_paired_statistics, episode_metrics, summarize
-from ..physics.scenarios import sample_episodes
+from ..physics.scenarios import Episodes, sample_episodes
 from ..physics.vehicle import load_vehicle
+from .metrics import NON_CONTROLLER_KEYS, add_paired_statistics, episode_metrics, squared_error, summarize
 
-__all__ = ["EvalResult", "evaluate", "make_controller", "pick_tuned"]
+__all__ = ["CompiledController", "EvalResult", "StepController", "evaluate", "make_controller",
+           "pick_tuned", "step_rollout"]
 
 TRAINED = tuple(VARIANTS)
 
@@ -54,22 +68,126 @@ def pick_tuned(policies: dict, validation_costs: dict) -> str | None:
     return min(have, key=lambda v: validation_costs[v]) if have else None
 
 
+@runtime_checkable
+class CompiledController(Protocol):
+    """A controller of the compiled loop: every class of `uuvpid.control.controllers`."""
+
+    def kernel(self, batch: int) -> ControllerKernel:
+        """Its arrays for ``batch`` vehicles (`uuvpid.control.controllers.ControllerKernel`)."""
+
+
+@runtime_checkable
+class StepController(Protocol):
+    """A controller that gives the 19 gain-map parameters of every step from outside (an RL agent).
+
+    ``act`` gets the observation x = [p, eta, I] (B, 18) of `LoopStepper.observe` (measured state;
+    rows of diverged episodes are NaN, their actions are ignored) and returns the raw actions
+    a = [Lambda1, Lambda2, Lambda3, eps] (B, 19). The actions go through the gain map of the
+    controller's ``pid`` attribute (an `ActionPID`) if it has one, else of the config's policy
+    settings (P, alpha mode, positive actions), as for the trained LB PIDs.
+    """
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        """Actions (B, 19) for the observations (B, 18)."""
+
+
+def _is_step(ctrl) -> bool:
+    # ``act`` wins over ``kernel``: a step controller may expose the kernel of the PID it drives
+    return callable(getattr(ctrl, "act", None))
+
+
 def make_controller(name: str, policies: dict, deterministic: bool = False):
-    """The controller object for a name of `uuvpid.config.CONTROLLERS`."""
-    if name == "naive":
-        return LyapunovPID.naive()
-    if name == "naive_alpha_paper":
-        return LyapunovPID.naive(alpha_mode="paper")
+    """The controller object for a name of `uuvpid.config.CONTROLLERS`.
+
+    ``policies`` maps names to trained controllers: objects (an `LBPolicy`, a `ConstantGains`, a
+    step controller...) or their policy files / run directories (read by
+    `uuvpid.control.resolve.resolve_controller`, variant ``name``). A sampling `LBPolicy` takes
+    ``deterministic``; constant and residual controllers are deterministic anyway.
+    """
+    if name in FIXED_CONTROLLERS:
+        return resolve_controller(name)
     if name == "lb_deterministic":  # the trained lb policy, its mean action instead of samples
         if "lb" not in policies:
             raise ValueError("controller 'lb_deterministic' needs the trained 'lb' policy")
-        return replace(policies["lb"], deterministic=True, name=name)
+        return replace(make_controller("lb", policies), deterministic=True, name=name)
     if name in policies:
-        pol = policies[name]
-        if isinstance(pol, ConstantGains) or getattr(pol, "offset", None) is not None:
+        pol = resolve_controller(policies[name], variant=name, argument=f"policy {name!r}")
+        if isinstance(pol, ConstantGains) or (isinstance(pol, LBPolicy) and pol.offset is not None):
             return replace(pol, name=name)  # constant and residual controllers are deterministic
-        return replace(pol, deterministic=deterministic, name=name)
+        if isinstance(pol, LBPolicy):
+            return replace(pol, deterministic=deterministic, name=name)
+        return pol  # any other controller object, as it is
     raise ValueError(f"controller {name!r}: no trained policy given (have: {', '.join(policies) or 'none'})")
+
+
+def _default_pid(config: Config) -> ActionPID:
+    """The gain map a step controller's actions go through: the config's policy settings."""
+    pc = config.policy
+    return ActionPID(make_P(pc.P_kind, pc.P_seed, pc.P_max_cond), alpha_mode=pc.alpha_mode,
+                     positive_actions=pc.positive_actions)
+
+
+def step_rollout(plant, controller, episodes: Episodes, *, pid: ActionPID, model=None,
+                 dt: float, substeps: int) -> RolloutLog:
+    """Run a `StepController` on B episodes of T steps through `LoopStepper`, logging as `rollout`.
+
+    Parameters
+    ----------
+    plant, model : Vehicle
+    controller : StepController
+        ``act(x (B, 18)) -> a (B, 19)``, called once per control step.
+    episodes : Episodes
+        Initial states and pre-drawn disturbances (the action noise is not used: the actions are
+        the controller's).
+    pid : ActionPID
+        The gain map and PID law the actions drive.
+    dt : float
+        Control period [s].
+    substeps : int
+        RK4 substeps per control period.
+
+    Returns
+    -------
+    RolloutLog
+        With every log of ``rollout(..., log=2)``: ``eta``, ``nu`` (B, T + 1, 6), ``tau_cmd``,
+        ``action``, ``alpha``, ``V``, ``V_dot``, ``V_next``, ``margins``, ``lmin_PQ``,
+        ``paper_ok``; ``cost`` (B,) (+inf for a diverged episode) and ``diverged_step`` (B,),
+        NaN from the diverged state on as in `rollout` (`LoopStepper` stops such a row).
+    """
+    B, T = episodes.batch, episodes.steps
+    loop = LoopStepper(plant, pid, B, model=model, dt=dt, substeps=substeps)
+    obs = loop.reset(episodes)
+    log = {"eta": np.empty((B, T + 1, 6)), "nu": np.empty((B, T + 1, 6)),
+           "tau_cmd": np.empty((B, T, 6)), "action": np.empty((B, T, N_ACTION)),
+           "alpha": np.empty((B, T)), "V": np.empty((B, T)), "V_dot": np.empty((B, T)),
+           "V_next": np.empty((B, T)), "margins": np.empty((B, T, 5)),
+           "lmin_PQ": np.empty((B, T, 2)), "paper_ok": np.empty((B, T), np.bool_)}
+    log["eta"][:, 0], log["nu"][:, 0] = loop.eta, loop.nu
+    for k in range(T):
+        a = np.asarray(controller.act(obs), dtype=float)
+        if a.shape != (B, N_ACTION):
+            raise ValueError(f"controller {getattr(controller, 'name', type(controller).__name__)!r}: "
+                             f"act() returned shape {a.shape}, expected ({B}, {N_ACTION})")
+        info = loop.step(a, metrics=True)
+        for key in ("tau_cmd", "action", "alpha", "V", "V_dot", "V_next", "margins", "lmin_PQ",
+                    "paper_ok"):
+            log[key][:, k] = info[key]
+        log["eta"][:, k + 1], log["nu"][:, k + 1] = loop.eta, loop.nu
+        if k + 1 < T:
+            obs = loop.observe()
+    d = loop.diverged_step.copy()
+    bad = d >= 0
+    if bad.any():  # as `rollout`: NaN (flags False) from the diverged state d on
+        for b in np.flatnonzero(bad):
+            for key in ("eta", "nu", "tau_cmd", "action", "alpha", "V", "V_dot", "margins",
+                        "lmin_PQ"):
+                log[key][b, d[b]:] = np.nan
+            log["V_next"][b, max(d[b] - 1, 0):] = np.nan
+            log["paper_ok"][b, d[b]:] = False
+    with np.errstate(invalid="ignore"):
+        cost = np.sum(squared_error(log["eta"][:, 1:]), axis=1)
+    cost[bad] = np.inf
+    return RolloutLog(cost=cost, dt=float(dt), diverged_step=d, **log)
 
 
 @dataclass
@@ -81,35 +199,58 @@ class EvalResult:
     wall_s: float
 
 
-def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
+def evaluate(config: Config, policies: dict | None = None,
              out_dir: str | Path | None = None, *, controllers=None, scenarios=None,
-             progress: bool = False) -> EvalResult:
+             progress: bool = False, floor: bool | None = None,
+             raise_if_all_diverged: bool = True) -> EvalResult:
     """Evaluate the configured controllers on the configured scenarios.
 
     Parameters
     ----------
     config : Config
     policies : dict, optional
-        Trained policies by controller name (``lb``, ``lb_constrained``, ...).
+        Trained policies by controller name (``lb``, ``lb_constrained``, ...): controller objects
+        or their policy files / run directories (`make_controller`).
     out_dir : path, optional
         Where ``metrics.json`` and ``timeseries.npz`` go.
-    controllers, scenarios : sequence of str, optional
-        Override the config's lists.
+    controllers : sequence of str, or mapping, optional
+        Overrides the config's list: names (`make_controller`), or ``{name: controller}`` where a
+        controller is a `CompiledController`, a `StepController`, a policy path, or None (the name
+        is resolved as in a list).
+    scenarios : sequence of str, optional
+        Overrides the config's list.
+    floor : bool, optional
+        Add the thrust-limited floor (default: the config's ``evaluate.floor``).
+    raise_if_all_diverged : bool
+        Raise ValueError when every episode of every controller diverged (the module docstring);
+        False returns such an evaluation (its metrics null), as a baseline evaluated beside a
+        finished study needs.
     """
     t0 = time.perf_counter()
     policies = policies or {}
-    controllers = tuple(controllers or config.evaluate.controllers)
+    controllers = controllers or config.evaluate.controllers
+    if not isinstance(controllers, Mapping):
+        controllers = dict.fromkeys(controllers)
     scenarios = tuple(scenarios or config.evaluate.scenarios)
     for s in scenarios:
         config.scenario(s)  # validates the name
-    ctrls = {c: make_controller(c, policies, config.policy.deterministic) for c in controllers}
+    ctrls = {c: (make_controller(c, policies, config.policy.deterministic) if obj is None
+                 else resolve_controller(obj, variant=c, argument=f"controller {c!r}"))
+             for c, obj in controllers.items()}
+    pids = {c: getattr(obj, "pid", None) or _default_pid(config)  # the gain maps of step controllers
+            for c, obj in ctrls.items() if _is_step(obj)}
+    # which certified variant 'tuned' stands for (its controller object is renamed 'tuned')
+    tuned_variant = (str(resolve_controller(policies["tuned"], variant="tuned").name)
+                     if "tuned" in ctrls and "tuned" in policies else None)
     plant = load_vehicle(config.vehicle.plant)
     model = load_vehicle(config.vehicle.model)
     E, T = config.evaluate.episodes, config.evaluate.steps
     # the same stream for every scenario (a fresh SeedSequence each: spawning advances it), the one
     # the first scenario always had: the initial states, drawn first in each episode's child
     # stream, are the same in all scenarios, which differ only by their disturbances
-    metrics, series, floors = {}, {}, {}
+    metrics: dict = {}
+    series: dict = {}
+    floors: dict = {}
     n_runs = n_diverged = 0
     bar = tqdm(total=len(scenarios) * len(ctrls), desc="evaluate", disable=not progress, leave=False)
     for sname in scenarios:
@@ -118,16 +259,20 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
                              config.sim.dt)
         metrics[sname] = {}
         for cname, ctrl in ctrls.items():
-            r = rollout(plant, ctrl.kernel(E), ep, model=model, log=2, dt=config.sim.dt,
-                        substeps=config.sim.substeps)
+            if cname in pids:
+                r = step_rollout(plant, ctrl, ep, pid=pids[cname], model=model, dt=config.sim.dt,
+                                 substeps=config.sim.substeps)
+            else:
+                r = rollout(plant, ctrl.kernel(E), ep, model=model, log=2, dt=config.sim.dt,
+                            substeps=config.sim.substeps)
             per = episode_metrics(r.eta, r.V, r.V_dot, r.paper_ok, r.margins,
                                   diverged_step=r.diverged_step)
             n_runs += E
             n_diverged += int(np.sum(r.diverged))
             metrics[sname][cname] = summarize(per, T)
             metrics[sname][cname].update(_diagnostics(r))
-            if cname == "tuned":  # which certified variant the name stands for
-                metrics[sname][cname]["variant"] = str(policies["tuned"].name)
+            if cname == "tuned" and tuned_variant is not None:
+                metrics[sname][cname]["variant"] = tuned_variant
             f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
             series[f"{sname}__{cname}"] = {
                 "eta": f32(r.eta), "V": f32(r.V), "V_dot": f32(r.V_dot), "V_next": f32(r.V_next),
@@ -135,7 +280,7 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
                 "margins": f32(r.margins), "paper_ok": r.paper_ok, "rigorous_ok": r.rigorous_ok,
                 "state_ok": r.state_stable}
             bar.update(1)
-        if config.evaluate.floor:
+        if config.evaluate.floor if floor is None else floor:
             from .floor import thrust_floor
 
             # the floor sees only the initial state and the current: scenarios that share both
@@ -156,7 +301,7 @@ def evaluate(config: Config, policies: dict[str, LBPolicy] | None = None,
                 "note": "idealised thrust-limited bound (open loop, linearised at rest), not a controller"}
         add_paired_statistics(metrics[sname])
     bar.close()
-    if n_runs and n_diverged == n_runs:
+    if raise_if_all_diverged and n_runs and n_diverged == n_runs:
         raise ValueError(f"every episode diverged ({n_runs} episodes of {len(ctrls)} controller(s) on "
                          f"{len(scenarios)} scenario(s), plant {config.vehicle.plant}): the state left "
                          "the bounds of uuvpid.control.closed_loop; nothing to evaluate")

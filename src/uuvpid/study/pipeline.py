@@ -5,20 +5,44 @@
 Run directory layout: ``config.toml``, ``train/<variant>/`` (one training run each; a residual's
 base is trained before it), ``train/tuned/policy.npz`` (a copy of the certified tuned variant with
 the lower validation cost, when the config compares ``tuned``; ``tuned.json`` says which),
-``metrics.json``, ``timeseries.npz``, ``figures/``, ``run.json`` and ``report.md``.
+``metrics.json``, ``timeseries.npz``, ``figures/``, ``run.json`` and ``report.md``; with extra
+controllers (a DRL baseline), ``baseline/`` holds what they trained.
+
+Extra controllers come in as objects (`ExtraController`) that train and return a controller, so
+this module needs no upper layer: the command line builds the DRL one from
+`uuvpid.interop.baseline` (docs/architecture.md §1).
 """
 
 from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
-from ..fileio import atomic_write_bytes, atomic_write_text, check_out_dir
 from ..config import Config
+from ..fileio import atomic_write_bytes, atomic_write_text, check_out_dir
 
-__all__ = ["reproduce"]
+__all__ = ["ExtraController", "reproduce"]
+
+
+@runtime_checkable
+class ExtraController(Protocol):
+    """A controller that a study trains by its own means, beside the configured variants.
+
+    ``name`` is its name in ``metrics.json``; ``train(config, out_dir)`` trains it, writing what it
+    keeps into ``out_dir``, and returns ``(controller, facts)``: a controller that
+    `uuvpid.study.evaluate.evaluate` runs (compiled, ``kernel(batch)``, or stepped,
+    ``act(observation)``) and a dict of facts for ``run.json`` (wall times, say). Whatever it
+    needs (an optional dependency, say) it checks when it is built, before the study starts.
+    An optional ``describe()`` gives the progress line.
+    """
+
+    name: str
+
+    def train(self, config: Config, out_dir: Path) -> tuple[object, dict]:
+        """Train; returns (controller, facts)."""
 
 
 def _quiet(_msg: str) -> None:
@@ -26,8 +50,7 @@ def _quiet(_msg: str) -> None:
 
 
 def reproduce(config: Config, out: str | Path, *, overwrite: bool = False, progress: bool = False,
-              baseline: str | None = None, baseline_steps: int = 20000,
-              say: Callable[[str], None] = _quiet) -> dict:
+              extra: Sequence[ExtraController] = (), say: Callable[[str], None] = _quiet) -> dict:
     """Run the study of ``config`` into the run directory ``out``.
 
     Parameters
@@ -35,38 +58,44 @@ def reproduce(config: Config, out: str | Path, *, overwrite: bool = False, progr
     config : Config
     out : path
         The run directory; it must be new or empty (or ``overwrite``).
-    baseline : {"sac", "ppo"}, optional
-        Also train and evaluate a DRL baseline (extra ``rl``).
+    extra : sequence of ExtraController
+        Controllers trained by their own means and evaluated beside the study's, on the same
+        episodes (e.g. `uuvpid.interop.baseline.DRLBaseline`, ``uuvpid reproduce --baseline``);
+        they train into ``out/baseline/`` after the study's own evaluation.
     say : callable
         Receives one line of progress per stage (``print`` on the command line).
 
     Returns
     -------
     dict
-        The run facts written to ``run.json`` (wall times, the tuned variant), with ``metrics``
-        (the evaluation's) and ``report`` (the path of ``report.md``).
+        The run facts written to ``run.json`` (wall times, the tuned variant; ``baseline``: the
+        facts of the extra controller, ``baselines`` by name when there are several), with
+        ``metrics`` (the evaluation's) and ``report`` (the path of ``report.md``).
     """
+    from ..learning.train import train
     from .evaluate import evaluate, merge_results, pick_tuned, write_results
     from .plots import plot_run
     from .report import write_report
-    from ..learning.train import train
 
     t0 = time.perf_counter()
     if not isinstance(config, Config):
         raise ValueError(f"config: expected a uuvpid.config.Config, got {type(config).__name__}")
-    if baseline is not None:  # checked before hours of training, not after
-        from ..interop.baseline import ALGORITHMS, require_sb3
-
-        if baseline not in ALGORITHMS:
-            raise ValueError(f"baseline: expected one of {', '.join(ALGORITHMS)}, got {baseline!r}")
-        if isinstance(baseline_steps, bool) or not isinstance(baseline_steps, int) or baseline_steps < 1:
-            raise ValueError(f"baseline_steps: expected an integer >= 1, got {baseline_steps!r}")
-        require_sb3()
+    extra = tuple(extra)
+    for x in extra:  # checked before hours of training, not after
+        if not isinstance(x, ExtraController) or not isinstance(x.name, str):
+            raise ValueError(f"extra: expected objects with a name and train(config, out_dir), got "
+                             f"{type(x).__name__}")
+    names = [x.name for x in extra]
+    clash = sorted({n for n in names if names.count(n) > 1 or n in config.evaluate.controllers})
+    if clash:
+        raise ValueError(f"extra: controller name(s) {', '.join(clash)} used twice")
     out = Path(out)
     check_out_dir(out, overwrite)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "config.toml", config.to_toml())
-    pols, train_wall, val_cost = {}, {}, {}
+    pols: dict = {}  # trained controllers by variant
+    train_wall: dict = {}
+    val_cost: dict = {}
     for v in config.trained_variants():
         vc = config.for_variant(v)
         say(f"[train] {v}: {vc.train.epochs} epochs x {vc.optimizer.name} population x "
@@ -98,14 +127,24 @@ def reproduce(config: Config, out: str | Path, *, overwrite: bool = False, progr
         f"{ev.episodes} episodes x {ev.steps} steps" + (" + the thrust-limited floor" if ev.floor else ""))
     res = evaluate(config, pols, out, progress=progress)
     info["eval_wall_s"] = round(res.wall_s, 2)
-    if baseline:
-        from ..interop.baseline import train_baseline
-
-        say(f"[baseline] {baseline.upper()} for {baseline_steps} environment steps")
-        b = train_baseline(baseline, config, baseline_steps, out / "baseline")
-        res = merge_results(res, b["metrics"], b["series"])
+    facts = {}
+    for x in extra:
+        describe = getattr(x, "describe", None)
+        what = describe() if callable(describe) else x.name
+        say(f"[baseline] {what}")
+        ctrl, f = x.train(config, out / "baseline")
+        # the study's episodes, without the floor (already there) and without refusing an agent
+        # whose every episode diverged: that is its result
+        b = evaluate(config, controllers={x.name: ctrl}, progress=progress, floor=False,
+                     raise_if_all_diverged=False)
+        res = merge_results(res, b.metrics, b.timeseries)
+        facts[x.name] = {**f, "eval_wall_s": round(b.wall_s, 2)}
+    if extra:
         write_results(out, res.metrics, res.timeseries)
-        info["baseline"] = {k: b[k] for k in ("algorithm", "steps", "train_wall_s", "eval_wall_s")}
+        if len(facts) == 1:
+            info["baseline"] = next(iter(facts.values()))
+        else:
+            info["baselines"] = facts
     t_plot = time.perf_counter()
     paths = plot_run(out)
     info["plot_wall_s"] = round(time.perf_counter() - t_plot, 2)

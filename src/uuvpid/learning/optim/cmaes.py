@@ -43,12 +43,14 @@ import json
 import math
 import pickle
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
-import cma
 import numpy as np
 
 from .result import OptimResult, readonly_copy
+
+if TYPE_CHECKING:  # pycma takes ~2 s to import: loaded only when a CMAES is built or restored
+    import cma
 
 __all__ = ["CMAESConfig", "CMAESResult", "CMAES"]
 
@@ -270,6 +272,8 @@ class CMAES:
 
         self._dim = dim
         self._config = config
+        import cma
+
         self._es = cma.CMAEvolutionStrategy(x0_arr, float(config.sigma0), opts)
         self._init_bookkeeping()
 
@@ -546,6 +550,8 @@ class CMAES:
         if blob.dtype != np.uint8 or blob.ndim != 1:
             raise ValueError(f"es_pickle must be a 1-D uint8 array, got {blob.dtype} {blob.shape}")
         es = pickle.loads(blob.tobytes())
+        import cma
+
         if not isinstance(es, cma.CMAEvolutionStrategy) or es.N != sdim:
             raise ValueError("es_pickle does not hold a CMAEvolutionStrategy of the stored dim")
         pending = None

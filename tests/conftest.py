@@ -1,0 +1,118 @@
+"""Fixtures shared by several test files: the vehicles, a command-line runner, directory snapshots,
+the metric keys of a run, and the runs that are expensive enough to make once per session.
+
+The session-scoped runs are shared read-only; a test that changes one works on a copy.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import time
+import traceback
+from pathlib import Path
+from typing import NamedTuple
+
+import pytest
+
+# The package is imported inside the fixtures, not here: a test file that needs none of them
+# (test_architecture.py reads the source only) still runs while a module of the package is broken.
+
+# ------------------------------------------------------------------------------------ vehicles
+
+
+@pytest.fixture(scope="session")
+def rexrov2():
+    from uuvpid.physics.vehicle import load_vehicle
+
+    return load_vehicle("rexrov2")  # shared by the session: tests only read it
+
+
+@pytest.fixture(scope="session")
+def simple():
+    from uuvpid.physics.vehicle import load_vehicle
+
+    return load_vehicle("rexrov2-simple")
+
+
+# ------------------------------------------------------------------------------------ the CLI
+
+
+def _run_cli(argv) -> tuple[int, str, str]:
+    """main(argv) with stdout/stderr captured: (exit code, stdout, stderr). SystemExit -> its code."""
+    from uuvpid.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = main([str(a) for a in argv])
+        except SystemExit as exc:
+            rc = exc.code
+        except Exception:  # what the console would show: a traceback and exit code 1
+            rc = 1
+            err.write(traceback.format_exc())
+    return rc, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture
+def run_cli():
+    """``run_cli(argv) -> (exit code, stdout, stderr)``: the command line, in this process."""
+    return _run_cli
+
+
+def _snapshot(root: Path) -> dict:
+    """{relative path: (bytes, mtime)} of every file under root: a file rewritten unchanged counts."""
+    return {str(p.relative_to(root)): (p.read_bytes(), p.stat().st_mtime_ns)
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture
+def snapshot():
+    """``snapshot(root) -> {relative path: (bytes, mtime)}``: compare before and after a command."""
+    return _snapshot
+
+
+# ------------------------------------------------------------------------------------ metrics.json
+
+
+class MetricKeys(NamedTuple):
+    summary: frozenset  # what `summarize` gives for every controller
+    diagnostics: frozenset  # the Lyapunov diagnostics evaluate adds
+    extra: frozenset  # per-DOF final errors, the smallest margin, the ratio to the floor
+
+
+@pytest.fixture(scope="session")
+def metric_keys() -> MetricKeys:
+    """The keys of one controller's entry in metrics.json (a paired comparison comes on top for
+    every controller but the naive PID itself)."""
+    from uuvpid.study.metrics import METRIC_KEYS
+
+    return MetricKeys(
+        frozenset({*METRIC_KEYS, *(f"{k}_std" for k in METRIC_KEYS), "episodes", "steps", "mse_per_episode"}),
+        frozenset({"P_posdef_pct", "Q_posdef_pct", "fd_sign_agreement_pct"}),
+        frozenset({"final_abs_error_per_dof", "min_margin", "mse_over_floor"}))
+
+
+# ------------------------------------------------------------------------------------ runs made once
+
+
+@pytest.fixture(scope="session")
+def quick_run(tmp_path_factory):
+    """``uuvpid reproduce --quick`` (~10 s once Numba's cache is warm), made once per session."""
+    from uuvpid.config import load_config
+
+    out = tmp_path_factory.mktemp("reproduce") / "run"
+    t0 = time.perf_counter()
+    rc, stdout, stderr = _run_cli(["reproduce", "--quick", "--out", out, "--quiet"])
+    return {"out": out, "rc": rc, "stdout": stdout, "stderr": stderr,
+            "wall": time.perf_counter() - t0, "cfg": load_config("quick")}
+
+
+@pytest.fixture(scope="session")
+def trained_policy(tmp_path_factory):
+    """policy.npz of ``uuvpid train --config quick --epochs 2 --quiet`` (its directory is a run)."""
+    out = tmp_path_factory.mktemp("train") / "lb"
+    rc, stdout, stderr = _run_cli(["train", "--config", "quick", "--epochs", "2", "--out", out, "--quiet"])
+    assert rc == 0, stderr
+    assert stdout == ""
+    return out / "policy.npz"
