@@ -3,7 +3,9 @@
 The loop is the full one (PD controller -> pinv allocation -> saturation -> rotor lag -> RK4 with
 the default physics step), compiled; the same loop is also run through the slow scalar reference
 of the tests (tests/reference_scalar.py) in the same process, so the speed-up is a ratio measured
-under the same machine load. The naive Lyapunov PID (gain map every step) is reported too.
+under the same machine load. The naive Lyapunov PID (gain map every step) and the LB policy
+(network + gain map every step, as in training) are reported too, at log level 0 (training), and
+the evaluation path: the LB policy at log level 2 (V, V_dot, margins, lmin P and Q every step).
 
     python benchmarks/throughput.py [--json FILE] [--steps N]
 """
@@ -30,7 +32,9 @@ def main(argv=None) -> int:
     import reference_scalar as ref
     from uuvpid import load_vehicle
     from uuvpid.control.closed_loop import rollout
-    from uuvpid.control.controllers import PD, LyapunovPID
+    from uuvpid.control.controllers import PD, LBPolicy, LyapunovPID
+    from uuvpid.control.lyapunov import make_P
+    from uuvpid.control.policy import N_WEIGHTS
     from uuvpid.physics.dynamics import restoring_forces
     from uuvpid.physics.kinematics import jacobian, wrap
     from uuvpid.physics.scenarios import sample_episodes
@@ -59,17 +63,21 @@ def main(argv=None) -> int:
     out["scalar_reference"] = {"control_steps_per_s": 1.0 / t_ref}
     print(f"scalar reference (python loops): {1.0 / t_ref:12,.0f} control steps/s")
 
-    for ctrl_name, ctrl in (("pd", pd), ("naive", LyapunovPID.naive())):
-        for B in (1, 25, 1000):
+    # the paper's LB policy: random weights of the CEM's initial spread, one policy per vehicle
+    lb = LBPolicy(weights=rng.standard_normal((1000, N_WEIGHTS)), P=make_P())
+    cases = [("pd", pd, 0, (1, 25, 1000)), ("naive", LyapunovPID.naive(), 0, (1, 25, 1000)),
+             ("lb", lb, 0, (25, 1000)), ("lb_eval", lb, 2, (25, 1000))]
+    for ctrl_name, ctrl, log, batches in cases:
+        for B in batches:
             ep = sample_episodes("nominal", B, args.steps, v.n_thrusters, rng)
-            k = ctrl.kernel(B)
-            rollout(v, k, ep, log=0)  # compile / warm up
-            t = best_of(lambda: rollout(v, k, ep, log=0), 3 if B < 1000 else 2)
+            k = ctrl.kernel(B, np.arange(B)) if isinstance(ctrl, LBPolicy) else ctrl.kernel(B)
+            rollout(v, k, ep, log=log)  # compile / warm up
+            t = best_of(lambda: rollout(v, k, ep, log=log), 3 if B < 1000 else 2)
             sps = B * args.steps / t
-            key = f"batch_{B}" if ctrl_name == "pd" else f"naive_batch_{B}"
+            key = f"batch_{B}" if ctrl_name == "pd" else f"{ctrl_name}_batch_{B}"
             out[key] = {"control_steps_per_s": sps, "speedup_vs_scalar": sps * t_ref,
-                        "wall_s": t, "controller": ctrl_name}
-            print(f"{ctrl_name:>5} batch {B:>5}: {sps:12,.0f} control steps/s  "
+                        "wall_s": t, "controller": ctrl_name, "log": log}
+            print(f"{ctrl_name:>7} batch {B:>5} (log {log}): {sps:12,.0f} control steps/s  "
                   f"({sps * t_ref:8,.0f} x the scalar reference)")
     write_json(args.json, out)
     return 0

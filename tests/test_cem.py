@@ -275,13 +275,14 @@ def test_same_seed_same_result_different_seed_differs():
 
 
 def test_does_not_use_global_numpy_rng():
-    np.random.seed(0)
-    before = np.random.get_state()[1].copy()
+    # the legacy global generator is what must stay untouched, so the test reads it on purpose
+    np.random.seed(0)  # noqa: NPY002
+    before = np.random.get_state()[1].copy()  # noqa: NPY002
     opt = CEM(3, CEMConfig(popsize=10), rng=np.random.default_rng(1))
     X = opt.ask()
     opt.tell(X, X.sum(axis=1))
     opt.ask()
-    assert np.array_equal(np.random.get_state()[1], before)
+    assert np.array_equal(np.random.get_state()[1], before)  # noqa: NPY002
 
 
 # ------------------------------------------------------------------- errors

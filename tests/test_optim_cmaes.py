@@ -134,15 +134,16 @@ def test_global_numpy_random_state_untouched():
     f = _sphere(np.ones(5))
     results = []
     for seed in (1, 2):
-        np.random.seed(seed)
-        before = np.random.get_state()
+        # the legacy global generator is what must stay untouched: read on purpose
+        np.random.seed(seed)  # noqa: NPY002
+        before = np.random.get_state()  # noqa: NPY002
         for cov in ("full", "diagonal"):
             opt = CMAES(5, CMAESConfig(covariance=cov), np.random.default_rng(0))
             asked, _ = _run(opt, f, 5)
             opt.stop()
             CMAES.from_state_dict(opt.state_dict()).ask()
             results.append(asked)
-        after = np.random.get_state()
+        after = np.random.get_state()  # noqa: NPY002
         assert before[0] == after[0]
         assert np.array_equal(before[1], after[1])
         assert before[2:] == after[2:]

@@ -175,7 +175,7 @@ def test_tuned_preset_end_to_end_cli(tmp_path, capsys):
     assert main(["reproduce", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
     m = json.loads((out / "metrics.json").read_text())
     tuned_variant = json.loads((out / "train" / "tuned" / "tuned.json").read_text())["variant"]
-    for s, per in m.items():
+    for per in m.values():
         assert per["tuned"]["variant"] == tuned_variant
         assert per["tuned"]["param_stability_rigorous_pct"] == 100.0
         assert per["tuned"]["min_margin"] > lyapunov.RIGOROUS_TOL

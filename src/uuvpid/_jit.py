@@ -66,6 +66,7 @@ _configure()
 def njit(func: Callable[..., Any] | None = None, **options: Any) -> Any:
     """``numba.njit`` with the on-disk cache on; use as ``@njit`` or ``@njit(parallel=True)``."""
     options.setdefault("cache", True)
+    options.setdefault("error_model", "numpy")
     if func is None:
         return numba.njit(**options)
     return numba.njit(**options)(func)

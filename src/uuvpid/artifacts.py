@@ -108,7 +108,8 @@ def load_policy(path: str | Path, deterministic: bool = False, variant: str = "l
         cond = np.linalg.cond(P)
         if not math.isfinite(cond) or cond > 1e12:
             raise ValueError(f"P: singular (condition number {cond:.3g})")
-        common: dict[str, Any] = dict(P=P, alpha_mode=text("alpha_mode"), positive_actions=flag("positive_actions"),
+        common: dict[str, Any] = dict(P=P, alpha_mode=text("alpha_mode"),
+                                      positive_actions=flag("positive_actions"),
                       certified=flag("certified", False), name=name)
         w = vector("weights", N_ACTION if param == "constant" else N_WEIGHTS)
         if param == "constant":

@@ -38,9 +38,10 @@ def require_sb3():
     try:
         import stable_baselines3 as sb3
     except ImportError:
-        raise ValueError("the DRL baseline needs the optional extra 'rl': pip install torch==2.13.0 "
-                         "'uuvpid[rl]' (the pinned CPU torch first, an unpinned one is a multi-GB "
-                         "CUDA build)") from None
+        raise ValueError("the DRL baseline needs the optional extra 'rl': first the CPU build of "
+                         "torch, pip install torch --index-url https://download.pytorch.org/whl/cpu "
+                         "(a plain pip install torch is a multi-GB CUDA build), then pip install "
+                         "'uuvpid[rl]'") from None
     return sb3
 
 

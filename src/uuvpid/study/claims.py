@@ -201,9 +201,10 @@ def _claim_b(both, m, ts, config, why_missing) -> Claim:
     better = [s for s in dist if ratio[s] < ratio[r0]]
     hz = {s: match_horizon(ts, s) for s in [r0, *dist]}
     full = all(v is not None for v in hz.values())
+    e2_ref = _e2_mean(ts, r0, "naive")
     ev = {"reference": r0, "disturbed": dist, "ratio": ratio, "better": better,
           "match_horizon": hz if full else None,
-          "steps": len(_e2_mean(ts, r0, "naive")) - 1 if full else None}
+          "steps": len(e2_ref) - 1 if full and e2_ref is not None else None}
     return Claim("b", st, _verdict(len(better) == len(dist)), ev)
 
 

@@ -1,4 +1,6 @@
-"""Control and stability metrics of closed-loop episodes (docs/training_and_evaluation.md §7). Pure functions on arrays.
+"""Control and stability metrics of closed-loop episodes (docs/training_and_evaluation.md §7).
+
+Pure functions on arrays.
 
 - squared error per step: e2_k = 1/6 sum_i e_i(t_k)^2 on the true pose, angles wrapped
   (the paper's cost integrand; "MSE on the setpoint");

@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Mapping, Sequence
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -135,7 +136,7 @@ def read_train_logs(train_dir: str | Path) -> dict[str, dict[str, np.ndarray]]:
     return out
 
 
-def plot_training_curves(logs: Mapping[str, Mapping[str, Sequence[float]]], ax=None, *,
+def plot_training_curves(logs: Mapping[str, Mapping[str, Sequence[float] | np.ndarray]], ax=None, *,
                          title: str | None = None, episode_steps: int | None = None):
     """Training curves of every variant: best, elite-mean and population-mean cost vs epoch, and the
     validation cost where it was scored (large markers).
@@ -159,7 +160,7 @@ def plot_training_curves(logs: Mapping[str, Mapping[str, Sequence[float]]], ax=N
     from matplotlib.lines import Line2D
 
     fig, ax = _one_axes(ax, (8.0, 4.6))
-    stats = (("best_cost", "-", "best candidate"), ("elite_mean_cost", "--", "elite mean"),
+    stats: tuple[tuple[str, Any, str], ...] = (("best_cost", "-", "best candidate"), ("elite_mean_cost", "--", "elite mean"),
              ("population_mean_cost", ":", "population mean"))
     names = _order(list(logs))
     for v in names:
@@ -207,7 +208,7 @@ def _eta_of(v) -> np.ndarray:
     return np.asarray(v["eta"] if isinstance(v, Mapping) else v, dtype=float)
 
 
-def plot_mse(series: Mapping[str, np.ndarray], scenario: str, ax=None, *, dt: float = 0.05,
+def plot_mse(series: Mapping[str, Mapping[str, np.ndarray]], scenario: str, ax=None, *, dt: float = 0.05,
              band: tuple[float, float] = (25.0, 75.0)):
     """Squared setpoint error vs control step, every controller (paper figs 2-4).
 
@@ -390,8 +391,8 @@ def plot_stability(flags: Mapping[str, Mapping[str, np.ndarray]], scenario: str,
                      title="final value", title_fontsize=8)
     T = max((len(line.get_xdata()) for a in axes for line in a.get_lines()), default=0)
     axes[-1].set_xlabel(f"control step  (time = step x {dt:g} s; {T} steps = {T * dt:g} s)")
-    n_ep = next((np.atleast_2d(_flags(flags[c], "state_ok")).shape[0] for c in names
-                 if _flags(flags[c], "state_ok") is not None), None)
+    state_ok = {c: _flags(flags[c], "state_ok") for c in names}
+    n_ep = next((np.atleast_2d(f).shape[0] for f in state_ok.values() if f is not None), None)
     fig.suptitle(f"Running stability, {scenario_title(scenario)}"
                  + (f", mean over {n_ep} episodes" if n_ep else ""), fontsize=11)
     return fig

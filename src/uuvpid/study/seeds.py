@@ -15,6 +15,7 @@ import json
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -104,14 +105,18 @@ def seed_study(config: Config, seeds, out_dir: str | Path, progress: bool = Fals
     per_seed = {}
     no_floor = config.replace(evaluate=replace(config.evaluate, floor=False))  # once, in `base`
     for s in seeds:
-        pols, vcost = {}, {}
+        pols: dict[str, Any] = {}
+        vcost: dict[str, float] = {}
         for v in variants:
             base_name = config.for_variant(v).policy.residual_base
             r = train(config.replace(seed=s), v, out / f"seed{s}" / v, progress=progress,
                       base=pols.get(base_name, base_name or None))
             pols[v], vcost[v] = r.policy, r.validation_cost
         if "tuned" in learned:
-            pols["tuned"] = pols[pick_tuned(pols, vcost)]
+            tuned = pick_tuned(pols, vcost)
+            if tuned is None:
+                raise ValueError("controller 'tuned' needs a trained certified tuned variant")
+            pols["tuned"] = pols[tuned]
         m = evaluate(no_floor, pols, controllers=learned, progress=progress).metrics
         per_seed[str(s)] = {sc: {**base[sc], **m[sc]} for sc in m}
     summary = summarize_seeds(per_seed)

@@ -1,0 +1,99 @@
+"""The performance design (docs/architecture.md §6): faster kernels, the same numbers.
+
+- every kernel is compiled with numba's ``error_model="numpy"`` (no Python ZeroDivisionError
+  check on each division), which changes no result;
+- paper-scale training is bit for bit what it was before the speed work: the first epochs of the
+  paper preset (25 candidates x 200 steps, seed 0) reproduce the costs logged by the original
+  code, written here as exact float literals (repr round-trips);
+- the kernels the closed loop runs are compiled for one signature each in a rollout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+# train_log.csv of `uuvpid train --variant lb --seed 0` (paper preset) made before any speed change
+REFERENCE_EPOCHS = [
+    # (best_cost, elite_mean_cost, population_mean_cost)
+    (1.4532280939743192, 2.0084439477020744, 71.09977546932622),
+    (2.0922096781357493, 2.5086069950536793, 88.2429652486565),
+    (2.1156198782021214, 2.2588296556412253, 13.06696916684826),
+]
+
+
+def test_kernels_use_the_numpy_error_model():
+    from uuvpid.control.closed_loop import _loop_step, _rollout
+    from uuvpid.control.lyapunov import _alpha, _gains
+    from uuvpid.physics.simulator import _thruster_period
+
+    for k in (_rollout, _loop_step, _alpha, _gains, _thruster_period):
+        assert k.targetoptions.get("error_model") == "numpy", k.py_func.__name__
+
+
+def test_division_by_zero_in_a_kernel_gives_inf_not_an_exception():
+    from uuvpid._jit import njit
+
+    @njit(cache=False)
+    def div(a, b):
+        return a / b
+
+    assert div(1.0, 0.0) == np.inf
+    assert np.isnan(div(0.0, 0.0))
+
+
+def test_paper_training_is_bit_identical_to_the_reference():
+    from uuvpid.config import load_config
+    from uuvpid.learning.train import train
+
+    cfg = load_config("paper")
+    res = train(replace(cfg, train=replace(cfg.train, epochs=len(REFERENCE_EPOCHS))))
+    got = [(r["best_cost"], r["elite_mean_cost"], r["population_mean_cost"]) for r in res.log]
+    assert got == REFERENCE_EPOCHS  # exact: no tolerance
+
+
+def test_one_specialisation_per_kernel_in_a_rollout(rexrov2):
+    from uuvpid.control.closed_loop import _rollout, rollout
+    from uuvpid.control.controllers import LBPolicy, LyapunovPID
+    from uuvpid.control.lyapunov import make_P
+    from uuvpid.control.policy import N_WEIGHTS
+    from uuvpid.physics.scenarios import sample_episodes
+
+    rng = np.random.default_rng(0)
+    for B, ctrl in ((3, LyapunovPID.naive()),
+                    (2, LBPolicy(weights=rng.standard_normal((2, N_WEIGHTS)), P=make_P()))):
+        ep = sample_episodes("nominal", B, 5, rexrov2.n_thrusters, rng)
+        for log in (0, 1, 2):
+            r = rollout(rexrov2, ctrl.kernel(B), ep, log=log)
+            assert np.all(np.isfinite(r.cost))
+    assert len(_rollout.signatures) == 1, _rollout.signatures
+
+
+@pytest.mark.parametrize("log", [0, 2])
+def test_rollout_is_deterministic_across_thread_counts(rexrov2, log):
+    import numba
+
+    from uuvpid.control.closed_loop import rollout
+    from uuvpid.control.controllers import LBPolicy
+    from uuvpid.control.lyapunov import make_P
+    from uuvpid.control.policy import N_WEIGHTS
+    from uuvpid.physics.scenarios import sample_episodes
+
+    rng = np.random.default_rng(3)
+    B = 4
+    ctrl = LBPolicy(weights=rng.standard_normal((B, N_WEIGHTS)), P=make_P())
+    ep = sample_episodes("sensor_noise", B, 20, rexrov2.n_thrusters, rng)
+    k = ctrl.kernel(B, np.arange(B))
+    n0 = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        a = rollout(rexrov2, k, ep, log=log)
+    finally:
+        numba.set_num_threads(n0)
+    b = rollout(rexrov2, k, ep, log=log)
+    assert np.array_equal(a.cost, b.cost)
+    if log == 2:
+        assert np.array_equal(a.margins, b.margins, equal_nan=True)
+        assert np.array_equal(a.lmin_PQ, b.lmin_PQ, equal_nan=True)
