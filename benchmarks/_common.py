@@ -24,9 +24,14 @@ def machine() -> dict:
     import numba
     import numpy
 
-    return {"python": sys.version.split()[0], "numpy": numpy.__version__, "numba": numba.__version__,
-            "threads": numba.get_num_threads(), "machine": platform.machine(),
-            "processor": platform.processor() or platform.machine()}
+    return {
+        "python": sys.version.split()[0],
+        "numpy": numpy.__version__,
+        "numba": numba.__version__,
+        "threads": numba.get_num_threads(),
+        "machine": platform.machine(),
+        "processor": platform.processor() or platform.machine(),
+    }
 
 
 def write_json(path: str | None, data: dict) -> None:

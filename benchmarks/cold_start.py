@@ -33,8 +33,12 @@ def _run(cache: Path, out: Path) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", metavar="FILE", help="write the figures to this JSON file")
-    ap.add_argument("--repeats", type=int, default=1,
-                    help="cold/warm pairs, each in a fresh cache; the smallest of each is kept")
+    ap.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="cold/warm pairs, each in a fresh cache; the smallest of each is kept",
+    )
     args = ap.parse_args(argv)
     colds, warms = [], []
     for r in range(args.repeats):
@@ -44,14 +48,27 @@ def main(argv=None) -> int:
             colds.append(_run(cache, Path(d) / "cold"))
             warms.append(_run(cache, Path(d) / "warm"))
             n_files = sum(1 for p in cache.rglob("*.nbc"))
-        print(f"pair {r + 1}: cold {colds[-1]:.1f} s, warm {warms[-1]:.1f} s, "
-              f"cold - warm {colds[-1] - warms[-1]:.1f} s ({n_files} compiled specialisations)")
+        print(
+            f"pair {r + 1}: cold {colds[-1]:.1f} s, warm {warms[-1]:.1f} s, "
+            f"cold - warm {colds[-1] - warms[-1]:.1f} s ({n_files} compiled specialisations)"
+        )
     cold, warm = min(colds), min(warms)
-    print(f"`uuvpid reproduce --quick`: cold {cold:.1f} s, warm {warm:.1f} s, "
-          f"cold - warm {cold - warm:.1f} s (goal < 20 s)")
-    write_json(args.json, {"machine": machine(), "cold_wall_s": cold, "warm_wall_s": warm,
-                           "cold_minus_warm_s": cold - warm, "compiled_specialisations": n_files,
-                           "cold_runs_s": colds, "warm_runs_s": warms})
+    print(
+        f"`uuvpid reproduce --quick`: cold {cold:.1f} s, warm {warm:.1f} s, "
+        f"cold - warm {cold - warm:.1f} s (goal < 20 s)"
+    )
+    write_json(
+        args.json,
+        {
+            "machine": machine(),
+            "cold_wall_s": cold,
+            "warm_wall_s": warm,
+            "cold_minus_warm_s": cold - warm,
+            "compiled_specialisations": n_files,
+            "cold_runs_s": colds,
+            "warm_runs_s": warms,
+        },
+    )
     return 0
 
 

@@ -47,22 +47,30 @@ def _run(sweeps, out: Path, executor) -> dict:
             r = run_sweep(sw, out / name, executor, write_results=False)
             wall = time.perf_counter() - t
             assert not r.failed and len(r.ran) == len(sw.cells), (r.failed, r.ran)
-            res[name] = {"cells": len(r.ran), "wall_s": round(wall, 2),
-                         "cells_per_min": round(60 * len(r.ran) / wall, 2)}
+            res[name] = {
+                "cells": len(r.ran),
+                "wall_s": round(wall, 2),
+                "cells_per_min": round(60 * len(r.ran) / wall, 2),
+            }
     finally:
         executor.close()
     return res
 
 
 def _same(a: Path, b: Path, sweeps) -> bool:
-    return all((a / name / "cells" / c.id / n).read_bytes() == (b / name / "cells" / c.id / n).read_bytes()
-               for name, sw in zip(("cold", "warm"), sweeps) for c in sw.cells
-               for n in ("metrics.json", "policy.npz"))
+    return all(
+        (a / name / "cells" / c.id / n).read_bytes() == (b / name / "cells" / c.id / n).read_bytes()
+        for name, sw in zip(("cold", "warm"), sweeps)
+        for c in sw.cells
+        for n in ("metrics.json", "policy.npz")
+    )
 
 
 def _line(label: str, r: dict, extra: str = "") -> str:
-    return (f"  {label:<26} {r['cold']['cells_per_min']:6.1f} cells/min cold ({r['cold']['wall_s']:.1f} s), "
-            f"{r['warm']['cells_per_min']:6.1f} warm ({r['warm']['wall_s']:.1f} s){extra}")
+    return (
+        f"  {label:<26} {r['cold']['cells_per_min']:6.1f} cells/min cold ({r['cold']['wall_s']:.1f} s), "
+        f"{r['warm']['cells_per_min']:6.1f} warm ({r['warm']['wall_s']:.1f} s){extra}"
+    )
 
 
 def main(argv=None) -> int:
@@ -82,13 +90,16 @@ def main(argv=None) -> int:
     ov = {"train": {"epochs": args.epochs}} if args.epochs else None
     base = load_config(args.preset, ov)
     n = args.seeds
-    sweeps = [make_sweep(base, {"seed": list(range(k * n, (k + 1) * n))}, scenarios=["nominal"])
-              for k in range(2)]
+    sweeps = [
+        make_sweep(base, {"seed": list(range(k * n, (k + 1) * n))}, scenarios=["nominal"]) for k in range(2)
+    ]
     cells = len(sweeps[0].cells)
-    print(f"{cells} cells per sweep: {args.preset} preset ({base.train.epochs} epochs), variants "
-          f"{', '.join(base.trained_variants())} x {n} seeds, nominal; {os.cpu_count()} CPUs, Numba "
-          f"threads {numba.get_num_threads()} (serial) / 1 per cell (Ray); cold: fresh workers, warm: "
-          "the same executor again on new seeds")
+    print(
+        f"{cells} cells per sweep: {args.preset} preset ({base.train.epochs} epochs), variants "
+        f"{', '.join(base.trained_variants())} x {n} seeds, nominal; {os.cpu_count()} CPUs, Numba "
+        f"threads {numba.get_num_threads()} (serial) / 1 per cell (Ray); cold: fresh workers, warm: "
+        "the same executor again on new seeds"
+    )
     work = Path(tempfile.mkdtemp(prefix="uuvpid-sweep-bench-"))
     res: dict = {}
     try:
@@ -97,13 +108,20 @@ def main(argv=None) -> int:
         res["serial"] = _run(sweeps, work / "serial", SerialExecutor())
         print(_line("serial executor", res["serial"]))
         res["ray_local_2cpu"] = _run(sweeps, work / "local", RayExecutor(num_cpus=2))
-        print(_line("Ray, local, 2 CPUs", res["ray_local_2cpu"],
-                    f"; Ray start {res['ray_local_2cpu']['start_s']:.1f} s"))
+        print(
+            _line(
+                "Ray, local, 2 CPUs",
+                res["ray_local_2cpu"],
+                f"; Ray start {res['ray_local_2cpu']['start_s']:.1f} s",
+            )
+        )
         from ray.cluster_utils import Cluster
 
         t = time.perf_counter()
-        cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False,
-                                                                "node_ip_address": "127.0.0.1"})
+        cluster = Cluster(
+            initialize_head=True,
+            head_node_args={"num_cpus": 1, "include_dashboard": False, "node_ip_address": "127.0.0.1"},
+        )
         try:
             cluster.add_node(num_cpus=1, node_ip_address="127.0.0.1")
             up = time.perf_counter() - t
@@ -119,9 +137,19 @@ def main(argv=None) -> int:
     finally:
         shutil.rmtree(work, ignore_errors=True)
         shutil.rmtree(_RAY_TMP, ignore_errors=True)
-    write_json(args.json, {"machine": machine(), "cpus": os.cpu_count(), "preset": args.preset,
-                           "epochs": base.train.epochs, "seeds": n, "cells_per_sweep": cells,
-                           "identical": True, **res})
+    write_json(
+        args.json,
+        {
+            "machine": machine(),
+            "cpus": os.cpu_count(),
+            "preset": args.preset,
+            "epochs": base.train.epochs,
+            "seeds": n,
+            "cells_per_sweep": cells,
+            "identical": True,
+            **res,
+        },
+    )
     return 0
 
 

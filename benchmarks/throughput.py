@@ -55,9 +55,11 @@ def main(argv=None) -> int:
             e = -np.concatenate([eta[:3], wrap(eta[3:])])
             J = jacobian(eta)
             tau = restoring_forces(v, eta) + J.T @ (kp * e - kd * (J @ nu))
-            eta, nu, omega = ref.control_period(v, eta, nu, omega, tau, np.zeros(6), (0.0, 0.0, 0.0),
-                                                0.05, DEFAULT_SUBSTEPS)
+            eta, nu, omega = ref.control_period(
+                v, eta, nu, omega, tau, np.zeros(6), (0.0, 0.0, 0.0), 0.05, DEFAULT_SUBSTEPS
+            )
             eta, nu, omega = np.array(eta), np.array(nu), np.array(omega)
+
     n_ref = 40
     t_ref = best_of(lambda: scalar_run(n_ref), 2) / n_ref
     out["scalar_reference"] = {"control_steps_per_s": 1.0 / t_ref}
@@ -65,20 +67,31 @@ def main(argv=None) -> int:
 
     # the paper's LB policy: random weights of the CEM's initial spread, one policy per vehicle
     lb = LBPolicy(weights=rng.standard_normal((1000, N_WEIGHTS)), P=make_P())
-    cases = [("pd", pd, 0, (1, 25, 1000)), ("naive", LyapunovPID.naive(), 0, (1, 25, 1000)),
-             ("lb", lb, 0, (25, 1000)), ("lb_eval", lb, 2, (25, 1000))]
+    cases = [
+        ("pd", pd, 0, (1, 25, 1000)),
+        ("naive", LyapunovPID.naive(), 0, (1, 25, 1000)),
+        ("lb", lb, 0, (25, 1000)),
+        ("lb_eval", lb, 2, (25, 1000)),
+    ]
     for ctrl_name, ctrl, log, batches in cases:
         for B in batches:
             ep = sample_episodes("nominal", B, args.steps, v.n_thrusters, rng)
             k = ctrl.kernel(B, np.arange(B)) if isinstance(ctrl, LBPolicy) else ctrl.kernel(B)
             rollout(v, k, ep, log=log)  # compile / warm up
-            t = best_of(lambda: rollout(v, k, ep, log=log), 3 if B < 1000 else 2)
+            t = best_of(lambda k=k, ep=ep, log=log: rollout(v, k, ep, log=log), 3 if B < 1000 else 2)
             sps = B * args.steps / t
             key = f"batch_{B}" if ctrl_name == "pd" else f"{ctrl_name}_batch_{B}"
-            out[key] = {"control_steps_per_s": sps, "speedup_vs_scalar": sps * t_ref,
-                        "wall_s": t, "controller": ctrl_name, "log": log}
-            print(f"{ctrl_name:>7} batch {B:>5} (log {log}): {sps:12,.0f} control steps/s  "
-                  f"({sps * t_ref:8,.0f} x the scalar reference)")
+            out[key] = {
+                "control_steps_per_s": sps,
+                "speedup_vs_scalar": sps * t_ref,
+                "wall_s": t,
+                "controller": ctrl_name,
+                "log": log,
+            }
+            print(
+                f"{ctrl_name:>7} batch {B:>5} (log {log}): {sps:12,.0f} control steps/s  "
+                f"({sps * t_ref:8,.0f} x the scalar reference)"
+            )
     write_json(args.json, out)
     return 0
 

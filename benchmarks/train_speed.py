@@ -33,18 +33,38 @@ def main(argv=None) -> int:
     res = train(cfg)
     wall = time.perf_counter() - t
     steps = args.epochs * cfg.cem.popsize * cfg.train.steps
-    print(f"train() {args.epochs} epochs, {steps:,} control steps: {wall:.2f} s "
-          f"({steps / wall:,.0f} control steps/s); final best cost {res.log[-1]['best_cost']:.4g}")
+    print(
+        f"train() {args.epochs} epochs, {steps:,} control steps: {wall:.2f} s "
+        f"({steps / wall:,.0f} control steps/s); final best cost {res.log[-1]['best_cost']:.4g}"
+    )
     with tempfile.TemporaryDirectory() as d:
-        cmd = [sys.executable, "-m", "uuvpid", "train", "--out", str(Path(d) / "run"), "--quiet",
-               "--epochs", str(args.epochs)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "uuvpid",
+            "train",
+            "--out",
+            str(Path(d) / "run"),
+            "--quiet",
+            "--epochs",
+            str(args.epochs),
+        ]
         t = time.perf_counter()
         subprocess.run(cmd, check=True)
         cli = time.perf_counter() - t
     print(f"`uuvpid train` command (paper preset, compiled code cached): {cli:.2f} s")
-    write_json(args.json, {"machine": machine(), "epochs": args.epochs, "control_steps": steps,
-                           "train_wall_s": wall, "control_steps_per_s": steps / wall,
-                           "cli_wall_s": cli, "paper_gazebo_hours": 14.0})
+    write_json(
+        args.json,
+        {
+            "machine": machine(),
+            "epochs": args.epochs,
+            "control_steps": steps,
+            "train_wall_s": wall,
+            "control_steps_per_s": steps / wall,
+            "cli_wall_s": cli,
+            "paper_gazebo_hours": 14.0,
+        },
+    )
     return 0
 
 

@@ -28,24 +28,31 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as d:
         out = Path(args.keep) if args.keep else Path(d) / "run"
-        cmd = [sys.executable, "-m", "uuvpid", "reproduce", "--config", "tuned", "--out", str(out),
-               "--quiet"]
+        cmd = [sys.executable, "-m", "uuvpid", "reproduce", "--config", "tuned", "--out", str(out), "--quiet"]
         t = time.perf_counter()
         subprocess.run(cmd, check=True)
         wall = time.perf_counter() - t
         info = json.loads((out / "run.json").read_text())
         metrics = json.loads((out / "metrics.json").read_text())
-    ratios = {s: {"tuned_over_naive": per["tuned"]["mse"] / per["naive"]["mse"],
-                  "tuned_over_floor": per["tuned"]["mse"] / per["floor"]["mse"],
-                  "naive_over_floor": per["naive"]["mse"] / per["floor"]["mse"],
-                  "rigorous_pct": per["tuned"]["param_stability_rigorous_pct"]}
-              for s, per in metrics.items()}
-    print(f"uuvpid reproduce --config tuned: {wall:.1f} s wall (limit 300 s); stages: "
-          f"train {info['train_wall_s']}, evaluate {info['eval_wall_s']} s, figures "
-          f"{info['plot_wall_s']} s; tuned = {info.get('tuned_variant')}")
+    ratios = {
+        s: {
+            "tuned_over_naive": per["tuned"]["mse"] / per["naive"]["mse"],
+            "tuned_over_floor": per["tuned"]["mse"] / per["floor"]["mse"],
+            "naive_over_floor": per["naive"]["mse"] / per["floor"]["mse"],
+            "rigorous_pct": per["tuned"]["param_stability_rigorous_pct"],
+        }
+        for s, per in metrics.items()
+    }
+    print(
+        f"uuvpid reproduce --config tuned: {wall:.1f} s wall (limit 300 s); stages: "
+        f"train {info['train_wall_s']}, evaluate {info['eval_wall_s']} s, figures "
+        f"{info['plot_wall_s']} s; tuned = {info.get('tuned_variant')}"
+    )
     for s, r in ratios.items():
-        print(f"  {s:<24} tuned/naive {r['tuned_over_naive']:.3f}  tuned/floor {r['tuned_over_floor']:.2f}  "
-              f"naive/floor {r['naive_over_floor']:.2f}  rigorous {r['rigorous_pct']:.1f} %")
+        print(
+            f"  {s:<24} tuned/naive {r['tuned_over_naive']:.3f}  tuned/floor {r['tuned_over_floor']:.2f}  "
+            f"naive/floor {r['naive_over_floor']:.2f}  rigorous {r['rigorous_pct']:.1f} %"
+        )
     write_json(args.json, {"machine": machine(), "wall_s": wall, "run": info, "ratios": ratios})
     return 0
 

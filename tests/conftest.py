@@ -62,8 +62,11 @@ def run_cli():
 
 def _snapshot(root: Path) -> dict:
     """{relative path: (bytes, mtime)} of every file under root: a file rewritten unchanged counts."""
-    return {str(p.relative_to(root)): (p.read_bytes(), p.stat().st_mtime_ns)
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): (p.read_bytes(), p.stat().st_mtime_ns)
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture
@@ -90,7 +93,8 @@ def metric_keys() -> MetricKeys:
     return MetricKeys(
         frozenset({*METRIC_KEYS, *(f"{k}_std" for k in METRIC_KEYS), "episodes", "steps", "mse_per_episode"}),
         frozenset({"P_posdef_pct", "Q_posdef_pct", "fd_sign_agreement_pct"}),
-        frozenset({"final_abs_error_per_dof", "min_margin", "mse_over_floor"}))
+        frozenset({"final_abs_error_per_dof", "min_margin", "mse_over_floor"}),
+    )
 
 
 # ------------------------------------------------------------------------------------ runs made once
@@ -104,8 +108,14 @@ def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce") / "run"
     t0 = time.perf_counter()
     rc, stdout, stderr = _run_cli(["reproduce", "--quick", "--out", out, "--quiet"])
-    return {"out": out, "rc": rc, "stdout": stdout, "stderr": stderr,
-            "wall": time.perf_counter() - t0, "cfg": load_config("quick")}
+    return {
+        "out": out,
+        "rc": rc,
+        "stdout": stdout,
+        "stderr": stderr,
+        "wall": time.perf_counter() - t0,
+        "cfg": load_config("quick"),
+    }
 
 
 @pytest.fixture(scope="session")

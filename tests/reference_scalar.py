@@ -13,10 +13,12 @@ eta = [x, y, z, phi, theta, psi] (zyx Euler), nu = [u, v, w, p, q, r].
     nu_r = nu - [R^T v_c; 0],   nu_r_dot = nu_dot - nu_c_dot,  nu_c_dot = [-S(w) R^T v_c; 0]
     =>  (M_RB + M_A) nu_dot = tau - C_RB(nu) nu - C_A(nu_r) nu_r - D(nu_r) nu_r - g(eta) + M_A nu_c_dot
 
-Thrusters: f_cmd = B^+ tau_cmd + noise, clipped per thruster to +-f_max, rotor set-point
-w_cmd = sign(f) sqrt(|f| / k), rotor speed w(t) = w_cmd + (w0 - w_cmd) exp(-t / T_c) (exact lag),
-thrust k |w| w, wrench B f. One control period is split into ``substeps`` RK4 steps; the thrust at
-each RK4 stage is that of the analytic rotor speed at the stage time; the current is held.
+Thrusters: f_cmd = B^+ tau_cmd + noise, clipped per thruster to [-f_max,rev, f_max], rotor
+set-point w_cmd = sign(f) sqrt(|f| / k), rotor speed w(t) = w_cmd + (w0 - w_cmd) exp(-t / T_c)
+(exact lag), thrust k |w| w, wrench B f; k is the forward rotor constant for f, w >= 0 and the
+reverse one (``rotor_constant_reverse``) below zero (asymmetric thrusters, docs/vehicle_model.md
+§9). One control period is split into ``substeps`` RK4 steps; the thrust at each RK4 stage is
+that of the analytic rotor speed at the stage time; the current is held.
 """
 
 from __future__ import annotations
@@ -57,9 +59,7 @@ def cross(a, b):
 
 def skew(a):
     """S(a) with S(a) b = a x b."""
-    return [[0.0, -a[2], a[1]],
-            [a[2], 0.0, -a[0]],
-            [-a[1], a[0], 0.0]]
+    return [[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]]
 
 
 def as_list(x):
@@ -104,18 +104,14 @@ def euler_rate(phi, theta):
     """T(phi, theta) with [phi_dot, theta_dot, psi_dot] = T [p, q, r] (Fossen eq. 2.28)."""
     sf, cf = math.sin(phi), math.cos(phi)
     ct, tt = math.cos(theta), math.tan(theta)
-    return [[1.0, sf * tt, cf * tt],
-            [0.0, cf, -sf],
-            [0.0, sf / ct, cf / ct]]
+    return [[1.0, sf * tt, cf * tt], [0.0, cf, -sf], [0.0, sf / ct, cf / ct]]
 
 
 def euler_rate_inv(phi, theta):
     """T^-1(phi, theta) with [p, q, r] = T^-1 [phi_dot, theta_dot, psi_dot]."""
     sf, cf = math.sin(phi), math.cos(phi)
     st, ct = math.sin(theta), math.cos(theta)
-    return [[1.0, 0.0, -st],
-            [0.0, cf, ct * sf],
-            [0.0, -sf, ct * cf]]
+    return [[1.0, 0.0, -st], [0.0, cf, ct * sf], [0.0, -sf, ct * cf]]
 
 
 def jacobian(eta):
@@ -225,7 +221,8 @@ def current_in_body(eta, v_c):
 
 
 def nu_dot(vehicle, eta, nu, tau, v_c=(0.0, 0.0, 0.0)):
-    """Body acceleration of the plant (docs/vehicle_model.md §8), added mass implicit through M = M_RB + M_A."""
+    """Body acceleration of the plant (docs/vehicle_model.md §8); added mass enters through
+    M = M_RB + M_A."""
     eta, nu, tau, v_c = list(eta), list(nu), list(tau), list(v_c)
     Mrb, Ma = rigid_body_mass(vehicle), as_list(vehicle.M_a)
     nu_c = current_in_body(eta, v_c)
@@ -270,31 +267,65 @@ def allocation_pinv(vehicle):
     return np.linalg.pinv(np.array(allocation_matrix(vehicle))).tolist()
 
 
-def rotor_setpoints(vehicle, tau_cmd, f_noise=None):
-    """Rotor speed set-points: f = clip(B^+ tau + noise, +-f_max); w = sign(f) sqrt(|f| / k)."""
+def reverse_limits(thruster):
+    """(reverse force limit > 0, reverse rotor constant) of a thruster; the forward values if unset."""
+    f_rev = getattr(thruster, "max_thrust_reverse", None)
+    k_rev = getattr(thruster, "rotor_constant_reverse", None)
+    return (
+        thruster.max_thrust if f_rev is None else f_rev,
+        thruster.rotor_constant if k_rev is None else k_rev,
+    )
+
+
+def force_commands(vehicle, tau_cmd, f_noise=None):
+    """Saturated force commands: f_i = B^+_i tau + noise_i, clipped to [-f_max,rev,i, f_max,i]."""
     Bp = allocation_pinv(vehicle)
     out = []
     for i, t in enumerate(vehicle.thrusters):
         f = sum(Bp[i][j] * tau_cmd[j] for j in range(6))
         if f_noise is not None:
             f += f_noise[i]
-        f = max(-t.max_thrust, min(t.max_thrust, f))
-        w = math.sqrt(abs(f) / t.rotor_constant)
-        out.append(w if f >= 0 else -w)
+        f_rev, _ = reverse_limits(t)
+        if f > t.max_thrust:
+            f = t.max_thrust
+        if f < -f_rev:
+            f = -f_rev
+        out.append(f)
+    return out
+
+
+def rotor_setpoints(vehicle, tau_cmd, f_noise=None):
+    """Rotor speed set-points of the saturated force commands: w = sqrt(f / k_fwd) for f >= 0,
+    -sqrt(-f / k_rev) for f < 0."""
+    out = []
+    for t, f in zip(vehicle.thrusters, force_commands(vehicle, tau_cmd, f_noise)):
+        if f >= 0:
+            out.append(math.sqrt(abs(f) / t.rotor_constant))
+        else:
+            out.append(-math.sqrt(abs(f) / reverse_limits(t)[1]))
     return out
 
 
 def rotor_speed_at(vehicle, omega0, omega_cmd, t):
     """Exact first-order lag: w(t) = w_cmd + (w0 - w_cmd) exp(-t / T_c), per thruster."""
-    return [omega_cmd[i] + (omega0[i] - omega_cmd[i]) * math.exp(-t / th.time_constant)
-            for i, th in enumerate(vehicle.thrusters)]
+    return [
+        omega_cmd[i] + (omega0[i] - omega_cmd[i]) * math.exp(-t / th.time_constant)
+        for i, th in enumerate(vehicle.thrusters)
+    ]
+
+
+def thrusts(vehicle, omega):
+    """f_i = k_i |w_i| w_i, k_i forward for w_i >= 0, reverse for w_i < 0."""
+    out = []
+    for th, w in zip(vehicle.thrusters, omega):
+        k = th.rotor_constant if w >= 0 else reverse_limits(th)[1]
+        out.append(k * abs(w) * w)
+    return out
 
 
 def thruster_wrench(vehicle, omega):
     """Body wrench B_thr f with f_i = k_i |w_i| w_i."""
-    Bt = allocation_matrix(vehicle)
-    f = [th.rotor_constant * abs(omega[i]) * omega[i] for i, th in enumerate(vehicle.thrusters)]
-    return matvec(Bt, f)
+    return matvec(allocation_matrix(vehicle), thrusts(vehicle, omega))
 
 
 # ------------------------------------------------------------------------------ integration
@@ -302,6 +333,7 @@ def thruster_wrench(vehicle, omega):
 
 def rk4_step(vehicle, eta, nu, tau0, tau_half, tau1, h, v_c=(0.0, 0.0, 0.0)):
     """Classical RK4 of (eta, nu) over h; wrenches tau0, tau_half, tau1 at t, t + h/2, t + h."""
+
     def f(e, n, tau):
         return eta_dot(e, n), nu_dot(vehicle, e, n, tau, v_c)
 

@@ -235,18 +235,23 @@ def import_cycles(edges: list[Edge]) -> list[list[Edge]]:
 # Upward imports made on purpose, each lazy (inside a function) and named with its reason
 # (docs/architecture.md §1). Anything else upward is an error.
 ALLOWED_UPWARD = {
-    ("uuvpid.control.simulate", "uuvpid.study.plots"):
-        "ClosedLoopResult.plot delegates drawing to the plots module (docs/architecture.md §5)",
+    (
+        "uuvpid.control.simulate",
+        "uuvpid.study.plots",
+    ): "ClosedLoopResult.plot delegates drawing to the plots module (docs/architecture.md §5)",
 }
 
 
 def upward_imports(edges: list[Edge]) -> list[str]:
     # implicit edges only for cycles: the module named in the statement is what a reader must fix
-    return [f"{e} ({LAYER_NAMES[layer_of(e.importer)]} imports {LAYER_NAMES[layer_of(e.imported)]})"
-            for e in edges
-            if not e.implicit and None not in (layer_of(e.importer), layer_of(e.imported))
-            and layer_of(e.imported) > layer_of(e.importer)
-            and (e.importer, e.imported) not in ALLOWED_UPWARD]
+    return [
+        f"{e} ({LAYER_NAMES[layer_of(e.importer)]} imports {LAYER_NAMES[layer_of(e.imported)]})"
+        for e in edges
+        if not e.implicit
+        and None not in (layer_of(e.importer), layer_of(e.imported))
+        and layer_of(e.imported) > layer_of(e.importer)
+        and (e.importer, e.imported) not in ALLOWED_UPWARD
+    ]
 
 
 def private_imports_across_layers(edges: list[Edge]) -> list[str]:
@@ -276,19 +281,25 @@ def _fake_package(root: Path, files: dict[str, str]) -> Path:
 
 def test_the_checks_find_violations_in_a_package_made_to_have_them(tmp_path):
     # without this, a parser that saw no edges would pass every check below
-    src = _fake_package(tmp_path, {
-        "__init__.py": 'MODULES = {"kin": "physics.kinematics"}\n',
-        "constants.py": "def f():\n    from .physics import kinematics\n",  # base -> physics: upward
-        "physics/__init__.py": "",
-        "physics/kinematics.py": "from ..control.lyapunov import _gains\n",  # upward and private
-        "control/__init__.py": "",
-        "control/lyapunov.py": "import uuvpid.kin\nfrom uuvpid.constants import X\nfrom .nope import y\n",
-    })
+    src = _fake_package(
+        tmp_path,
+        {
+            "__init__.py": 'MODULES = {"kin": "physics.kinematics"}\n',
+            "constants.py": "def f():\n    from .physics import kinematics\n",  # base -> physics: upward
+            "physics/__init__.py": "",
+            "physics/kinematics.py": "from ..control.lyapunov import _gains\n",  # upward and private
+            "control/__init__.py": "",
+            "control/lyapunov.py": "import uuvpid.kin\nfrom uuvpid.constants import X\nfrom .nope import y\n",
+        },
+    )
     edges, unresolved = import_graph(src, "uuvpid")
     cycles = import_cycles(edges)
     assert len(cycles) == 1
-    assert {e.importer for e in cycles[0]} == {"uuvpid.physics.kinematics", "uuvpid.control.lyapunov",
-                                               "uuvpid.constants"}
+    assert {e.importer for e in cycles[0]} == {
+        "uuvpid.physics.kinematics",
+        "uuvpid.control.lyapunov",
+        "uuvpid.constants",
+    }
     assert "uuvpid.control.lyapunov -> uuvpid.physics.kinematics" in " ".join(map(str, edges))  # via MODULES
     up = upward_imports(edges)
     assert any("uuvpid.constants -> uuvpid.physics.kinematics" in u for u in up), up
@@ -296,17 +307,20 @@ def test_the_checks_find_violations_in_a_package_made_to_have_them(tmp_path):
     private = private_imports_across_layers(edges)
     assert len(private) == 1, private
     assert private[0].endswith(
-        "kinematics.py:1: uuvpid.physics.kinematics -> uuvpid.control.lyapunov imports _gains"), private
+        "kinematics.py:1: uuvpid.physics.kinematics -> uuvpid.control.lyapunov imports _gains"
+    ), private
     assert len(unresolved) == 1 and unresolved[0].endswith("control/lyapunov.py:3: uuvpid.control.nope")
 
 
 def test_the_graph_sees_relative_absolute_and_function_level_imports(graph):
     edges, _ = graph
     pairs = {(e.importer, e.imported) for e in edges}
-    for pair in [("uuvpid.config", "uuvpid.control.registry"),  # from .control import registry
-                 ("uuvpid.control.closed_loop", "uuvpid.physics.kernels"),  # from ..physics.kernels
-                 ("uuvpid.cli", "uuvpid.learning.train"),  # inside a function
-                 ("uuvpid.interop.envs.setpoint", "uuvpid.control.closed_loop")]:  # from ...control
+    for pair in [
+        ("uuvpid.config", "uuvpid.control.registry"),  # from .control import registry
+        ("uuvpid.control.closed_loop", "uuvpid.physics.kernels"),  # from ..physics.kernels
+        ("uuvpid.cli", "uuvpid.learning.train"),  # inside a function
+        ("uuvpid.interop.envs.setpoint", "uuvpid.control.closed_loop"),
+    ]:  # from ...control
         assert pair in pairs, pair
     assert len(pairs) > 100
 
@@ -328,13 +342,13 @@ def test_the_import_graph_has_no_cycle(graph):
     cycles = import_cycles(graph[0])
     assert not cycles, "import cycles:\n" + "\n\n".join(
         " -> ".join([c[0].importer] + [e.imported for e in c]) + "\n" + "\n".join(f"  {e}" for e in c)
-        for c in cycles)
+        for c in cycles
+    )
 
 
 def test_only_the_study_layer_and_above_import_train(graph):
     study = LAYER_NAMES.index("study")
-    bad = [str(e) for e in graph[0]
-           if e.imported == "uuvpid.learning.train" and layer_of(e.importer) < study]
+    bad = [str(e) for e in graph[0] if e.imported == "uuvpid.learning.train" and layer_of(e.importer) < study]
     assert any(e.imported == "uuvpid.learning.train" for e in graph[0])  # the check sees train's importers
     assert not bad, "modules below the study layer import uuvpid.learning.train:\n" + "\n".join(bad)
 
@@ -367,10 +381,13 @@ FOREIGN = ("DESIGN §", "DESIGN.md", "lyapunov_math", "uuv_simulator_physics", "
 
 
 def test_src_cites_no_document_outside_the_repository():
-    bad = [f"{path.relative_to(ROOT)}:{i}: {word!r}"
-           for path, text in _source_texts()
-           for i, line in enumerate(text.splitlines(), 1)
-           for word in FOREIGN if word in line]
+    bad = [
+        f"{path.relative_to(ROOT)}:{i}: {word!r}"
+        for path, text in _source_texts()
+        for i, line in enumerate(text.splitlines(), 1)
+        for word in FOREIGN
+        if word in line
+    ]
     assert not bad, "citations of documents outside the repository:\n" + "\n".join(bad)
 
 
@@ -388,8 +405,9 @@ def test_docs_cited_in_src_exist_with_their_sections():
                 where = f"{path.relative_to(ROOT)}:{i}: docs/{doc}"
                 if not (DOCS / doc).is_file():
                     bad.append(f"{where} does not exist")
-                elif section and not re.search(rf"^#+ §{re.escape(section)}\b", (DOCS / doc).read_text(),
-                                               re.M):
+                elif section and not re.search(
+                    rf"^#+ §{re.escape(section)}\b", (DOCS / doc).read_text(), re.M
+                ):
                     bad.append(f"{where} has no section §{section}")
     assert cited > 10  # the pattern still matches how src/ cites the docs
     assert not bad, "broken citations of docs/:\n" + "\n".join(bad)
@@ -407,22 +425,24 @@ def test_flat_module_name_is_the_layered_module(flat, home):
 
 def test_flat_names_of_the_first_releases_work_in_a_fresh_interpreter():
     # a fresh process: the finder must work from a cold start, as in an old script
-    code = "\n".join([
-        "import uuvpid.kinematics, uuvpid.physics.kinematics",
-        "assert uuvpid.kinematics is uuvpid.physics.kinematics",
-        "from uuvpid import dynamics, lyapunov, kinematics",
-        "import uuvpid.physics.dynamics, uuvpid.control.lyapunov",
-        "assert dynamics is uuvpid.physics.dynamics and lyapunov is uuvpid.control.lyapunov",
-        "assert kinematics is uuvpid.physics.kinematics",
-        "import uuvpid",
-        "from uuvpid.learning.optim import CEM",
-        "from uuvpid.learning.train import train",
-        "from uuvpid.study.evaluate import evaluate",
-        "from uuvpid.control.closed_loop import rollout",
-        "assert uuvpid.optim.CEM is CEM and uuvpid.train.train is train",
-        "assert uuvpid.evaluate.evaluate is evaluate and uuvpid.closed_loop.rollout is rollout",
-        "import uuvpid.train as t; assert t.__spec__.name == 'uuvpid.learning.train', t.__spec__.name",
-    ])
+    code = "\n".join(
+        [
+            "import uuvpid.kinematics, uuvpid.physics.kinematics",
+            "assert uuvpid.kinematics is uuvpid.physics.kinematics",
+            "from uuvpid import dynamics, lyapunov, kinematics",
+            "import uuvpid.physics.dynamics, uuvpid.control.lyapunov",
+            "assert dynamics is uuvpid.physics.dynamics and lyapunov is uuvpid.control.lyapunov",
+            "assert kinematics is uuvpid.physics.kinematics",
+            "import uuvpid",
+            "from uuvpid.learning.optim import CEM",
+            "from uuvpid.learning.train import train",
+            "from uuvpid.study.evaluate import evaluate",
+            "from uuvpid.control.closed_loop import rollout",
+            "assert uuvpid.optim.CEM is CEM and uuvpid.train.train is train",
+            "assert uuvpid.evaluate.evaluate is evaluate and uuvpid.closed_loop.rollout is rollout",
+            "import uuvpid.train as t; assert t.__spec__.name == 'uuvpid.learning.train', t.__spec__.name",
+        ]
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
 
@@ -430,18 +450,23 @@ def test_flat_names_of_the_first_releases_work_in_a_fresh_interpreter():
 # ----------------------------------------------------------------------------- light imports
 
 
-@pytest.mark.parametrize("module, heavy", [
-    ("uuvpid.config", ("numba", "cma")),  # read by `uuvpid plot`; pycma alone costs ~2 s
-    ("uuvpid.control.registry", ("numba",)),  # read by the configuration
-    ("uuvpid.study.plots", ("numba",)),
-    ("uuvpid.study.report", ("numba",)),
-    ("uuvpid.interop.runtime", ("numba", "scipy", "matplotlib", "tqdm")),  # deployable: numpy alone
-])
+@pytest.mark.parametrize(
+    "module, heavy",
+    [
+        ("uuvpid.config", ("numba", "cma")),  # read by `uuvpid plot`; pycma alone costs ~2 s
+        ("uuvpid.control.registry", ("numba",)),  # read by the configuration
+        ("uuvpid.study.plots", ("numba",)),
+        ("uuvpid.study.report", ("numba",)),
+        ("uuvpid.interop.runtime", ("numba", "scipy", "matplotlib", "tqdm")),  # deployable: numpy alone
+    ],
+)
 def test_light_modules_do_not_load_heavy_packages(module, heavy):
-    code = (f"import sys, {module}\n"
-            f"bad = sorted({{m.partition('.')[0] for m in sys.modules}} & {set(heavy)!r})\n"
-            "own = sorted(m for m in sys.modules if m.startswith('uuvpid'))\n"
-            "print(','.join(bad)); print(' '.join(own))")
+    code = (
+        f"import sys, {module}\n"
+        f"bad = sorted({{m.partition('.')[0] for m in sys.modules}} & {set(heavy)!r})\n"
+        "own = sorted(m for m in sys.modules if m.startswith('uuvpid'))\n"
+        "print(','.join(bad)); print(' '.join(own))"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     bad, own = (r.stdout.splitlines() + ["", ""])[:2]

@@ -33,8 +33,8 @@ from uuvpid.config import MAX_STEPS, load_config
 
 @pytest.fixture(scope="module")
 def made(tmp_path_factory):
-    from uuvpid.study.evaluate import evaluate
     from uuvpid.learning.train import train
+    from uuvpid.study.evaluate import evaluate
 
     root = tmp_path_factory.mktemp("made")
     cfg = load_config("quick", {"train": {"epochs": 2}})
@@ -103,32 +103,44 @@ def _damage(path: Path, how: str) -> None:
 # 1. every candidate failing, non-finite config values
 
 
-@pytest.mark.parametrize("text,field", [
-    ('preset = "quick"\n[sim]\ndt = inf\n', "sim.dt"),
-    ('preset = "quick"\n[sim]\ndt = nan\n', "sim.dt"),
-    ('preset = "quick"\n[scenarios.nominal.current_speed]\nmean = inf\n', "current_speed.mean"),
-    ('preset = "quick"\n[scenarios.nominal.current_speed]\nsigma = inf\n', "current_speed.sigma"),
-    ('preset = "quick"\n[policy]\nstart_omega = inf\n', "policy.start_omega"),
-    ('preset = "quick"\n[policy]\nP_max_cond = inf\n', "policy.P_max_cond"),
-])
+@pytest.mark.parametrize(
+    "text,field",
+    [
+        ('preset = "quick"\n[sim]\ndt = inf\n', "sim.dt"),
+        ('preset = "quick"\n[sim]\ndt = nan\n', "sim.dt"),
+        ('preset = "quick"\n[scenarios.nominal.current_speed]\nmean = inf\n', "current_speed.mean"),
+        ('preset = "quick"\n[scenarios.nominal.current_speed]\nsigma = inf\n', "current_speed.sigma"),
+        ('preset = "quick"\n[policy]\nstart_omega = inf\n', "policy.start_omega"),
+        ('preset = "quick"\n[policy]\nP_max_cond = inf\n', "policy.P_max_cond"),
+    ],
+)
 def test_non_finite_config_values_are_refused(work, capsys, text, field):
-    _bad(capsys, work, ["train", "--config", _toml(work, "c.toml", text), "--out", work / "t"],
-         field, "c.toml")
+    _bad(
+        capsys, work, ["train", "--config", _toml(work, "c.toml", text), "--out", work / "t"], field, "c.toml"
+    )
 
 
 def test_training_where_every_candidate_fails_is_an_error_and_leaves_nothing(work, capsys):
-    cfg = _toml(work, "c.toml", 'preset = "quick"\n[train]\nepochs = 2\nvalidation_episodes = 2\n'
-                '[scenarios.nominal]\ninit_position = 1e200\n')
-    line = _bad(capsys, work, ["train", "--config", cfg, "--out", work / "t"], "every candidate",
-                "epoch 1")
+    cfg = _toml(
+        work,
+        "c.toml",
+        'preset = "quick"\n[train]\nepochs = 2\nvalidation_episodes = 2\n'
+        "[scenarios.nominal]\ninit_position = 1e200\n",
+    )
+    line = _bad(capsys, work, ["train", "--config", cfg, "--out", work / "t"], "every candidate", "epoch 1")
     assert "removed" in line and not (work / "t").exists()
 
 
 def test_train_api_raises_when_every_candidate_fails():
     from uuvpid.learning.train import train
 
-    cfg = load_config("quick", {"train": {"epochs": 1, "validation_episodes": 2, "steps": 20},
-                                "scenarios": {"nominal": {"init_position": 1e200}}})
+    cfg = load_config(
+        "quick",
+        {
+            "train": {"epochs": 1, "validation_episodes": 2, "steps": 20},
+            "scenarios": {"nominal": {"init_position": 1e200}},
+        },
+    )
     with pytest.raises(ValueError, match="every candidate of epoch 1 failed"):
         train(cfg, "lb")
 
@@ -147,16 +159,27 @@ def test_resume_from_a_damaged_checkpoint(work, capsys, how):
 def test_commands_reading_a_damaged_policy(work, capsys, how):
     pol = work / "run" / "policy.npz"
     _damage(pol, how)
-    _bad(capsys, work, ["evaluate", "--config", "quick", "--policy", f"lb={pol}", "--out", work / "e"],
-         "policy.npz")
+    _bad(
+        capsys,
+        work,
+        ["evaluate", "--config", "quick", "--policy", f"lb={pol}", "--out", work / "e"],
+        "policy.npz",
+    )
     _bad(capsys, work, ["simulate", "--controller", pol, "--steps", "5"], "policy.npz")
     _bad(capsys, work, ["export", pol, "--out", work / "b.json"], "policy.npz")
 
 
-@pytest.mark.parametrize("name,how", [("timeseries.npz", "truncated"), ("timeseries.npz", "empty"),
-                                      ("timeseries.npz", "bitflip"),
-                                      ("train/lb/train_log.csv", "truncated"),
-                                      ("metrics.json", "truncated"), ("metrics.json", "empty")])
+@pytest.mark.parametrize(
+    "name,how",
+    [
+        ("timeseries.npz", "truncated"),
+        ("timeseries.npz", "empty"),
+        ("timeseries.npz", "bitflip"),
+        ("train/lb/train_log.csv", "truncated"),
+        ("metrics.json", "truncated"),
+        ("metrics.json", "empty"),
+    ],
+)
 def test_plot_of_damaged_files(work, capsys, name, how):
     _damage(work / "ev" / name, how)
     _bad(capsys, work, ["plot", work / "ev"], Path(name).name)
@@ -196,38 +219,41 @@ def test_simulate_out_resolves_the_npz_name_and_never_overwrites(work, capsys):
 # 4. config strictness
 
 
-@pytest.mark.parametrize("text,needles", [
-    ("[train]\nepochs = true\n", ["train.epochs", "integer", "true"]),
-    ("[train]\nepochs = \"10\"\n", ["train.epochs", "integer", '"10"']),
-    ("[train]\nepochs = 0\n", ["train.epochs"]),
-    ("[train]\nsteps = true\n", ["train.steps"]),
-    ("[train]\nsteps = 1e8\n", ["train.steps"]),
-    (f"[train]\nsteps = {10 * MAX_STEPS}\n", ["train.steps", str(MAX_STEPS)]),
-    ("[train]\nvalidation_episodes = 2.5\n", ["train.validation_episodes"]),
-    ("[train]\nscenarios = \"nominal\"\n", ["train.scenarios", "list"]),
-    ("[train]\ncommon_random_numbers = 1\n", ["train.common_random_numbers"]),
-    ("[evaluate]\ncontrollers = \"naive\"\n", ["evaluate.controllers", "list"]),
-    ("[evaluate]\nscenarios = \"nominal\"\n", ["evaluate.scenarios", "list"]),
-    ("[evaluate]\nepisodes = true\n", ["evaluate.episodes"]),
-    ("[sim]\ndt = \"0.05\"\n", ["sim.dt", '"0.05"']),
-    ("[sim]\ndt = -0.05\n", ["sim.dt"]),
-    ("[sim]\nsubsteps = 2.0\n", ["sim.substeps"]),
-    ("[policy]\nP_seed = \"a\"\n", ["policy.P_seed"]),
-    ("[policy]\nP_seed = -1\n", ["policy.P_seed"]),
-    ("[policy]\nP_seed = true\n", ["policy.P_seed"]),
-    ("[policy]\nalpha_mode = [1]\n", ["policy.alpha_mode"]),
-    ("[cem]\npopsize = \"x\"\n", ["cem.popsize"]),
-    ("[cem]\nbogus = 1\n", ["cem", "bogus"]),
-    ("[optimizer]\nname = \"cmaes\"\n[cmaes]\nsigma0 = -1\n", ["cmaes.sigma0"]),
-    ("[vehicle]\nplant = 3\n", ["vehicle.plant"]),
-    ("seed = 1.5\n", ["seed"]),
-    ("name = 3\n", ["name"]),
-    ("scenarios = 3\n", ["scenarios"]),
-    ("preset = 3\n", ["preset"]),
-    ("[scenarios.nominal]\ninit_roll_pitch = 1.6\n", ["init_roll_pitch"]),
-    ("[scenarios.nominal.current_speed]\ninit_range = 5\n", ["current_speed.init_range"]),
-    ("[variants.lb.train]\nepochs = true\n", ["variant lb", "train.epochs"]),
-])
+@pytest.mark.parametrize(
+    "text,needles",
+    [
+        ("[train]\nepochs = true\n", ["train.epochs", "integer", "true"]),
+        ('[train]\nepochs = "10"\n', ["train.epochs", "integer", '"10"']),
+        ("[train]\nepochs = 0\n", ["train.epochs"]),
+        ("[train]\nsteps = true\n", ["train.steps"]),
+        ("[train]\nsteps = 1e8\n", ["train.steps"]),
+        (f"[train]\nsteps = {10 * MAX_STEPS}\n", ["train.steps", str(MAX_STEPS)]),
+        ("[train]\nvalidation_episodes = 2.5\n", ["train.validation_episodes"]),
+        ('[train]\nscenarios = "nominal"\n', ["train.scenarios", "list"]),
+        ("[train]\ncommon_random_numbers = 1\n", ["train.common_random_numbers"]),
+        ('[evaluate]\ncontrollers = "naive"\n', ["evaluate.controllers", "list"]),
+        ('[evaluate]\nscenarios = "nominal"\n', ["evaluate.scenarios", "list"]),
+        ("[evaluate]\nepisodes = true\n", ["evaluate.episodes"]),
+        ('[sim]\ndt = "0.05"\n', ["sim.dt", '"0.05"']),
+        ("[sim]\ndt = -0.05\n", ["sim.dt"]),
+        ("[sim]\nsubsteps = 2.0\n", ["sim.substeps"]),
+        ('[policy]\nP_seed = "a"\n', ["policy.P_seed"]),
+        ("[policy]\nP_seed = -1\n", ["policy.P_seed"]),
+        ("[policy]\nP_seed = true\n", ["policy.P_seed"]),
+        ("[policy]\nalpha_mode = [1]\n", ["policy.alpha_mode"]),
+        ('[cem]\npopsize = "x"\n', ["cem.popsize"]),
+        ("[cem]\nbogus = 1\n", ["cem", "bogus"]),
+        ('[optimizer]\nname = "cmaes"\n[cmaes]\nsigma0 = -1\n', ["cmaes.sigma0"]),
+        ("[vehicle]\nplant = 3\n", ["vehicle.plant"]),
+        ("seed = 1.5\n", ["seed"]),
+        ("name = 3\n", ["name"]),
+        ("scenarios = 3\n", ["scenarios"]),
+        ("preset = 3\n", ["preset"]),
+        ("[scenarios.nominal]\ninit_roll_pitch = 1.6\n", ["init_roll_pitch"]),
+        ("[scenarios.nominal.current_speed]\ninit_range = 5\n", ["current_speed.init_range"]),
+        ("[variants.lb.train]\nepochs = true\n", ["variant lb", "train.epochs"]),
+    ],
+)
 def test_config_values_are_strict(work, capsys, text, needles):
     cfg = _toml(work, "c.toml", text)
     _bad(capsys, work, ["train", "--config", cfg, "--out", work / "t"], "c.toml", *needles)
@@ -236,15 +262,18 @@ def test_config_values_are_strict(work, capsys, text, needles):
     assert "\n" not in str(exc.value)
 
 
-@pytest.mark.parametrize("argv,needle", [
-    (["train", "--config", "quick", "--seed", "-1"], "--seed"),
-    (["train", "--config", "quick", "--epochs", "0"], "--epochs"),
-    (["evaluate", "--config", "quick", "--episodes", "0"], "--episodes"),
-    (["evaluate", "--config", "quick", "--steps", str(MAX_STEPS + 1)], "--steps"),
-    (["simulate", "--seed", "-1"], "--seed"),
-    (["simulate", "--steps", "0"], "--steps"),
-    (["reproduce", "--quick", "--baseline-steps", "0"], "--baseline-steps"),
-])
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["train", "--config", "quick", "--seed", "-1"], "--seed"),
+        (["train", "--config", "quick", "--epochs", "0"], "--epochs"),
+        (["evaluate", "--config", "quick", "--episodes", "0"], "--episodes"),
+        (["evaluate", "--config", "quick", "--steps", str(MAX_STEPS + 1)], "--steps"),
+        (["simulate", "--seed", "-1"], "--seed"),
+        (["simulate", "--steps", "0"], "--steps"),
+        (["reproduce", "--quick", "--baseline-steps", "0"], "--baseline-steps"),
+    ],
+)
 def test_command_line_numbers_name_the_option(work, capsys, argv, needle):
     if argv[0] != "simulate":
         argv = [*argv, "--out", work / "o"]
@@ -303,8 +332,14 @@ def test_evaluate_with_a_population_policy_leaves_nothing(work, capsys):
     z = dict(np.load(work / "run" / "policy.npz"))
     z["weights"] = np.zeros((3, 2918))
     np.savez(work / "pop.npz", **z)
-    _bad(capsys, work, ["evaluate", "--config", "quick", "--policy", f"lb={work / 'pop.npz'}",
-                        "--out", work / "e"], "pop.npz", "weights", "(2918,)")
+    _bad(
+        capsys,
+        work,
+        ["evaluate", "--config", "quick", "--policy", f"lb={work / 'pop.npz'}", "--out", work / "e"],
+        "pop.npz",
+        "weights",
+        "(2918,)",
+    )
     _bad(capsys, work, ["export", work / "pop.npz", "--out", work / "b.json"], "pop.npz")
 
 
@@ -321,12 +356,17 @@ def test_policy_with_nan_weights_is_refused(work, capsys):
 
 
 def test_baseline_with_bad_steps_leaves_nothing(work, capsys):
-    _bad(capsys, work, ["baseline", "sac", "--config", "quick", "--steps", "-5", "--out", work / "b"],
-         "--steps")
+    _bad(
+        capsys,
+        work,
+        ["baseline", "sac", "--config", "quick", "--steps", "-5", "--out", work / "b"],
+        "--steps",
+    )
 
 
-@pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is not None,
-                    reason="the rl extra is installed")
+@pytest.mark.skipif(
+    importlib.util.find_spec("stable_baselines3") is not None, reason="the rl extra is installed"
+)
 def test_baseline_without_the_rl_extra_leaves_nothing(work, capsys):
     _bad(capsys, work, ["baseline", "sac", "--config", "quick", "--out", work / "b"], "rl")
     _bad(capsys, work, ["reproduce", "--quick", "--baseline", "sac", "--out", work / "r"], "rl")
@@ -334,8 +374,9 @@ def test_baseline_without_the_rl_extra_leaves_nothing(work, capsys):
 
 @pytest.mark.skipif(importlib.util.find_spec("onnx") is not None, reason="the export extra is installed")
 def test_export_onnx_without_the_extra_writes_nothing(work, capsys):
-    _bad(capsys, work, ["export", work / "run", "--out", work / "b.json", "--onnx", work / "p.onnx"],
-         "export")
+    _bad(
+        capsys, work, ["export", work / "run", "--out", work / "b.json", "--onnx", work / "p.onnx"], "export"
+    )
 
 
 def test_export_refuses_existing_files_before_writing(work, capsys):
@@ -358,9 +399,15 @@ def test_pose_guard():
     e, lead = check_pose(np.zeros((2, 3, 6)))
     assert e.shape == (6, 6) and lead == (2, 3)
     check_pose([0, 0, 0, 0, np.deg2rad(89.9), 0])
-    for bad, match in (([0, 0, 0, 0, np.pi / 2, 0], "pitch"), ([0, 0, 0, 0, -np.pi / 2 + 1e-4, 0], "pitch"),
-                       ([0, 0, 0, 0, 3 * np.pi / 2, 0], "pitch"), ([np.nan] * 6, "NaN"),
-                       ([0] * 5, "shape"), ("abc", "eta0"), ([[0] * 6, [0] * 5], "eta0")):
+    for bad, match in (
+        ([0, 0, 0, 0, np.pi / 2, 0], "pitch"),
+        ([0, 0, 0, 0, -np.pi / 2 + 1e-4, 0], "pitch"),
+        ([0, 0, 0, 0, 3 * np.pi / 2, 0], "pitch"),
+        ([np.nan] * 6, "NaN"),
+        ([0] * 5, "shape"),
+        ("abc", "eta0"),
+        ([[0] * 6, [0] * 5], "eta0"),
+    ):
         with pytest.raises(ValueError, match=match):
             check_pose(bad)
 
@@ -383,16 +430,25 @@ def test_pose_guard_is_used_everywhere(work, capsys):
 
 
 def test_batch_simulator_checks_its_arguments():
-    for kw, match in ((dict(batch_size=2.5), "batch_size"), (dict(batch_size=True), "batch_size"),
-                      (dict(batch_size=0), "batch_size"), (dict(dt=math.inf), "dt"),
-                      (dict(substeps=1.5), "substeps")):
+    for kw, match in (
+        (dict(batch_size=2.5), "batch_size"),
+        (dict(batch_size=True), "batch_size"),
+        (dict(batch_size=0), "batch_size"),
+        (dict(dt=math.inf), "dt"),
+        (dict(substeps=1.5), "substeps"),
+    ):
         with pytest.raises(ValueError, match=match):
             uuvpid.BatchSimulator("rexrov2", **{"batch_size": 2, **kw})
     sim = uuvpid.BatchSimulator("rexrov2", 2)
-    for kw, match in ((dict(eta0=[np.nan] * 6), "eta0"), (dict(steps=True), "steps"),
-                      (dict(steps=2.5), "steps"), (dict(nu0=[1, 2, 3]), "nu0"),
-                      (dict(nu0=[np.inf] * 6), "nu0"), (dict(eta0=np.zeros((3, 6))), "eta0"),
-                      (dict(rng=-1), "rng")):
+    for kw, match in (
+        (dict(eta0=[np.nan] * 6), "eta0"),
+        (dict(steps=True), "steps"),
+        (dict(steps=2.5), "steps"),
+        (dict(nu0=[1, 2, 3]), "nu0"),
+        (dict(nu0=[np.inf] * 6), "nu0"),
+        (dict(eta0=np.zeros((3, 6))), "eta0"),
+        (dict(rng=-1), "rng"),
+    ):
         with pytest.raises(ValueError, match=match):
             sim.reset(**kw)
     m, _ = sim.reset(0, steps=3, eta0=np.ones(6) * 0.1)
@@ -403,16 +459,21 @@ def test_batch_simulator_checks_its_arguments():
 
 def test_open_loop_checks_its_arguments():
     z = np.zeros(6)
-    for args, match in (((z, z, z, 1.0, math.inf), "dt"), ((z, z, z, 1.0, math.nan), "dt"),
-                        ((z, z, z, math.inf, 0.1), "duration"), ((z, np.zeros(3), z, 1.0, 0.1), "nu0"),
-                        ((z, z, np.zeros(4), 1.0, 0.1), "wrench"), (("abc", z, z, 1.0, 0.1), "eta0")):
+    for args, match in (
+        ((z, z, z, 1.0, math.inf), "dt"),
+        ((z, z, z, 1.0, math.nan), "dt"),
+        ((z, z, z, math.inf, 0.1), "duration"),
+        ((z, np.zeros(3), z, 1.0, 0.1), "nu0"),
+        ((z, z, np.zeros(4), 1.0, 0.1), "wrench"),
+        (("abc", z, z, 1.0, 0.1), "eta0"),
+    ):
         with pytest.raises(ValueError, match=match):
             uuvpid.simulate_open_loop("rexrov2", *args)
 
 
 def test_undecodable_and_directory_paths_name_the_file(tmp_path):
     bad = tmp_path / "latin1.toml"
-    bad.write_bytes(b"name = \"\xe9\"\n")
+    bad.write_bytes(b'name = "\xe9"\n')
     with pytest.raises(ValueError, match="latin1.toml"):
         load_config(bad)
     with pytest.raises(ValueError, match="latin1.toml"):
@@ -501,9 +562,33 @@ def _get(d, path):
     return d
 
 
-_REPLACEMENTS = st.sampled_from(["x", "", True, False, 0, -1, 7, 10**18, -(10**18), 2.5, -3.7, 1e308,
-                                 -1e308, 1e-300, math.nan, math.inf, -math.inf, [], [1, 2],
-                                 ["nominal"], [[1.0, 2.0]], {}, {"a": 1}]).map(copy.deepcopy)
+_REPLACEMENTS = st.sampled_from(
+    [
+        "x",
+        "",
+        True,
+        False,
+        0,
+        -1,
+        7,
+        10**18,
+        -(10**18),
+        2.5,
+        -3.7,
+        1e308,
+        -1e308,
+        1e-300,
+        math.nan,
+        math.inf,
+        -math.inf,
+        [],
+        [1, 2],
+        ["nominal"],
+        [[1.0, 2.0]],
+        {},
+        {"a": 1},
+    ]
+).map(copy.deepcopy)
 
 
 @st.composite
@@ -545,10 +630,17 @@ def _must_load_or_value_error(load, *args) -> None:
 
 
 _VEHICLE = tomllib.loads((resources.files("uuvpid") / "data" / "vehicles" / "rexrov2.toml").read_text())
-_PRESETS = {p.name[:-5]: tomllib.loads(p.read_text())
-            for p in (resources.files("uuvpid") / "presets").iterdir() if p.name.endswith(".toml")}
-_SETTINGS = settings(max_examples=60, deadline=None, derandomize=True,
-                     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+_PRESETS = {
+    p.name[:-5]: tomllib.loads(p.read_text())
+    for p in (resources.files("uuvpid") / "presets").iterdir()
+    if p.name.endswith(".toml")
+}
+_SETTINGS = settings(
+    max_examples=60,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 
 
 @_SETTINGS
@@ -564,8 +656,12 @@ def test_random_edits_of_the_vehicle_file_load_or_raise_value_error(tmp_path, da
 
 
 @pytest.mark.parametrize("preset", sorted(_PRESETS))
-@settings(max_examples=30, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@settings(
+    max_examples=30,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 @given(data=st.data())
 def test_random_edits_of_the_presets_load_or_raise_value_error(tmp_path, preset, data):
     d = data.draw(_edited(_PRESETS[preset]))

@@ -18,8 +18,21 @@ from uuvpid.study.metrics import METRIC_KEYS  # noqa: E402
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 def test_baseline_trains_and_is_evaluated_like_evaluate(tmp_path, algo):
     out = tmp_path / algo
-    code = main(["baseline", algo, "--config", "quick", "--steps", "300", "--out", str(out),
-                 "--episodes", "2", "--quiet"])
+    code = main(
+        [
+            "baseline",
+            algo,
+            "--config",
+            "quick",
+            "--steps",
+            "300",
+            "--out",
+            str(out),
+            "--episodes",
+            "2",
+            "--quiet",
+        ]
+    )
     assert code == 0
     assert (out / "agent" / f"{algo}_agent.zip").is_file()
     metrics = json.loads((out / "metrics.json").read_text())
@@ -34,8 +47,9 @@ def test_baseline_trains_and_is_evaluated_like_evaluate(tmp_path, algo):
     ts = load_timeseries(out / "timeseries.npz")
     ref = evaluate(replace(cfg, evaluate=replace(cfg.evaluate, episodes=2)), controllers=["naive"])
     for s in metrics:
-        np.testing.assert_array_equal(ts[f"{s}__drl_{algo}"]["eta"][:, 0],
-                                      ref.timeseries[f"{s}__naive"]["eta"][:, 0])
+        np.testing.assert_array_equal(
+            ts[f"{s}__drl_{algo}"]["eta"][:, 0], ref.timeseries[f"{s}__naive"]["eta"][:, 0]
+        )
     assert main(["plot", str(out), "--quiet"]) == 0
 
 
@@ -48,11 +62,28 @@ def test_baseline_refuses_an_existing_directory(tmp_path, capsys):
 
 def test_reproduce_with_a_baseline_evaluates_it_beside_the_study(tmp_path):
     cfg = tmp_path / "naive_only.toml"
-    cfg.write_text('preset = "quick"\n[evaluate]\ncontrollers = ["naive"]\nscenarios = ["nominal", '
-                   '"actuator_noise_current"]\nepisodes = 2\nsteps = 40\nfloor = false\n')
+    cfg.write_text(
+        'preset = "quick"\n[evaluate]\ncontrollers = ["naive"]\nscenarios = ["nominal", '
+        '"actuator_noise_current"]\nepisodes = 2\nsteps = 40\nfloor = false\n'
+    )
     out = tmp_path / "run"
-    assert main(["reproduce", "--config", str(cfg), "--baseline", "ppo", "--baseline-steps", "64",
-                 "--out", str(out), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "reproduce",
+                "--config",
+                str(cfg),
+                "--baseline",
+                "ppo",
+                "--baseline-steps",
+                "64",
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     info = json.loads((out / "run.json").read_text())
     assert info["baseline"]["algorithm"] == "ppo" and info["baseline"]["steps"] == 64
     assert (out / "baseline" / "ppo_agent.zip").is_file() and (out / "baseline" / "baseline.json").is_file()

@@ -55,9 +55,7 @@ def test_minimises_rosenbrock_10d():
     # 10-D Rosenbrock has a local minimum near x0 = -1 (cost ~ 3.99); about
     # 1 seed in 10 ends there, which is a property of the problem, so the
     # seed is fixed.
-    cfg = CEMConfig(
-        popsize=100, elite_frac=0.3, noise_var=1e-5, max_epochs=4000, target_cost=1e-2
-    )
+    cfg = CEMConfig(popsize=100, elite_frac=0.3, noise_var=1e-5, max_epochs=4000, target_cost=1e-2)
     opt = _run(_rosenbrock, 10, cfg, seed=0)
     r = opt.result
     assert "target_cost" in opt.stop(), opt.stop()
@@ -141,9 +139,7 @@ def test_initial_samples_follow_init_mean_and_var():
     n = W.shape[0]
     np.testing.assert_array_less(np.abs(W.mean(axis=0) + 2.0), 5.0 * math.sqrt(0.25 / n))
     expected = 0.25 * np.eye(4)
-    np.testing.assert_array_less(
-        np.abs(np.cov(W, rowvar=False) - expected), _cov_tolerance(expected, n)
-    )
+    np.testing.assert_array_less(np.abs(np.cov(W, rowvar=False) - expected), _cov_tolerance(expected, n))
 
 
 # ---------------------------------------------------------------- tell

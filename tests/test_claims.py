@@ -32,8 +32,13 @@ SCENARIOS = ("nominal", "sensor_noise", "actuator_noise_current")
 
 
 def _m(mse, state, paper, rigorous, final_mse=1e-4, dof=None):
-    d = {"mse": mse, "final_mse": final_mse, "state_stability_pct": state,
-         "param_stability_paper_pct": paper, "param_stability_rigorous_pct": rigorous}
+    d = {
+        "mse": mse,
+        "final_mse": final_mse,
+        "state_stability_pct": state,
+        "param_stability_paper_pct": paper,
+        "param_stability_rigorous_pct": rigorous,
+    }
     if dof is not None:
         d["final_abs_error_per_dof"] = list(dof)
     return d
@@ -47,8 +52,13 @@ def metrics() -> dict:
     """
     naive_mse = {"nominal": 0.01, "sensor_noise": 0.02, "actuator_noise_current": 0.04}
     ratio = {"nominal": 2.0, "sensor_noise": 1.5, "actuator_noise_current": 1.25}
-    return {s: {"naive": _m(naive_mse[s], 95.0, 100.0, 100.0),
-                "lb": _m(ratio[s] * naive_mse[s], 90.0, 30.0, 10.0)} for s in SCENARIOS}
+    return {
+        s: {
+            "naive": _m(naive_mse[s], 95.0, 100.0, 100.0),
+            "lb": _m(ratio[s] * naive_mse[s], 90.0, 30.0, 10.0),
+        }
+        for s in SCENARIOS
+    }
 
 
 def verdicts(met, ts=None, config=None) -> dict:
@@ -86,8 +96,9 @@ def test_claim_is_frozen_and_evidence_is_plain_data():
 def test_evidence_holds_the_numbers_behind_the_verdicts():
     met = metrics()
     c = by_key(met)
-    assert c["a"].evidence["ratio"] == pytest.approx({"nominal": 2.0, "sensor_noise": 1.5,
-                                                      "actuator_noise_current": 1.25})
+    assert c["a"].evidence["ratio"] == pytest.approx(
+        {"nominal": 2.0, "sensor_noise": 1.5, "actuator_noise_current": 1.25}
+    )
     assert c["a"].evidence["naive_wins"] == list(SCENARIOS)
     assert c["a"].evidence["mse"]["sensor_noise"] == pytest.approx({"naive": 0.02, "lb": 0.03})
     assert c["b"].evidence["reference"] == "nominal"
@@ -126,9 +137,13 @@ def test_b_not_testable_without_a_reference_or_a_disturbed_scenario():
 
 
 def test_b_uses_the_config_to_tell_disturbed_scenarios():
-    calm = SimpleNamespace(sensor_sigma_position=0.0, sensor_sigma_orientation=0.0, sensor_sigma_velocity=0.0,
-                           actuator_sigma=0.0, has_current=False)
-    noisy = SimpleNamespace(**{**vars(calm), "actuator_sigma": 77.0})
+    from dataclasses import replace
+
+    from uuvpid.physics.scenarios import get_scenario
+
+    calm = get_scenario("nominal")
+    # actuator noise given only relative to the thruster limits still counts as a disturbance
+    noisy = replace(calm, actuator_sigma=0.0, actuator_sigma_fraction=0.05)
     cfg = SimpleNamespace(scenarios={"calm": calm, "nominal": noisy})
     assert not is_disturbed("calm", cfg) and is_disturbed("calm")  # by name without a config
     assert is_disturbed("nominal", cfg) and not is_disturbed("nominal")
@@ -138,8 +153,10 @@ def test_b_uses_the_config_to_tell_disturbed_scenarios():
     assert by_key(renamed, config=cfg)["b"].evidence["reference"] == "calm"
 
 
-@pytest.mark.parametrize("diff, verdict", [(SIMILAR_PP, REPRODUCED), (SIMILAR_PP + 0.01, NOT_REPRODUCED),
-                                           (-SIMILAR_PP - 0.01, NOT_REPRODUCED)])
+@pytest.mark.parametrize(
+    "diff, verdict",
+    [(SIMILAR_PP, REPRODUCED), (SIMILAR_PP + 0.01, NOT_REPRODUCED), (-SIMILAR_PP - 0.01, NOT_REPRODUCED)],
+)
 def test_c_similar_state_stability_threshold(diff, verdict):
     met = _set(metrics(), "lb", "state_stability_pct", 50.0)
     met = _set(met, "naive", "state_stability_pct", 50.0 - diff, SCENARIOS[1:2])
@@ -149,13 +166,16 @@ def test_c_similar_state_stability_threshold(diff, verdict):
     assert c.evidence["close"] == (list(SCENARIOS) if verdict == REPRODUCED else [SCENARIOS[0], SCENARIOS[2]])
 
 
-@pytest.mark.parametrize("controller, key, value, verdict", [
-    ("naive", "param_stability_rigorous_pct", 100.0 - 1e-12, REPRODUCED),  # rounding of a mean of flags
-    ("naive", "param_stability_rigorous_pct", 99.9, NOT_REPRODUCED),
-    ("naive", "param_stability_paper_pct", 99.9, NOT_REPRODUCED),
-    ("lb", "param_stability_paper_pct", 100.0, REPRODUCED),  # LB below 100 % on the rigorous check
-    ("lb", "param_stability_rigorous_pct", 100.0, REPRODUCED),  # ... or on the paper's
-])
+@pytest.mark.parametrize(
+    "controller, key, value, verdict",
+    [
+        ("naive", "param_stability_rigorous_pct", 100.0 - 1e-12, REPRODUCED),  # rounding of a mean of flags
+        ("naive", "param_stability_rigorous_pct", 99.9, NOT_REPRODUCED),
+        ("naive", "param_stability_paper_pct", 99.9, NOT_REPRODUCED),
+        ("lb", "param_stability_paper_pct", 100.0, REPRODUCED),  # LB below 100 % on the rigorous check
+        ("lb", "param_stability_rigorous_pct", 100.0, REPRODUCED),  # ... or on the paper's
+    ],
+)
 def test_d_full_parameter_stability(controller, key, value, verdict):
     met = _set(metrics(), controller, key, value, SCENARIOS[:1])
     assert verdicts(met)["d"] == verdict
@@ -163,8 +183,13 @@ def test_d_full_parameter_stability(controller, key, value, verdict):
 
 
 def test_d_fails_when_lb_is_full_on_both_checks():
-    met = _set(_set(metrics(), "lb", "param_stability_paper_pct", 100.0, SCENARIOS[:1]),
-               "lb", "param_stability_rigorous_pct", 100.0, SCENARIOS[:1])
+    met = _set(
+        _set(metrics(), "lb", "param_stability_paper_pct", 100.0, SCENARIOS[:1]),
+        "lb",
+        "param_stability_rigorous_pct",
+        100.0,
+        SCENARIOS[:1],
+    )
     c = by_key(met)["d"]
     assert c.verdict == NOT_REPRODUCED and c.evidence["lb_full"] == ["nominal"]
 
@@ -188,8 +213,10 @@ def test_f_regulated_dofs_and_the_tolerance():
     met = _dof(metrics(), naive=[lo, lo, big, at, lo, big], lb=[lo, lo, big, lo, lo, big])
     c = by_key(met)["f"]
     assert c.verdict == REPRODUCED  # z, psi unregulated by both; LB regulates phi too
-    assert c.evidence["regulated"]["nominal"] == {"naive": ["x", "y", "theta"],
-                                                  "lb": ["x", "y", "phi", "theta"]}
+    assert c.evidence["regulated"]["nominal"] == {
+        "naive": ["x", "y", "theta"],
+        "lb": ["x", "y", "phi", "theta"],
+    }
     assert c.evidence["z_psi_unregulated"] and c.evidence["lb_regulates_more"]
     met = _dof(metrics(), naive=[lo, lo, big, lo, lo, big], lb=[lo, lo, lo, lo, lo, big])
     c = by_key(met)["f"]
@@ -256,8 +283,15 @@ def _report(tmp_path, met) -> str:
 
 
 def test_report_reexports_the_claims_api():
-    for name in ("Claim", "evaluate_claims", "REPRODUCED", "NOT_REPRODUCED", "NOT_TESTABLE", "SIMILAR_PP",
-                 "GAP_PP"):
+    for name in (
+        "Claim",
+        "evaluate_claims",
+        "REPRODUCED",
+        "NOT_REPRODUCED",
+        "NOT_TESTABLE",
+        "SIMILAR_PP",
+        "GAP_PP",
+    ):
         assert getattr(report, name) is getattr(claims, name)
 
 
@@ -266,8 +300,14 @@ def test_report_writes_every_claim_as_decided(tmp_path):
     met["sensor_noise"]["lb"]["state_stability_pct"] = 50.0  # (c) not reproduced
     text = _report(tmp_path, met)
     cl = evaluate_claims(met)
-    assert [c.verdict for c in cl] == [REPRODUCED, REPRODUCED, NOT_REPRODUCED, REPRODUCED, REPRODUCED,
-                                       NOT_TESTABLE]
+    assert [c.verdict for c in cl] == [
+        REPRODUCED,
+        REPRODUCED,
+        NOT_REPRODUCED,
+        REPRODUCED,
+        REPRODUCED,
+        NOT_TESTABLE,
+    ]
     for c in cl:
         head = f"**({c.key}) {c.statement}** — *{c.verdict}*."
         assert text.count(head) == 1
@@ -281,15 +321,24 @@ def test_report_writes_every_claim_as_decided(tmp_path):
 
 
 def test_report_renders_claims_without_recomputing_them(tmp_path, monkeypatch):
-    ev = {"scenarios": ["nominal"], "naive_wins": [], "mse": {"nominal": {"naive": 1.0, "lb": 0.5}},
-          "final_mse": {"nominal": {"naive": 0.1, "lb": float("nan")}}, "ratio": {"nominal": 0.5}}
-    fake = [Claim("a", "A claim.", NOT_REPRODUCED, ev),
-            Claim("b", "B claim.", NOT_TESTABLE, note="needs something else.")]
+    ev = {
+        "scenarios": ["nominal"],
+        "naive_wins": [],
+        "mse": {"nominal": {"naive": 1.0, "lb": 0.5}},
+        "final_mse": {"nominal": {"naive": 0.1, "lb": float("nan")}},
+        "ratio": {"nominal": 0.5},
+    }
+    fake = [
+        Claim("a", "A claim.", NOT_REPRODUCED, ev),
+        Claim("b", "B claim.", NOT_TESTABLE, note="needs something else."),
+    ]
     monkeypatch.setattr(report, "evaluate_claims", lambda *a, **k: fake)
     text = _report(tmp_path, metrics())
     assert "**(a) A claim.** — *not reproduced*." in text
-    assert ("The naive PID has the lower MSE in 0 of 1 scenarios (criterion: a majority). nominal: naive 1 "
-            "vs LB 0.5 (LB/naive = 0.500x; final MSE 0.1 vs n/a).") in text
+    assert (
+        "The naive PID has the lower MSE in 0 of 1 scenarios (criterion: a majority). nominal: naive 1 "
+        "vs LB 0.5 (LB/naive = 0.500x; final MSE 0.1 vs n/a)."
+    ) in text
     assert "**(b) B claim.** — *not testable here*.\n\nneeds something else.\n" in text
     assert "**(c)" not in text
 
@@ -299,8 +348,10 @@ def test_report_renders_the_match_horizon_and_never():
     ts = _ts(T, {"nominal": 5, "sensor_noise": 12, "actuator_noise_current": T + 1})
     (b,) = [c for c in evaluate_claims(metrics(), ts) if c.key == "b"]
     txt = report.render_claim(b)[2]
-    assert txt.endswith(f"exceeds {MATCH_FACTOR:g}x the naive PID's at step 5 (nominal), 12 (sensor_noise), "
-                        f"never within {T} (actuator_noise_current).")
+    assert txt.endswith(
+        f"exceeds {MATCH_FACTOR:g}x the naive PID's at step 5 (nominal), 12 (sensor_noise), "
+        f"never within {T} (actuator_noise_current)."
+    )
     assert "lower than in nominal in 2 of 2 disturbed scenarios (criterion: all)" in txt
 
 
@@ -345,11 +396,24 @@ def test_seeds_markdown_uses_the_table_helper(tmp_path):
     from uuvpid.study.seeds import _write_md, summarize_seeds
 
     assert METRIC_KEYS[0] == "mse" and METRIC_KEYS[2] == "state_stability_pct"
-    per_seed = {str(i): {"nominal": {c: {k: float(i + j) for j, k in enumerate(METRIC_KEYS)}
-                                     for c in ("lb", "naive")}} for i in range(2)}
-    _write_md(tmp_path, {"seeds": [0, 1], "evaluation_seed": 0, "wall_s": 3.0,
-                         "summary": summarize_seeds(copy.deepcopy(per_seed))})
+    per_seed = {
+        str(i): {
+            "nominal": {c: {k: float(i + j) for j, k in enumerate(METRIC_KEYS)} for c in ("lb", "naive")}
+        }
+        for i in range(2)
+    }
+    _write_md(
+        tmp_path,
+        {
+            "seeds": [0, 1],
+            "evaluation_seed": 0,
+            "wall_s": 3.0,
+            "summary": summarize_seeds(copy.deepcopy(per_seed)),
+        },
+    )
     text = (tmp_path / "seeds.md").read_text()
-    assert ("| controller | MSE | state stability [%] | parameter stability, paper [%] | rigorous [%] |\n"
-            "|---|---|---|---|---|\n| `naive` | 0.5 ± 0.707 [0, 1] | 2.5 ± 0.7 [2.0, 3.0] |") in text
+    assert (
+        "| controller | MSE | state stability [%] | parameter stability, paper [%] | rigorous [%] |\n"
+        "|---|---|---|---|---|\n| `naive` | 0.5 ± 0.707 [0, 1] | 2.5 ± 0.7 [2.0, 3.0] |"
+    ) in text
     assert text.index("| `naive` |") < text.index("| `lb` |")  # registry order, not dict order

@@ -38,14 +38,26 @@ def _bad_cases(tmp: Path):
     badtype = tmp / "badtype.toml"
     badtype.write_text('preset = "quick"\n[evaluate]\nepisodes = "many"\n')
     return {
-        "unknown-scenario": (["evaluate", "--config", "quick", "--scenario", "bogus"], "evaluate",
-                             ["'bogus'", "nominal"]),
-        "unknown-controller": (["evaluate", "--config", "quick", "--controllers", "naive", "foo"], "evaluate",
-                               ["'foo'"]),
-        "missing-policy": (["evaluate", "--config", "quick", "--policy", tmp / "nope" / "policy.npz"],
-                           "evaluate", ["not found"]),
-        "lb-without-policy": (["evaluate", "--config", "quick", "--controllers", "naive", "lb"], "evaluate",
-                              ["'lb'", "--policy"]),
+        "unknown-scenario": (
+            ["evaluate", "--config", "quick", "--scenario", "bogus"],
+            "evaluate",
+            ["'bogus'", "nominal"],
+        ),
+        "unknown-controller": (
+            ["evaluate", "--config", "quick", "--controllers", "naive", "foo"],
+            "evaluate",
+            ["'foo'"],
+        ),
+        "missing-policy": (
+            ["evaluate", "--config", "quick", "--policy", tmp / "nope" / "policy.npz"],
+            "evaluate",
+            ["not found"],
+        ),
+        "lb-without-policy": (
+            ["evaluate", "--config", "quick", "--controllers", "naive", "lb"],
+            "evaluate",
+            ["'lb'", "--policy"],
+        ),
         "bad-config-key": (["reproduce", "--config", bad], "reproduce", ["epochz"]),
         "bad-config-type": (["reproduce", "--config", badtype], "reproduce", ["evaluate.episodes"]),
         "unknown-preset": (["reproduce", "--config", "no_such_preset"], "reproduce", ["no_such_preset"]),
@@ -54,8 +66,17 @@ def _bad_cases(tmp: Path):
     }
 
 
-CASES = ["unknown-scenario", "unknown-controller", "missing-policy", "lb-without-policy", "bad-config-key",
-         "bad-config-type", "unknown-preset", "negative-seed", "train-bad-key"]
+CASES = [
+    "unknown-scenario",
+    "unknown-controller",
+    "missing-policy",
+    "lb-without-policy",
+    "bad-config-key",
+    "bad-config-type",
+    "unknown-preset",
+    "negative-seed",
+    "train-bad-key",
+]
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -89,8 +110,11 @@ def test_cli_existing_out_dir_refused_without_overwrite(command, tmp_path, run_c
     (out / "metrics.json").write_text('{"mine": 1}\n')
     (out / "policy.npz").write_bytes(b"not mine to overwrite")
     before = snapshot(out)
-    argv = {"reproduce": ["reproduce", "--quick"], "evaluate": ["evaluate", "--config", "quick"],
-            "train": ["train", "--config", "quick"]}[command]
+    argv = {
+        "reproduce": ["reproduce", "--quick"],
+        "evaluate": ["evaluate", "--config", "quick"],
+        "train": ["train", "--config", "quick"],
+    }[command]
     rc, _, stderr = run_cli([*argv, "--out", out, "--quiet"])
     assert rc == 2
     _one_error_line(stderr, command, str(out), "--overwrite")
@@ -106,14 +130,17 @@ def test_cli_out_is_a_file(tmp_path, run_cli):
     assert f.read_text() == "keep"
 
 
-@pytest.mark.parametrize("argv, option", [
-    (["train", "--epochs", "abc"], "--epochs"),
-    (["reproduce", "--seed", "x"], "--seed"),
-    (["simulate", "--steps", "1.5"], "--steps"),
-    (["train", "--variant", "nope"], "--variant"),
-    (["reproduce", "--no-such-flag"], "--no-such-flag"),
-    (["frobnicate"], "frobnicate"),
-])
+@pytest.mark.parametrize(
+    "argv, option",
+    [
+        (["train", "--epochs", "abc"], "--epochs"),
+        (["reproduce", "--seed", "x"], "--seed"),
+        (["simulate", "--steps", "1.5"], "--steps"),
+        (["train", "--variant", "nope"], "--variant"),
+        (["reproduce", "--no-such-flag"], "--no-such-flag"),
+        (["frobnicate"], "frobnicate"),
+    ],
+)
 def test_cli_argparse_errors_exit_2_without_traceback(argv, option, tmp_path, run_cli):
     rc, stdout, stderr = run_cli([*argv, "--out", tmp_path / "o"] if argv[0] == "train" else argv)
     assert rc == 2
@@ -156,24 +183,58 @@ def test_cli_evaluate_with_a_trained_policy(trained_policy, tmp_path, run_cli, m
     assert "lb" in stdout and str(out / "metrics.json") in stdout
     # the same policy given as NAME=DIR, with --scenario/--episodes/--steps overrides
     out2 = tmp_path / "eval2"
-    rc, stdout, stderr = run_cli(["evaluate", "--config", "quick", "--out", out2, "--quiet", "--scenario",
-                                  "nominal", "--episodes", "2", "--steps", "20", "--policy",
-                                  f"lb={trained_policy.parent}"])
+    rc, stdout, stderr = run_cli(
+        [
+            "evaluate",
+            "--config",
+            "quick",
+            "--out",
+            out2,
+            "--quiet",
+            "--scenario",
+            "nominal",
+            "--episodes",
+            "2",
+            "--steps",
+            "20",
+            "--policy",
+            f"lb={trained_policy.parent}",
+        ]
+    )
     assert rc == 0, stderr
     assert stdout == ""
     m2 = json.loads((out2 / "metrics.json").read_text())
     assert list(m2) == ["nominal"]
     assert m2["nominal"]["lb"]["episodes"] == 2 and m2["nominal"]["lb"]["steps"] == 20
     # --overwrite reuses the directory, and plot works on an evaluate-only run (no training curve)
-    rc, _, stderr = run_cli(["evaluate", "--config", "quick", "--out", out2, "--quiet", "--scenario",
-                             "nominal", "--episodes", "2", "--steps", "20", "--controllers", "naive",
-                             "--overwrite"])
+    rc, _, stderr = run_cli(
+        [
+            "evaluate",
+            "--config",
+            "quick",
+            "--out",
+            out2,
+            "--quiet",
+            "--scenario",
+            "nominal",
+            "--episodes",
+            "2",
+            "--steps",
+            "20",
+            "--controllers",
+            "naive",
+            "--overwrite",
+        ]
+    )
     assert rc == 0, stderr
     assert controllers_of(json.loads((out2 / "metrics.json").read_text())["nominal"]) == ["naive"]
     rc, _, stderr = run_cli(["plot", out2, "--quiet"])
     assert rc == 0, stderr
     assert {p.name for p in (out2 / "figures").glob("*.png")} == {
-        "mse_nominal.png", "stability_nominal.png", "errors_nominal_naive.png"}
+        "mse_nominal.png",
+        "stability_nominal.png",
+        "errors_nominal_naive.png",
+    }
     assert "`nominal`" in (out2 / "report.md").read_text()
 
 
@@ -202,11 +263,14 @@ def test_cli_simulate_eta0_not_numbers(run_cli):
     _one_error_line(stderr, "simulate", "--eta0")  # the message must say which option is wrong
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["--scenario", "bogus"], "bogus"), (["--vehicle", "nope"], "nope"), (["--steps", "0"], "steps")])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [(["--scenario", "bogus"], "bogus"), (["--vehicle", "nope"], "nope"), (["--steps", "0"], "steps")],
+)
 def test_cli_simulate_bad_inputs(argv, needle, run_cli):
-    rc, _, stderr = run_cli(["simulate", "--steps", "5", *argv] if "--steps" not in argv
-                            else ["simulate", *argv])
+    rc, _, stderr = run_cli(
+        ["simulate", "--steps", "5", *argv] if "--steps" not in argv else ["simulate", *argv]
+    )
     assert rc == 2
     _one_error_line(stderr, "simulate", needle)
 
@@ -227,18 +291,21 @@ def test_cli_simulate_does_not_overwrite_an_existing_file(tmp_path, run_cli):
 
 
 def test_python_m_uuvpid_help_and_version():
-    r = subprocess.run([sys.executable, "-m", "uuvpid", "--help"], capture_output=True, text=True,
-                       timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "uuvpid", "--help"], capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 0, r.stderr
     for cmd in ("reproduce", "train", "evaluate", "plot", "simulate"):
         assert cmd in r.stdout, cmd
-    r = subprocess.run([sys.executable, "-m", "uuvpid", "--version"], capture_output=True, text=True,
-                       timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "uuvpid", "--version"], capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 0
     assert r.stdout.strip() == f"uuvpid {uuvpid.__version__}"
     assert uuvpid.__version__ == metadata.version("uuvpid")
-    r = subprocess.run([sys.executable, "-m", "uuvpid", "reproduce", "--help"], capture_output=True,
-                       text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "uuvpid", "reproduce", "--help"], capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 0 and "--quick" in r.stdout and "--out" in r.stdout
     r = subprocess.run([sys.executable, "-m", "uuvpid"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr

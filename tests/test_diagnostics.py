@@ -6,12 +6,12 @@ from scipy.integrate import solve_ivp
 
 import uuvpid
 from uuvpid import load_vehicle
-from uuvpid.control.closed_loop import rollout
 from uuvpid.config import load_config
+from uuvpid.control.closed_loop import rollout
 from uuvpid.control.controllers import LBPolicy, LyapunovPID
+from uuvpid.control.lyapunov import gains_from_action, naive_gains, random_P
 from uuvpid.physics.dynamics import state_derivative
 from uuvpid.physics.kinematics import rotation
-from uuvpid.control.lyapunov import gains_from_action, naive_gains, random_P
 from uuvpid.physics.scenarios import Scenario, sample_episodes
 from uuvpid.physics.vehicle import vehicle_from_dict
 
@@ -38,9 +38,13 @@ def test_lmin_P_matches_numpy_on_random_gains():
     g = gains_from_action(v, ep.eta0[0], r.action[0, 0], P)  # true state = measured in nominal
     sym = lambda A: 0.5 * (A + A.T)  # noqa: E731
     a = float(g.alpha)
-    Pm = np.block([[np.linalg.inv(g.M_eta), a * np.eye(6), np.zeros((6, 6))],
-                   [a * np.eye(6), sym(g.kp), sym(g.ki)],
-                   [np.zeros((6, 6)), sym(g.ki), a * sym(g.ki)]])
+    Pm = np.block(
+        [
+            [np.linalg.inv(g.M_eta), a * np.eye(6), np.zeros((6, 6))],
+            [a * np.eye(6), sym(g.kp), sym(g.ki)],
+            [np.zeros((6, 6)), sym(g.ki), a * sym(g.ki)],
+        ]
+    )
     assert r.lmin_PQ[0, 0, 0] == pytest.approx(np.linalg.eigvalsh(sym(Pm))[0], rel=1e-8, abs=1e-10)
 
 
@@ -57,11 +61,13 @@ def test_a_constant_current_is_a_galilean_change_of_frame():
     def f(t, y, cur):
         return np.concatenate(state_derivative(v, y[:6], y[6:], tau, current=cur))
 
-    still = solve_ivp(f, (0, 20), np.r_[eta0, nu0], t_eval=T, args=(np.zeros(3),), rtol=1e-11,
-                      atol=1e-12, method="DOP853")
+    still = solve_ivp(
+        f, (0, 20), np.r_[eta0, nu0], t_eval=T, args=(np.zeros(3),), rtol=1e-11, atol=1e-12, method="DOP853"
+    )
     nu0c = nu0 + np.r_[rotation(eta0[3:]).T @ vc, np.zeros(3)]
-    moving = solve_ivp(f, (0, 20), np.r_[eta0, nu0c], t_eval=T, args=(vc,), rtol=1e-11, atol=1e-12,
-                       method="DOP853")
+    moving = solve_ivp(
+        f, (0, 20), np.r_[eta0, nu0c], t_eval=T, args=(vc,), rtol=1e-11, atol=1e-12, method="DOP853"
+    )
     np.testing.assert_allclose(moving.y[:3].T - np.outer(T, vc), still.y[:3].T, atol=1e-6)
     np.testing.assert_allclose(moving.y[3:6], still.y[3:6], atol=1e-6)
 
@@ -86,8 +92,15 @@ def test_impossible_P_condition_is_an_error_not_a_hang():
         random_P(np.random.default_rng(0), max_cond=1.0, max_draws=200)
 
 
-@pytest.mark.parametrize("bad", [{"actuator_sigma": -77}, {"actuator_sigma": "x"},
-                                 {"init_position": -3}, {"sensor_sigma_position": True}])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"actuator_sigma": -77},
+        {"actuator_sigma": "x"},
+        {"init_position": -3},
+        {"sensor_sigma_position": True},
+    ],
+)
 def test_scenario_values_are_validated(bad):
     with pytest.raises(ValueError):
         Scenario(name="s", **bad)

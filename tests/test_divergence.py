@@ -13,6 +13,7 @@ import pytest
 
 import uuvpid
 from uuvpid.cli import main
+from uuvpid.config import load_config
 from uuvpid.control.closed_loop import (
     ANGLE_MAX,
     PITCH_MAX,
@@ -22,18 +23,28 @@ from uuvpid.control.closed_loop import (
     rollout,
     state_within_bounds,
 )
-from uuvpid.control.simulate import simulate_closed_loop
-from uuvpid.config import load_config
 from uuvpid.control.controllers import ActionPID, LBPolicy, LyapunovPID
-from uuvpid.study.evaluate import evaluate, load_timeseries
 from uuvpid.control.lyapunov import make_P
-from uuvpid.study.metrics import add_paired_statistics, episode_metrics, summarize
 from uuvpid.control.policy import N_WEIGHTS
+from uuvpid.control.simulate import simulate_closed_loop
 from uuvpid.physics.scenarios import Episodes, sample_episodes
+from uuvpid.study.evaluate import evaluate, load_timeseries
+from uuvpid.study.metrics import add_paired_statistics, episode_metrics, summarize
 
 REXROV2_TOML = Path(uuvpid.__file__).parent / "data" / "vehicles" / "rexrov2.toml"
-LOG_FIELDS = ("eta", "nu", "tau_cmd", "action", "alpha", "V", "V_dot", "V_next", "margins",
-              "lmin_PQ", "paper_ok")
+LOG_FIELDS = (
+    "eta",
+    "nu",
+    "tau_cmd",
+    "action",
+    "alpha",
+    "V",
+    "V_dot",
+    "V_next",
+    "margins",
+    "lmin_PQ",
+    "paper_ok",
+)
 EPISODE_FIELDS = ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current", "action_noise")
 
 
@@ -50,16 +61,20 @@ def _variant(tmp: Path, name: str, key: str, value: str) -> Path:
 def vehicles(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("vehicles")
     q = [748.22, 992.53, 1821.01, 672.0, 774.44, 523.27]
-    return {"huge_volume": _variant(tmp, "huge_volume", "volume", "1e6"),
-            # stiff quadratic damping: fine at rest, the RK4 step blows up in a current
-            "stiff": _variant(tmp, "stiff", "quadratic_damping", str([1e4 * x for x in q]))}
+    return {
+        "huge_volume": _variant(tmp, "huge_volume", "volume", "1e6"),
+        # stiff quadratic damping: fine at rest, the RK4 step blows up in a current
+        "stiff": _variant(tmp, "stiff", "quadratic_damping", str([1e4 * x for x in q])),
+    }
 
 
 def _config_file(tmp: Path, plant: Path, scenarios, name: str) -> Path:
     path = tmp / f"{name}.toml"
-    path.write_text(f'preset = "quick"\nname = "{name}"\n[vehicle]\nplant = "{plant}"\n'
-                    f'[evaluate]\nepisodes = 3\nsteps = 30\nscenarios = {json.dumps(scenarios)}\n'
-                    'controllers = ["naive", "naive_alpha_paper"]\n')
+    path.write_text(
+        f'preset = "quick"\nname = "{name}"\n[vehicle]\nplant = "{plant}"\n'
+        f"[evaluate]\nepisodes = 3\nsteps = 30\nscenarios = {json.dumps(scenarios)}\n"
+        'controllers = ["naive", "naive_alpha_paper"]\n'
+    )
     return path
 
 
@@ -71,13 +86,14 @@ def _check_diverged_log(get, d: int, T: int):
     for f in ("V", "V_dot", "alpha"):
         assert np.all(np.isnan(get(f)[d:])), f
         assert np.all(np.isfinite(get(f)[:d])), f
-    assert np.all(np.isnan(get("V_next")[max(d - 1, 0):]))
+    assert np.all(np.isnan(get("V_next")[max(d - 1, 0) :]))
     assert np.all(np.isnan(get("margins")[d:])) and np.all(np.isnan(get("lmin_PQ")[d:]))
     assert not np.any(get("paper_ok")[d:])
     assert np.all(np.isnan(get("tau_cmd")[d:])) and np.all(np.isfinite(get("tau_cmd")[:d]))
 
 
 # ============================================================================ the compiled loop
+
 
 def test_huge_volume_vehicle_diverges_instead_of_crashing(vehicles):
     plant = uuvpid.load_vehicle(vehicles["huge_volume"])
@@ -111,7 +127,7 @@ def test_nonfinite_initial_state_is_rejected_up_front(arg, bad):
 
 
 def _slice(ep: Episodes, b: int) -> Episodes:
-    return Episodes(**{f: np.ascontiguousarray(getattr(ep, f)[b:b + 1]) for f in EPISODE_FIELDS})
+    return Episodes(**{f: np.ascontiguousarray(getattr(ep, f)[b : b + 1]) for f in EPISODE_FIELDS})
 
 
 @pytest.mark.parametrize("controller", ["naive", "lb"])
@@ -123,8 +139,11 @@ def test_mixed_batch_others_are_bit_identical_to_running_alone(controller):
     nu0[1] = 100.0  # blows up on the first period
     nu0[3, 0] = np.nan  # not finite from the start: stops at step 0
     ep = replace(ep, nu0=nu0)
-    ctrl = (LyapunovPID.naive() if controller == "naive" else
-            LBPolicy(np.random.default_rng(0).normal(0, 0.2, N_WEIGHTS), make_P("uniform", 0)))
+    ctrl = (
+        LyapunovPID.naive()
+        if controller == "naive"
+        else LBPolicy(np.random.default_rng(0).normal(0, 0.2, N_WEIGHTS), make_P("uniform", 0))
+    )
     r = rollout(plant, ctrl.kernel(B), ep, log=2)
     assert r.diverged.tolist() == [False, True, False, True]
     assert r.diverged_step[0] == r.diverged_step[2] == -1 and r.diverged_step[3] == 0
@@ -141,10 +160,21 @@ def test_mixed_batch_others_are_bit_identical_to_running_alone(controller):
     assert np.array_equal(cost0, r.cost)
 
 
-@pytest.mark.parametrize("dof, value", [(0, 1.01 * POSITION_MAX), (2, -1.01 * POSITION_MAX),
-                                        (4, PITCH_MAX + 1e-4), (4, -np.pi), (3, 1.01 * ANGLE_MAX),
-                                        (5, -1.01 * ANGLE_MAX), (6, 1.01 * VELOCITY_MAX),
-                                        (11, -1.01 * VELOCITY_MAX), (7, np.inf), (1, np.nan)])
+@pytest.mark.parametrize(
+    "dof, value",
+    [
+        (0, 1.01 * POSITION_MAX),
+        (2, -1.01 * POSITION_MAX),
+        (4, PITCH_MAX + 1e-4),
+        (4, -np.pi),
+        (3, 1.01 * ANGLE_MAX),
+        (5, -1.01 * ANGLE_MAX),
+        (6, 1.01 * VELOCITY_MAX),
+        (11, -1.01 * VELOCITY_MAX),
+        (7, np.inf),
+        (1, np.nan),
+    ],
+)
 def test_the_bounds_compiled_and_numpy_agree(dof, value):
     plant = uuvpid.load_vehicle("rexrov2")
     ep = sample_episodes("nominal", 2, 3, plant.n_thrusters, np.random.default_rng(0))
@@ -186,6 +216,7 @@ def test_loop_stepper_stops_a_diverging_row_only():
 
 # ============================================================================ metrics
 
+
 def test_episode_metrics_and_summary_leave_diverged_episodes_out():
     E, T = 3, 20
     eta = np.zeros((E, T + 1, 6))
@@ -193,8 +224,9 @@ def test_episode_metrics_and_summary_leave_diverged_episodes_out():
     eta[1, 5:] = np.nan  # diverged at 5
     V, V_dot = np.ones((E, T)), -np.ones((E, T))
     V[1, 5:] = V_dot[1, 5:] = np.nan
-    per = episode_metrics(eta, V, V_dot, np.ones((E, T), bool), np.ones((E, T, 5)),
-                          diverged_step=np.array([-1, 5, -1]))
+    per = episode_metrics(
+        eta, V, V_dot, np.ones((E, T), bool), np.ones((E, T, 5)), diverged_step=np.array([-1, 5, -1])
+    )
     assert per["diverged"].tolist() == [False, True, False]
     assert np.isnan(per["mse"][1]) and np.isnan(per["state_stability_pct"][1])
     assert np.all(np.isnan(per["final_abs_error_per_dof"][1]))
@@ -213,14 +245,17 @@ def test_episode_metrics_and_summary_leave_diverged_episodes_out():
 
 
 def test_paired_statistics_skip_episodes_diverged_under_either_controller():
-    per = {"naive": {"mse": 1.0, "mse_per_episode": [1.0, 2.0, None, 4.0]},
-           "lb": {"mse": 1.0, "mse_per_episode": [0.5, None, 1.5, 2.0]}}
+    per = {
+        "naive": {"mse": 1.0, "mse_per_episode": [1.0, 2.0, None, 4.0]},
+        "lb": {"mse": 1.0, "mse_per_episode": [0.5, None, 1.5, 2.0]},
+    }
     p = add_paired_statistics(per)["lb"]["paired_vs_naive"]
     assert p["episodes"] == 2 and p["skipped_diverged"] == 2 and p["better_episodes"] == 2
     assert p["gmean_ratio"] == pytest.approx(0.5) and p["median_ratio"] == pytest.approx(0.5)
 
 
 # ============================================================================ evaluate and CLI
+
 
 def test_evaluate_raises_when_every_episode_diverged(vehicles, tmp_path):
     cfg = load_config(_config_file(tmp_path, vehicles["huge_volume"], ["nominal"], "all"))
@@ -270,22 +305,33 @@ def test_cli_evaluate_counts_diverged_episodes_and_the_report_shows_them(vehicle
 
 def test_cli_simulate_records_the_divergence(vehicles, tmp_path, capsys):
     out = tmp_path / "traj.npz"
-    rc = main(["simulate", "--vehicle", str(vehicles["huge_volume"]), "--steps", "30",
-               "--eta0", "0,0,0,0,0,0", "--out", str(out)])
+    rc = main(
+        [
+            "simulate",
+            "--vehicle",
+            str(vehicles["huge_volume"]),
+            "--steps",
+            "30",
+            "--eta0",
+            "0,0,0,0,0,0",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     with np.load(out) as z:
         assert int(z["diverged_step"]) >= 1 and z["cost"] == np.inf
-        assert np.all(np.isnan(z["eta"][int(z["diverged_step"]):]))
+        assert np.all(np.isnan(z["eta"][int(z["diverged_step"]) :]))
 
 
 # ============================================================================ gymnasium env
+
 
 @pytest.mark.parametrize("action_mode", ["gains", "wrench"])
 def test_env_terminates_on_divergence(vehicles, action_mode):
     from uuvpid.interop.envs import NONFINITE_REWARD, RexROV2SetpointEnv
 
-    env = RexROV2SetpointEnv(vehicle=str(vehicles["huge_volume"]), action_mode=action_mode,
-                             episode_steps=20)
+    env = RexROV2SetpointEnv(vehicle=str(vehicles["huge_volume"]), action_mode=action_mode, episode_steps=20)
     env.action_space.seed(0)
     env.reset(seed=0)
     obs, r, term, trunc, info = env.step(env.action_space.sample())

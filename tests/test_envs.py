@@ -19,16 +19,18 @@ import uuvpid.interop.envs as E  # noqa: E402
 from uuvpid.control.closed_loop import LoopStepper  # noqa: E402
 from uuvpid.control.controllers import ActionPID  # noqa: E402
 from uuvpid.control.lyapunov import make_P  # noqa: E402
-from uuvpid.physics.kinematics import wrap  # noqa: E402
 from uuvpid.control.policy import DEFAULT_INPUT_SCALE  # noqa: E402
+from uuvpid.physics.kinematics import wrap  # noqa: E402
 from uuvpid.physics.scenarios import sample_episodes  # noqa: E402
 from uuvpid.physics.simulator import BatchSimulator  # noqa: E402
 from uuvpid.physics.vehicle import load_vehicle  # noqa: E402
 
 # check_env's advice on unbounded observation boxes and a non-[-1, 1] gains box: by design
-EXPECTED_WARNINGS = ("Box observation space minimum value is -infinity",
-                     "Box observation space maximum value is infinity",
-                     "we recommend using a symmetric and normalized space")
+EXPECTED_WARNINGS = (
+    "Box observation space minimum value is -infinity",
+    "Box observation space maximum value is infinity",
+    "we recommend using a symmetric and normalized space",
+)
 
 
 def _true_cost(eta):
@@ -36,16 +38,21 @@ def _true_cost(eta):
     return float(np.sum(e * e) / 6.0)
 
 
-@pytest.mark.parametrize("action_mode,scenario", [("gains", "nominal"), ("wrench", "nominal"),
-                                                  ("gains", "actuator_noise_current"),
-                                                  ("wrench", "sensor_noise")])
+@pytest.mark.parametrize(
+    "action_mode,scenario",
+    [
+        ("gains", "nominal"),
+        ("wrench", "nominal"),
+        ("gains", "actuator_noise_current"),
+        ("wrench", "sensor_noise"),
+    ],
+)
 def test_check_env_passes(action_mode, scenario):
     env = gym.make(E.ENV_ID, action_mode=action_mode, scenario=scenario, render_mode="rgb_array")
     with warnings.catch_warnings(record=True) as rec:
         warnings.simplefilter("always")
         check_env(env.unwrapped)  # with a spec: also re-makes the env for each render mode
-    unexpected = [str(w.message) for w in rec
-                  if not any(s in str(w.message) for s in EXPECTED_WARNINGS)]
+    unexpected = [str(w.message) for w in rec if not any(s in str(w.message) for s in EXPECTED_WARNINGS)]
     assert not unexpected, unexpected
     env.close()
 
@@ -202,8 +209,9 @@ def test_scaled_observations_and_positive_actions():
     clip = E.RexROV2SetpointEnv(episode_steps=3)
     big.reset(seed=0)
     clip.reset(seed=0)
-    np.testing.assert_array_equal(big.step(np.full(19, 50.0))[4]["eta"],
-                                  clip.step(np.full(19, 10.0))[4]["eta"])
+    np.testing.assert_array_equal(
+        big.step(np.full(19, 50.0))[4]["eta"], clip.step(np.full(19, 10.0))[4]["eta"]
+    )
 
 
 def test_render_rgb_array(tmp_path):
@@ -232,12 +240,15 @@ def _assert_infos_equal(a, b):
 
 
 def _sync(n, **kw):
-    return SyncVectorEnv([functools.partial(E.RexROV2SetpointEnv, **kw) for _ in range(n)],
-                         autoreset_mode=AutoresetMode.NEXT_STEP)
+    return SyncVectorEnv(
+        [functools.partial(E.RexROV2SetpointEnv, **kw) for _ in range(n)],
+        autoreset_mode=AutoresetMode.NEXT_STEP,
+    )
 
 
-@pytest.mark.parametrize("action_mode,scenario", [("gains", "sensor_noise"),
-                                                  ("wrench", "actuator_noise_current")])
+@pytest.mark.parametrize(
+    "action_mode,scenario", [("gains", "sensor_noise"), ("wrench", "actuator_noise_current")]
+)
 def test_vector_env_equals_scalar_envs(action_mode, scenario):
     """N copies on the batched loop == N scalar envs (SyncVectorEnv, seeds s + i), step for step,
     over several episodes (autoreset), with one sub-env diverging mid-episode (rows desynchronise)."""
@@ -319,14 +330,19 @@ def test_make_and_make_vec():
         E.register_envs()
 
 
-@pytest.mark.parametrize("kw,name", [({"scenario": "calm_sea"}, "scenario"),
-                                     ({"action_mode": "torque"}, "action_mode"),
-                                     ({"episode_steps": 0}, "episode_steps"),
-                                     ({"alpha_mode": "fast"}, "alpha_mode"),
-                                     ({"render_mode": "human"}, "render_mode"),
-                                     ({"action_bound": -1.0}, "action_bound"),
-                                     ({"vehicle": "no-such-vehicle"}, "vehicle"),
-                                     ({"model": "no-such-vehicle"}, "vehicle")])
+@pytest.mark.parametrize(
+    "kw,name",
+    [
+        ({"scenario": "calm_sea"}, "scenario"),
+        ({"action_mode": "torque"}, "action_mode"),
+        ({"episode_steps": 0}, "episode_steps"),
+        ({"alpha_mode": "fast"}, "alpha_mode"),
+        ({"render_mode": "human"}, "render_mode"),
+        ({"action_bound": -1.0}, "action_bound"),
+        ({"vehicle": "no-such-vehicle"}, "vehicle"),
+        ({"model": "no-such-vehicle"}, "vehicle"),
+    ],
+)
 def test_bad_kwargs_raise_value_error(kw, name):
     with pytest.raises(ValueError, match=name):
         E.RexROV2SetpointEnv(**kw)
@@ -347,7 +363,6 @@ def test_bad_actions_and_num_envs():
         env.reset(options={"eta0": [1.0, 2.0]})
     obs, info = env.reset(options={"eta0": [0.5, 0, 0, 0, 0, 0.2]})
     np.testing.assert_array_equal(info["eta"], [0.5, 0, 0, 0, 0, 0.2])
-
 
 
 # ============================================================================ stepper state API
@@ -387,9 +402,12 @@ def test_loop_stepper_state_round_trip():
         for f in ("eta", "nu", "omega", "integral", "diverged_step"):
             np.testing.assert_array_equal(getattr(st, f), getattr(end, f))
         assert st.k == end.k == 6
-    for bad, match in ((replace(saved, eta=np.zeros((B, 5))), "state.eta"),
-                       (replace(saved, omega=np.zeros((2, plant.n_thrusters))), "state.omega"),
-                       (replace(saved, k=T + 1), "state.k"), (replace(saved, k=1.5), "state.k")):
+    for bad, match in (
+        (replace(saved, eta=np.zeros((B, 5))), "state.eta"),
+        (replace(saved, omega=np.zeros((2, plant.n_thrusters))), "state.omega"),
+        (replace(saved, k=T + 1), "state.k"),
+        (replace(saved, k=1.5), "state.k"),
+    ):
         with pytest.raises(ValueError, match=match):
             ls.set_state(bad)
     with pytest.raises(RuntimeError, match="reset"):
@@ -414,8 +432,11 @@ def test_batch_simulator_state_round_trip():
         np.testing.assert_array_equal(m2, m1)
     for f in ("eta", "nu", "omega"):
         np.testing.assert_array_equal(getattr(sim.get_state(), f), getattr(end, f))
-    for bad, match in ((replace(saved, omega=np.zeros((2, 5))), "state.omega"),
-                       (replace(saved, nu=np.zeros(6)), "state.nu"),
-                       (replace(saved, k=7), "state.k"), (replace(saved, k=True), "state.k")):
+    for bad, match in (
+        (replace(saved, omega=np.zeros((2, 5))), "state.omega"),
+        (replace(saved, nu=np.zeros(6)), "state.nu"),
+        (replace(saved, k=7), "state.k"),
+        (replace(saved, k=True), "state.k"),
+    ):
         with pytest.raises(ValueError, match=match):
             sim.set_state(bad)

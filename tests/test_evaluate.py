@@ -40,7 +40,7 @@ def test_evaluate_controllers_share_initial_states_and_noise(quick_run, monkeypa
     assert len(seen) == len(scen) * len(ctrls)
     fields = ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current", "action_noise")
     for i, s in enumerate(scen):
-        group = seen[i * len(ctrls):(i + 1) * len(ctrls)]
+        group = seen[i * len(ctrls) : (i + 1) * len(ctrls)]
         for ep in group[1:]:
             for f in fields:
                 np.testing.assert_array_equal(getattr(ep, f), getattr(group[0], f), err_msg=f"{s} {f}")
@@ -72,10 +72,12 @@ def test_evaluate_draws_do_not_depend_on_controller_set_or_episode_count():
         np.testing.assert_array_equal(ea, ec[:3], err_msg=s)
         assert a.metrics[s]["naive"] == b.metrics[s]["naive"]
     # another seed gives other episodes
-    d = evaluate(load_config("quick", {"seed": 1, "evaluate": {"episodes": 3, "steps": 20,
-                                                               "controllers": ["naive"]}}))
-    assert not np.array_equal(d.timeseries["nominal__naive"]["eta"][:, 0],
-                              a.timeseries["nominal__naive"]["eta"][:, 0])
+    d = evaluate(
+        load_config("quick", {"seed": 1, "evaluate": {"episodes": 3, "steps": 20, "controllers": ["naive"]}})
+    )
+    assert not np.array_equal(
+        d.timeseries["nominal__naive"]["eta"][:, 0], a.timeseries["nominal__naive"]["eta"][:, 0]
+    )
 
 
 FIELDS = ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current", "action_noise")

@@ -10,17 +10,18 @@ from scipy.optimize import lsq_linear
 from uuvpid.control.closed_loop import rollout
 from uuvpid.control.controllers import LyapunovPID
 from uuvpid.physics.dynamics import state_derivative
-from uuvpid.study.floor import discretize, linearize_at_rest, thrust_floor
-from uuvpid.study.metrics import episode_metrics
 from uuvpid.physics.scenarios import SCENARIOS, sample_episodes
 from uuvpid.physics.vehicle import load_vehicle, vehicle_from_dict
+from uuvpid.study.floor import discretize, linearize_at_rest, thrust_floor
+from uuvpid.study.metrics import episode_metrics
 
 DT = 0.05
 
 
 def _episodes(scenario, n, steps, seed=7):
-    return sample_episodes(SCENARIOS[scenario], n, steps, 6,
-                           np.random.default_rng(np.random.SeedSequence([seed, 1])), DT)
+    return sample_episodes(
+        SCENARIOS[scenario], n, steps, 6, np.random.default_rng(np.random.SeedSequence([seed, 1])), DT
+    )
 
 
 def _scaled_thrust(vehicle, factor):
@@ -67,7 +68,7 @@ def _stacked_problem(vehicle, episodes, e, H):
     X = Bd.copy()
     for d in range(H):  # eta_{k+1} from f_j with k - j = d
         for j in range(H - d):
-            L[6 * (j + d):6 * (j + d) + 6, n * j:n * j + n] = X[:6]
+            L[6 * (j + d) : 6 * (j + d) + 6, n * j : n * j + n] = X[:6]
         X = Ad @ X
     c = _affine(vehicle, episodes.current[e, :H])
     x = np.concatenate([episodes.eta0[e], episodes.nu0[e]])
@@ -120,8 +121,9 @@ def test_zoh_discretisation_matches_solve_ivp():
     x0 = rng.normal(size=12) * np.r_[np.full(6, 0.5), np.full(6, 0.2)]
     thrust = rng.uniform(-1000.0, 1000.0, v.n_thrusters)
     c = _affine(v, np.array([0.2, -0.1, 0.05]))  # buoyancy and current drag at rest
-    sol = solve_ivp(lambda t, x: A @ x + B @ thrust + E6 @ c, (0.0, DT), x0, method="DOP853",
-                    rtol=1e-12, atol=1e-14)
+    sol = solve_ivp(
+        lambda t, x: A @ x + B @ thrust + E6 @ c, (0.0, DT), x0, method="DOP853", rtol=1e-12, atol=1e-14
+    )
     np.testing.assert_allclose(Ad @ x0 + Bd @ thrust + Cd @ c, sol.y[:, -1], rtol=1e-9, atol=1e-12)
 
 
@@ -149,8 +151,7 @@ def test_thrust_within_bounds_and_e2_is_the_simulated_cost():
     assert fl.thrust.shape == (3, 120, 6) and fl.e2.shape == (3, 120)
     assert np.all(np.abs(fl.thrust) <= fmax * (1 + 1e-12))
     for e in range(3):
-        np.testing.assert_allclose(fl.e2[e], _simulate_e2(v, ep, fl.thrust[e], e),
-                                   rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(fl.e2[e], _simulate_e2(v, ep, fl.thrust[e], e), rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(fl.mse, fl.e2.sum(axis=1) / 120, rtol=1e-12)
     assert np.all(fl.mse_lower <= fl.mse) and np.all(fl.mse - fl.mse_lower <= 1e-6 * fl.mse)
     assert np.all((fl.saturated_pct > 0) & (fl.saturated_pct <= 100))
@@ -166,7 +167,7 @@ def test_clarabel_qp_matches_scipy_bvls_on_the_dense_problem():
     L, b = _stacked_problem(v, ep, 0, 40)
     fmax = np.tile([t.max_thrust for t in v.thrusters], 40)
     res = lsq_linear(L * fmax, b, bounds=(-1.0, 1.0), method="bvls", max_iter=20 * L.shape[1])
-    exact = float(np.sum(res.fun ** 2) / 6.0 / 40)
+    exact = float(np.sum(res.fun**2) / 6.0 / 40)
     assert fl.mse_lower[0] <= exact * (1 + 1e-7)
     assert fl.mse[0] == pytest.approx(exact, rel=1e-6)
 

@@ -60,6 +60,7 @@ def ref_damping(v, nu_r):
 
 def ref_margins(g):
     """lmin sym(M1), sym(M2), sym(M3), sym(1/2 (1 - alpha) kd - alpha M_eta + alpha/2 S), alpha."""
+
     def sym(A):
         return 0.5 * (A + np.swapaxes(A, -1, -2))
 
@@ -97,8 +98,9 @@ def test_thruster_functions_broadcast_as_numpy_did():
     for x in (250.0, [[250.0]], np.full((3, 1), -40.0)):
         shape = np.broadcast_shapes(np.shape(x), (n,))
         assert rotor_speed(rexrov2, x).shape == shape
-        np.testing.assert_allclose(rotor_speed(rexrov2, x), ref_rotor_speed(rexrov2, np.asarray(x)),
-                                   rtol=1e-13)
+        np.testing.assert_allclose(
+            rotor_speed(rexrov2, x), ref_rotor_speed(rexrov2, np.asarray(x)), rtol=1e-13
+        )
         np.testing.assert_allclose(thrust(rexrov2, x), ref_thrust(rexrov2, np.asarray(x)), rtol=1e-13)
     assert rotor_speed(rexrov2, np.zeros(n)).tolist() == [0.0] * n
     # by name, like the other public functions
@@ -107,10 +109,15 @@ def test_thruster_functions_broadcast_as_numpy_did():
 
 def test_thruster_functions_name_their_bad_argument():
     v = load_vehicle("rexrov2")
-    for fn, arg, bad in ((allocate, "tau_cmd", np.ones(5)), (allocate, "tau_cmd", [np.nan] * 6),
-                         (rotor_speed, "force", np.ones(5)), (rotor_speed, "force", "abc"),
-                         (rotor_speed, "force", [np.inf] * 6), (thrust, "omega", np.ones((2, 4))),
-                         (thrust, "omega", [[1.0] * 6, [1.0] * 5])):
+    for fn, arg, bad in (
+        (allocate, "tau_cmd", np.ones(5)),
+        (allocate, "tau_cmd", [np.nan] * 6),
+        (rotor_speed, "force", np.ones(5)),
+        (rotor_speed, "force", "abc"),
+        (rotor_speed, "force", [np.inf] * 6),
+        (thrust, "omega", np.ones((2, 4))),
+        (thrust, "omega", [[1.0] * 6, [1.0] * 5]),
+    ):
         with pytest.raises(ValueError, match=arg):
             fn(v, bad)
 
@@ -154,8 +161,9 @@ def test_damping_matrix_matches_the_reference(name, shape):
 
 def test_damping_matrix_with_full_linear_damping_and_bad_input():
     d = load_vehicle("rexrov2").to_dict()
-    Dl = (np.diag([74.82, 69.48, 728.4, 268.8, 309.77, 105.0])
-          + np.random.default_rng(9).uniform(-5, 5, (6, 6)))
+    Dl = np.diag([74.82, 69.48, 728.4, 268.8, 309.77, 105.0]) + np.random.default_rng(9).uniform(
+        -5, 5, (6, 6)
+    )
     d["linear_damping"] = Dl.tolist()
     v = vehicle_from_dict(d, "full")
     nu_r = np.random.default_rng(1).uniform(-1.0, 1.0, (5, 6))
@@ -187,15 +195,13 @@ def test_constraint_margins_match_the_reference(alpha_mode):
     np.testing.assert_array_equal(c[..., 4], g.alpha)
     g0 = naive_gains("rexrov2-simple", np.zeros(6))
     assert constraint_margins(g0).shape == (5,)
-    np.testing.assert_allclose(constraint_margins(g0), ref_margins(g0), rtol=1e-12,
-                               atol=1e-12 * _scale(g0))
+    np.testing.assert_allclose(constraint_margins(g0), ref_margins(g0), rtol=1e-12, atol=1e-12 * _scale(g0))
 
 
 def test_constraint_margins_broadcast_and_non_finite_gains():
     g = naive_gains("rexrov2", np.zeros((4, 6)))
     # a Gains whose fields have different (broadcastable) lead shapes: one M1 for every pose
-    g1 = Gains(**{**{f: getattr(g, f) for f in lyapunov._GAIN_FIELDS}, "alpha": g.alpha,
-                  "M1": g.M1[0]})
+    g1 = Gains(**{**{f: getattr(g, f) for f in lyapunov._GAIN_FIELDS}, "alpha": g.alpha, "M1": g.M1[0]})
     np.testing.assert_allclose(constraint_margins(g1), constraint_margins(g), rtol=1e-14)
     bad = Gains(**{**{f: getattr(g, f).copy() for f in lyapunov._GAIN_FIELDS}, "alpha": g.alpha})
     bad.kd[2, 0, 0] = np.nan
@@ -209,8 +215,20 @@ def test_constraint_margins_broadcast_and_non_finite_gains():
 
 
 def test_workspace_slots_are_named_and_distinct():
-    names = ["GW_JINV", "GW_M_ETA", "GW_S", "GW_KD", "GW_KI", "GW_KP", "GW_M1", "GW_M2", "GW_M3",
-             "GW_TMP", "GW_X", "GW_J"]
+    names = [
+        "GW_JINV",
+        "GW_M_ETA",
+        "GW_S",
+        "GW_KD",
+        "GW_KI",
+        "GW_KP",
+        "GW_M1",
+        "GW_M2",
+        "GW_M3",
+        "GW_TMP",
+        "GW_X",
+        "GW_J",
+    ]
     slots = [getattr(lyapunov, n) for n in names]
     assert sorted(slots) == list(range(lyapunov.N_GW))
     # the gains block is contiguous and in the order Gains fields are returned in

@@ -18,10 +18,18 @@ import reference_scalar as ref
 from uuvpid import load_vehicle, simulate_closed_loop
 from uuvpid.control.closed_loop import rollout
 from uuvpid.control.controllers import LyapunovPID
+from uuvpid.control.lyapunov import (
+    constraint_margins,
+    gains_from_action,
+    lyapunov_derivative,
+    lyapunov_function,
+    mass_matrix_ned,
+    mass_matrix_ned_derivatives,
+    naive_gains,
+    naive_matrices,
+    random_P,
+)
 from uuvpid.physics.dynamics import state_derivative
-from uuvpid.control.lyapunov import (constraint_margins, gains_from_action, lyapunov_derivative,
-                             lyapunov_function, mass_matrix_ned, mass_matrix_ned_derivatives,
-                             naive_gains, naive_matrices, random_P)
 from uuvpid.physics.scenarios import sample_episodes
 from uuvpid.physics.simulator import CONTROL_DT
 
@@ -90,9 +98,9 @@ def P_form_V(M, eta, nu, integral, gains):
     z = -np.asarray(integral)
     a = float(gains.alpha)
     I6, Z6 = np.eye(6), np.zeros((6, 6))
-    P = np.block([[np.linalg.inv(M_eta), a * I6, Z6],
-                  [a * I6, gains.kp, gains.ki],
-                  [Z6, gains.ki, a * gains.ki]])
+    P = np.block(
+        [[np.linalg.inv(M_eta), a * I6, Z6], [a * I6, gains.kp, gains.ki], [Z6, gains.ki, a * gains.ki]]
+    )
     x = np.concatenate([p, eta_tilde_np(eta), z])
     return 0.5 * x @ P @ x, P
 
@@ -121,8 +129,9 @@ def test_naive_gain_matrices_regression(simple):
     np.testing.assert_allclose(g.S, 0.0, atol=1e-12)
     np.testing.assert_allclose(g.kd, M + 0.5 * np.eye(6) + off, atol=1e-9)
     np.testing.assert_allclose(g.ki, 0.5 * np.eye(6) + off, atol=1e-12)
-    np.testing.assert_allclose(np.diag(g.kp), [2566.87, 3066.87, 5366.87, 1029.39, 1598.20, 895.23],
-                               atol=5e-3)
+    np.testing.assert_allclose(
+        np.diag(g.kp), [2566.87, 3066.87, 5366.87, 1029.39, 1598.20, 895.23], atol=5e-3
+    )
     # kp = kd + (2/alpha) ki + M3 exactly
     np.testing.assert_allclose(g.kp, g.kd + (2.0 / g.alpha) * g.ki + naive_matrices()[2], rtol=1e-13)
     np.testing.assert_allclose(g.kp, M + 4.0 * np.eye(6), atol=5e-3)
@@ -176,9 +185,14 @@ def test_closed_loop_poles_at_origin(simple):
     zeta = -osc.real / wn
     order = np.argsort(wn)
     # §5.2 per-DOF table (surge, sway, heave, roll, pitch, yaw), sorted by wn
-    table = {"surge": (1.0007, 0.513, -1.9e-4), "sway": (1.0006, 0.511, -1.6e-4),
-             "heave": (1.0003, 0.565, -9.3e-5), "roll": (1.0017, 0.597, -4.9e-4),
-             "pitch": (1.0011, 0.594, -3.1e-4), "yaw": (1.0019, 0.555, -5.6e-4)}
+    table = {
+        "surge": (1.0007, 0.513, -1.9e-4),
+        "sway": (1.0006, 0.511, -1.6e-4),
+        "heave": (1.0003, 0.565, -9.3e-5),
+        "roll": (1.0017, 0.597, -4.9e-4),
+        "pitch": (1.0011, 0.594, -3.1e-4),
+        "yaw": (1.0019, 0.555, -5.6e-4),
+    }
     tw = np.array(sorted(v[0] for v in table.values()))
     tz = np.array([v[1] for v in sorted(table.values())])
     np.testing.assert_allclose(wn[order], tw, atol=2e-4)
@@ -293,8 +307,9 @@ def test_V_batched_equals_single(rexrov2):
     assert Vb.shape == (6,)
     for k in range(6):
         gk = naive_gains(rexrov2, eta[k])
-        assert Vb[k] == pytest.approx(float(lyapunov_function(rexrov2, eta[k], nu[k], integral[k], gk)),
-                                      rel=1e-13)
+        assert Vb[k] == pytest.approx(
+            float(lyapunov_function(rexrov2, eta[k], nu[k], integral[k], gk)), rel=1e-13
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -307,11 +322,11 @@ def _rk4(plant, eta, nu, integral, tau, current, h):
         return ed, nd, -eta_tilde_np(e)  # I_dot = e = -eta_tilde
 
     k = []
-    e, n, I = eta, nu, integral
+    e, n = eta, nu  # the stages need no integral: I_dot = e depends on the pose only
     for c in (0.0, 0.5, 0.5, 1.0):
         if k:
-            de, dn, dI = k[-1]
-            e, n, I = eta + c * h * de, nu + c * h * dn, integral + c * h * dI
+            de, dn, _ = k[-1]
+            e, n = eta + c * h * de, nu + c * h * dn
         k.append(f(e, n))
     w = (1, 2, 2, 1)
     out = []
@@ -320,13 +335,16 @@ def _rk4(plant, eta, nu, integral, tau, current, h):
     return out
 
 
-@pytest.mark.parametrize("model_name,gain_kind,current", [
-    ("rexrov2", "naive", (0.0, 0.0, 0.0)),
-    ("rexrov2", "naive", (0.3, -0.2, 0.1)),
-    ("rexrov2", "action", (0.3, -0.2, 0.1)),
-    ("rexrov2-simple", "action", (-0.4, 0.1, 0.05)),
-    ("rexrov2-simple", "naive", (0.0, 0.5, 0.0)),
-])
+@pytest.mark.parametrize(
+    "model_name,gain_kind,current",
+    [
+        ("rexrov2", "naive", (0.0, 0.0, 0.0)),
+        ("rexrov2", "naive", (0.3, -0.2, 0.1)),
+        ("rexrov2", "action", (0.3, -0.2, 0.1)),
+        ("rexrov2-simple", "action", (-0.4, 0.1, 0.05)),
+        ("rexrov2-simple", "naive", (0.0, 0.5, 0.0)),
+    ],
+)
 def test_V_dot_matches_finite_difference(rexrov2, model_name, gain_kind, current):
     plant = rexrov2
     model = load_vehicle(model_name)
@@ -394,7 +412,7 @@ def test_rigorous_margins_imply_positive_lambda(rexrov2):
     Pi = np.linalg.inv(P)
     for k in range(0, n, 97):
         for i, Mi in enumerate((g.M1, g.M2, g.M3)):
-            ref_M = P @ np.diag(a[k, 6 * i:6 * i + 6]) @ Pi
+            ref_M = P @ np.diag(a[k, 6 * i : 6 * i + 6]) @ Pi
             np.testing.assert_allclose(Mi[k], ref_M, atol=1e-10)
             assert c[k, i] == pytest.approx(np.linalg.eigvalsh(sym(ref_M))[0], abs=1e-9)
 

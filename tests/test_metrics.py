@@ -18,13 +18,13 @@ def test_squared_error_and_mse_of_exponential_decay():
     eta[0, :, 0] = e0 * np.exp(-t / tau)  # surge error
     eta[1, :, 5] = e0 * np.exp(-t / tau)  # yaw error (small, no wrapping involved)
     e2 = squared_error(eta)
-    np.testing.assert_allclose(e2[0], e0 ** 2 * np.exp(-2 * t / tau) / 6, rtol=1e-12)
+    np.testing.assert_allclose(e2[0], e0**2 * np.exp(-2 * t / tau) / 6, rtol=1e-12)
     np.testing.assert_allclose(e2[1], e2[0], rtol=1e-12)
     m = episode_metrics(eta)
     q = math.exp(-2 * dt / tau)
-    mse = e0 ** 2 / 6 * q * (1 - q ** T) / (1 - q) / T  # mean over steps 1..T (t0 excluded)
+    mse = e0**2 / 6 * q * (1 - q**T) / (1 - q) / T  # mean over steps 1..T (t0 excluded)
     n = 20  # last 10 % of 200 steps
-    final = e0 ** 2 / 6 * q ** (T - n + 1) * (1 - q ** n) / (1 - q) / n
+    final = e0**2 / 6 * q ** (T - n + 1) * (1 - q**n) / (1 - q) / n
     np.testing.assert_allclose(m["mse"], [mse, mse], rtol=1e-10)
     np.testing.assert_allclose(m["final_mse"], [final, final], rtol=1e-10)
     assert m["final_mse"][0] < m["mse"][0] / 10
@@ -34,18 +34,25 @@ def test_squared_error_and_mse_of_exponential_decay():
 
 def test_squared_error_mixes_dofs_with_one_sixth():
     eta = np.array([[0.1, -0.2, 0.3, 0.01, -0.02, 0.4]])
-    np.testing.assert_allclose(squared_error(eta), [np.sum(eta ** 2) / 6])
+    np.testing.assert_allclose(squared_error(eta), [np.sum(eta**2) / 6])
     assert squared_error(np.zeros((4, 6))).shape == (4,)
 
 
-@pytest.mark.parametrize("angle, expected", [
-    (2 * np.pi + 0.1, 0.1), (-2 * np.pi - 0.1, -0.1), (4 * np.pi + 0.25, 0.25),
-    (np.pi + 0.1, -(np.pi - 0.1)), (-np.pi - 0.1, np.pi - 0.1)])
+@pytest.mark.parametrize(
+    "angle, expected",
+    [
+        (2 * np.pi + 0.1, 0.1),
+        (-2 * np.pi - 0.1, -0.1),
+        (4 * np.pi + 0.25, 0.25),
+        (np.pi + 0.1, -(np.pi - 0.1)),
+        (-np.pi - 0.1, np.pi - 0.1),
+    ],
+)
 @pytest.mark.parametrize("dof", [3, 4, 5])
 def test_angle_errors_are_wrapped(angle, expected, dof):
     eta = np.zeros((1, 6))
     eta[0, dof] = angle
-    np.testing.assert_allclose(squared_error(eta), [expected ** 2 / 6], rtol=1e-9)
+    np.testing.assert_allclose(squared_error(eta), [expected**2 / 6], rtol=1e-9)
 
 
 def test_positions_are_not_wrapped():
@@ -69,8 +76,9 @@ def test_state_stability_pct_counts_v_positive_and_decreasing():
 
 def test_running_pct_of_a_known_sequence():
     f = np.array([True, False, True, True, False, False, True, True])
-    np.testing.assert_allclose(running_pct(f),
-                               100 * np.array([1, 1 / 2, 2 / 3, 3 / 4, 3 / 5, 3 / 6, 4 / 7, 5 / 8]))
+    np.testing.assert_allclose(
+        running_pct(f), 100 * np.array([1, 1 / 2, 2 / 3, 3 / 4, 3 / 5, 3 / 6, 4 / 7, 5 / 8])
+    )
     both = running_pct(np.stack([f, ~f]))
     assert both.shape == (2, 8)
     np.testing.assert_allclose(both[0] + both[1], 100.0)
@@ -95,10 +103,13 @@ def test_parameter_stability_percentages():
 
 def test_summarize_mean_std_and_counts(metric_keys):
     ALL_KEYS = metric_keys.summary
-    per = {"mse": np.array([1.0, 2.0, 3.0, 4.0]), "final_mse": np.array([0.1, 0.1, 0.1, 0.5]),
-           "state_stability_pct": np.array([90.0, 100.0, 80.0, 70.0]),
-           "param_stability_paper_pct": np.full(4, 100.0),
-           "param_stability_rigorous_pct": np.array([0.0, 0.0, 50.0, 50.0])}
+    per = {
+        "mse": np.array([1.0, 2.0, 3.0, 4.0]),
+        "final_mse": np.array([0.1, 0.1, 0.1, 0.5]),
+        "state_stability_pct": np.array([90.0, 100.0, 80.0, 70.0]),
+        "param_stability_paper_pct": np.full(4, 100.0),
+        "param_stability_rigorous_pct": np.array([0.0, 0.0, 50.0, 50.0]),
+    }
     s = summarize(per, steps=300)
     assert set(s) == ALL_KEYS
     assert s["episodes"] == 4 and s["steps"] == 300

@@ -17,8 +17,14 @@ from scipy.integrate import simpson, solve_ivp
 import reference_scalar as ref
 from uuvpid import BatchSimulator, load_vehicle, simulate_open_loop
 from uuvpid.physics.dynamics import coriolis_matrix, damping_matrix, restoring_forces, state_derivative
-from uuvpid.physics.kinematics import (euler_rate_matrix, euler_rate_matrix_inv, jacobian, jacobian_inv,
-                               rotation, wrap)
+from uuvpid.physics.kinematics import (
+    euler_rate_matrix,
+    euler_rate_matrix_inv,
+    jacobian,
+    jacobian_inv,
+    rotation,
+    wrap,
+)
 from uuvpid.physics.scenarios import GaussMarkov, gauss_markov
 from uuvpid.physics.simulator import CONTROL_DT, DEFAULT_SUBSTEPS
 from uuvpid.physics.thrusters import allocate, rotor_speed, thrust
@@ -27,19 +33,46 @@ from uuvpid.physics.vehicle import vehicle_from_dict
 H_DEFAULT = CONTROL_DT / DEFAULT_SUBSTEPS
 T6 = np.diag([1.0, -1.0, -1.0, 1.0, -1.0, -1.0])  # FLU <-> FRD body flip (6-vectors)
 
-# rexrov2_control/config/TAM.yaml (FLU, rows Fx Fy Fz Mx My Mz, columns thrusters 0..5); docs/vehicle_model.md §11
-TAM_FLU = np.array([
-    [0.0, 0.2588192276583895, 0.0, 0.0, 0.9063078136609996, 0.9063078136609996],
-    [0.9999999999999744, 0.0, 0.3826835895134471, 0.3826835895134471, 0.4226182046445928,
-     -0.4226182046445928],
-    [0.0, 0.9659257773733522, 0.9238794674182862, -0.9238794674182862, 0.0, 0.0],
-    [-0.23729999999999393, 0.0, -0.6957355424885819, -0.6957355424885819, -0.10159741639656011,
-     0.10159741639656011],
-    [0.0, 0.946145736358475, -0.7995252448269914, 0.7995253373805782, 0.2178763984041043,
-     0.2178763984041043],
-    [0.4877999999999876, 0.0, 0.3311744245549398, 0.33117433217493447, -0.7638899192332406,
-     0.7638899192332406],
-])
+# rexrov2_control/config/TAM.yaml (FLU, rows Fx Fy Fz Mx My Mz, columns thrusters 0..5);
+# docs/vehicle_model.md §11
+TAM_FLU = np.array(
+    [
+        [0.0, 0.2588192276583895, 0.0, 0.0, 0.9063078136609996, 0.9063078136609996],
+        [
+            0.9999999999999744,
+            0.0,
+            0.3826835895134471,
+            0.3826835895134471,
+            0.4226182046445928,
+            -0.4226182046445928,
+        ],
+        [0.0, 0.9659257773733522, 0.9238794674182862, -0.9238794674182862, 0.0, 0.0],
+        [
+            -0.23729999999999393,
+            0.0,
+            -0.6957355424885819,
+            -0.6957355424885819,
+            -0.10159741639656011,
+            0.10159741639656011,
+        ],
+        [
+            0.0,
+            0.946145736358475,
+            -0.7995252448269914,
+            0.7995253373805782,
+            0.2178763984041043,
+            0.2178763984041043,
+        ],
+        [
+            0.4877999999999876,
+            0.0,
+            0.3311744245549398,
+            0.33117433217493447,
+            -0.7638899192332406,
+            0.7638899192332406,
+        ],
+    ]
+)
 
 
 @pytest.fixture(scope="module")
@@ -70,8 +103,12 @@ def general():
 def neutral_frictionless():
     """rexrov2 with B = W, CoB = CoG = 0 (so g(eta) = 0) and no damping: a conservative system."""
     v0 = load_vehicle("rexrov2")
-    return _modified(volume=v0.mass / v0.density, cob=[0.0, 0.0, 0.0],
-                     linear_damping=[0.0] * 6, quadratic_damping=[0.0] * 6)
+    return _modified(
+        volume=v0.mass / v0.density,
+        cob=[0.0, 0.0, 0.0],
+        linear_damping=[0.0] * 6,
+        quadratic_damping=[0.0] * 6,
+    )
 
 
 def _random_eta(rng, n=None, max_tilt=1.2):
@@ -117,8 +154,11 @@ def test_jacobian_inverse_and_reference():
         np.testing.assert_allclose(J[n], ref.jacobian(list(eta[n])), atol=1e-14)
         np.testing.assert_allclose(Ji[n], ref.jacobian_inv(list(eta[n])), atol=1e-14)
     Ta = eta[:, 3:].reshape(5, 10, 3)
-    np.testing.assert_allclose(euler_rate_matrix(Ta) @ euler_rate_matrix_inv(Ta),
-                               np.broadcast_to(np.eye(3), (5, 10, 3, 3)), atol=1e-12)
+    np.testing.assert_allclose(
+        euler_rate_matrix(Ta) @ euler_rate_matrix_inv(Ta),
+        np.broadcast_to(np.eye(3), (5, 10, 3, 3)),
+        atol=1e-12,
+    )
     # batched jacobian (2, 3, 6)
     assert jacobian(eta[:6].reshape(2, 3, 6)).shape == (2, 3, 6, 6)
 
@@ -127,8 +167,12 @@ def test_wrap_range_and_boundaries():
     w = wrap(np.array([math.pi, -math.pi]))
     assert w[0] == math.pi and w[1] == math.pi  # (-pi, pi]: -pi maps to +pi
     rng = np.random.default_rng(3)
-    a = np.concatenate([rng.uniform(-50, 50, 2000), [0.0, 2 * math.pi, -2 * math.pi, 3 * math.pi,
-                                                      -3 * math.pi, 1e-17, -1e-17, 7.0, -7.0]])
+    a = np.concatenate(
+        [
+            rng.uniform(-50, 50, 2000),
+            [0.0, 2 * math.pi, -2 * math.pi, 3 * math.pi, -3 * math.pi, 1e-17, -1e-17, 7.0, -7.0],
+        ]
+    )
     w = wrap(a)
     assert np.all(w > -math.pi) and np.all(w <= math.pi)
     k = (a - w) / (2 * math.pi)
@@ -155,8 +199,9 @@ def test_coriolis_skew_and_energy_neutral(which, general, rexrov2):
         scale = np.abs(A).max() * np.abs(nu).max() ** 3
         assert np.abs(work).max() < 1e-13 * scale
         for i, j in [(0, 0), (2, 7), (3, 9)]:
-            np.testing.assert_allclose(C[i, j], ref.coriolis(ref.as_list(A), list(nu[i, j])),
-                                       atol=1e-12 * scale)
+            np.testing.assert_allclose(
+                C[i, j], ref.coriolis(ref.as_list(A), list(nu[i, j])), atol=1e-12 * scale
+            )
         assert np.abs(C).max() > 1.0  # not trivially zero
 
 
@@ -236,15 +281,24 @@ def _flu_damping_and_coriolis(v, nu_flu):
     return T6 @ d, T6 @ c
 
 
-@pytest.mark.parametrize("nu_flu, damp, cor", [
-    ((1, 0, 0, 0, 0, 0), (-823.04, 0, 0, 0, 0, 0), (0, 0, 0, 0, 103.32, -6.8773)),
-    ((0, 0.5, 0, 0, 0, 0), (0, -282.8725, 0, 0, 0, 0), (0, 0, 0, -12.8225, 0, 1.7193)),
-    ((0, 0, -0.5, 0, 0, 0), (0, 0, 819.4525, 0, 0, 0), (0, 0, 0, 12.8225, -25.83, 0)),
-    ((0.5, 0.2, 0.1, 0, 0, 0.1), (-224.465, -53.5972, -91.0501, 0, 0, -15.7327),
-     (25.924, -40.2383, 0, -55.5884, 182.2874, -49.1436)),
-    ((0, 0, 0, 0.1, 0.1, 0.1), (0, 0, 0, -33.6, -38.7214, -15.7327),
-     (0.2919, -5.6364, 5.3445, 6.4942, -3.2172, -3.2769)),
-])
+@pytest.mark.parametrize(
+    "nu_flu, damp, cor",
+    [
+        ((1, 0, 0, 0, 0, 0), (-823.04, 0, 0, 0, 0, 0), (0, 0, 0, 0, 103.32, -6.8773)),
+        ((0, 0.5, 0, 0, 0, 0), (0, -282.8725, 0, 0, 0, 0), (0, 0, 0, -12.8225, 0, 1.7193)),
+        ((0, 0, -0.5, 0, 0, 0), (0, 0, 819.4525, 0, 0, 0), (0, 0, 0, 12.8225, -25.83, 0)),
+        (
+            (0.5, 0.2, 0.1, 0, 0, 0.1),
+            (-224.465, -53.5972, -91.0501, 0, 0, -15.7327),
+            (25.924, -40.2383, 0, -55.5884, 182.2874, -49.1436),
+        ),
+        (
+            (0, 0, 0, 0.1, 0.1, 0.1),
+            (0, 0, 0, -33.6, -38.7214, -15.7327),
+            (0.2919, -5.6364, 5.3445, 6.4942, -3.2172, -3.2769),
+        ),
+    ],
+)
 def test_hydrodynamic_unit_checks_flu(rexrov2, nu_flu, damp, cor):
     # Ref §11.3 uses the raw xacro M_A ((3,6) = 10.774, (6,3) = 10.775); ours is symmetrised to
     # 10.7745, which moves these numbers by < 1e-4. Damping is diagonal, so frame-independent.
@@ -253,13 +307,16 @@ def test_hydrodynamic_unit_checks_flu(rexrov2, nu_flu, damp, cor):
     np.testing.assert_allclose(c, cor, atol=1e-3)
 
 
-@pytest.mark.parametrize("angles_frd, force_flu, torque_flu", [
-    ((0, 0, 0), (0, 0, 263.2405), (0, 0, 0)),
-    # roll +10 deg about the (shared) body x axis: the same angle in FRD
-    ((math.radians(10), 0, 0), (0, 45.7112, 259.2413), (-964.7563, 0, 0)),
-    # pitch +10 deg about FLU y (left) is -10 deg about FRD y (right)
-    ((0, -math.radians(10), 0), (-45.7112, 0, 259.2413), (0, -964.7563, 0)),
-])
+@pytest.mark.parametrize(
+    "angles_frd, force_flu, torque_flu",
+    [
+        ((0, 0, 0), (0, 0, 263.2405), (0, 0, 0)),
+        # roll +10 deg about the (shared) body x axis: the same angle in FRD
+        ((math.radians(10), 0, 0), (0, 45.7112, 259.2413), (-964.7563, 0, 0)),
+        # pitch +10 deg about FLU y (left) is -10 deg about FRD y (right)
+        ((0, -math.radians(10), 0), (-45.7112, 0, 259.2413), (0, -964.7563, 0)),
+    ],
+)
 def test_restoring_unit_checks_flu(angles_frd, force_flu, torque_flu):
     # Ref §11.3 uses Gazebo's g = 9.8; the net gravity + buoyancy wrench on the body is -g(eta).
     v = _modified(gravity=9.8)
@@ -276,8 +333,9 @@ def test_restoring_general_matches_reference(general):
     g = restoring_forces(general, eta.reshape(4, 5, 6))
     assert g.shape == (4, 5, 6)
     for k in range(20):
-        np.testing.assert_allclose(g.reshape(20, 6)[k], ref.restoring(general, list(eta[k])),
-                                   rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(
+            g.reshape(20, 6)[k], ref.restoring(general, list(eta[k])), rtol=1e-12, atol=1e-9
+        )
 
 
 # ================================================================== energy
@@ -310,8 +368,7 @@ def test_energy_conserved_with_restoring_potential():
     """No damping but B != W and an off-centre CoB: kinetic + potential energy is constant."""
     v = _modified(linear_damping=[0.0] * 6, quadratic_damping=[0.0] * 6, cob=[0.02, -0.01, -0.3])
     nu0 = np.array([0.3, -0.2, 0.1, 0.2, -0.15, 0.1])
-    tr = simulate_open_loop(v, np.array([0, 0, 10.0, 0.1, -0.2, 0.5]), nu0, np.zeros(6), 20.0,
-                            H_DEFAULT)
+    tr = simulate_open_loop(v, np.array([0, 0, 10.0, 0.1, -0.2, 0.5]), nu0, np.zeros(6), 20.0, H_DEFAULT)
     E = _energy(v, tr.eta, tr.nu)
     K = _energy(v, tr.eta, tr.nu, with_potential=False)
     assert K.max() - K.min() > 100.0  # energy really moves between kinetic and potential
@@ -361,8 +418,16 @@ def test_open_loop_error_against_dop853_below_1e5(rexrov2):
 
     errs = []
     for b in range(n):
-        sol = solve_ivp(rhs, (0.0, 20.0), np.concatenate([eta0[b], nu0[b]]), method="DOP853",
-                        rtol=1e-10, atol=1e-12, t_eval=tr.t, args=(tau[b],))
+        sol = solve_ivp(
+            rhs,
+            (0.0, 20.0),
+            np.concatenate([eta0[b], nu0[b]]),
+            method="DOP853",
+            rtol=1e-10,
+            atol=1e-12,
+            t_eval=tr.t,
+            args=(tau[b],),
+        )
         assert sol.success
         err = max(np.abs(sol.y[:6].T - tr.eta[b]).max(), np.abs(sol.y[6:].T - tr.nu[b]).max())
         errs.append(err)
@@ -372,8 +437,16 @@ def test_open_loop_error_against_dop853_below_1e5(rexrov2):
     assert max(errs) <= 1e-5, errs
     # the error is the integrator's: a coarser step must be measurably worse
     tr4 = simulate_open_loop(rexrov2, eta0[:1], nu0[:1], tau[:1], 20.0, 0.1)
-    sol = solve_ivp(rhs, (0.0, 20.0), np.concatenate([eta0[0], nu0[0]]), method="DOP853",
-                    rtol=1e-10, atol=1e-12, t_eval=tr4.t, args=(tau[0],))
+    sol = solve_ivp(
+        rhs,
+        (0.0, 20.0),
+        np.concatenate([eta0[0], nu0[0]]),
+        method="DOP853",
+        rtol=1e-10,
+        atol=1e-12,
+        t_eval=tr4.t,
+        args=(tau[0],),
+    )
     assert np.abs(sol.y[6:].T - tr4.nu[0]).max() > errs[0]
 
 
@@ -429,11 +502,14 @@ def test_allocation_matrix_is_flipped_tam(rexrov2, simple):
     assert np.linalg.cond(rexrov2.allocation) == pytest.approx(2.882, abs=1e-3)
 
 
-@pytest.mark.parametrize("wrench_flu, thrusts", [
-    ((1000, 0, 0, 0, 0, 0), (0, -139.781, 73.071, -73.071, 571.648, 571.648)),
-    ((0, 0, -263.24, 0, 0, 0), (0, -132.459, -73.221, 73.221, 18.914, 18.914)),
-    ((0, 0, 0, 0, 0, 500), (217.337, 0, 0.558, 0.558, -257.637, 257.637)),
-])
+@pytest.mark.parametrize(
+    "wrench_flu, thrusts",
+    [
+        ((1000, 0, 0, 0, 0, 0), (0, -139.781, 73.071, -73.071, 571.648, 571.648)),
+        ((0, 0, -263.24, 0, 0, 0), (0, -132.459, -73.221, 73.221, 18.914, 18.914)),
+        ((0, 0, 0, 0, 0, 500), (217.337, 0, 0.558, 0.558, -257.637, 257.637)),
+    ],
+)
 def test_allocation_pinv_examples(rexrov2, wrench_flu, thrusts):
     # Ref §11.2 wrenches are FLU; in FRD they are T6 w (Fx unchanged, Fz and Mz flip sign).
     # The thrust of each physical thruster does not depend on the frame.
@@ -457,8 +533,7 @@ def test_free_rise_terminal_speed(rexrov2):
     a, b = rexrov2.D_quad[2], rexrov2.D_lin[2, 2]
     w_term = (-b + math.sqrt(b * b + 4 * a * B_W)) / (2 * a)  # D_l w + D_q w^2 = B - W
     assert w_term == pytest.approx(0.2297, abs=1e-4)
-    tr = simulate_open_loop(rexrov2, [0, 0, 20.0, 0, 0, 0], np.zeros(6), np.zeros(6), 60.0,
-                            H_DEFAULT)
+    tr = simulate_open_loop(rexrov2, [0, 0, 20.0, 0, 0, 0], np.zeros(6), np.zeros(6), 60.0, H_DEFAULT)
     z = tr.eta[:, 2]
     assert np.all(np.diff(z) < 0)  # rises monotonically (NED: z decreases)
     # body heave speed: upward is -w in FRD
@@ -466,7 +541,8 @@ def test_free_rise_terminal_speed(rexrov2):
     zdot = (jacobian(tr.eta[-1]) @ tr.nu[-1])[2]
     assert zdot == pytest.approx(-w_term, abs=1e-3)
     assert np.abs(tr.nu[-1, [0, 1]]).max() < 0.01  # small surge/sway from M_A coupling
-    # docs/vehicle_model.md §12 (Gazebo-like, g = 9.8, lagged added mass): rise 0.463 m at 5 s, 3.654 m at 20 s,
+    # docs/vehicle_model.md §12 (Gazebo-like, g = 9.8, lagged added mass):
+    # rise 0.463 m at 5 s, 3.654 m at 20 s,
     # 12.834 m at 60 s. Ours has g = 9.81 (B - W 0.1 % larger) and implicit added mass: loose check.
     rise = 20.0 - z
     # (measured: 0.0231, 0.4630, 3.6563, 12.8430 m)
@@ -507,12 +583,19 @@ def test_batched_equals_scalar_reference_with_noise_and_current(rexrov2):
         for b in range(B):
             clipped += int(np.any(np.abs(Bp @ cmds[b, k] + ep.actuator[b, k]) > 1540))
             eta[b], nu[b], omega[b] = ref.control_period(
-                rexrov2, eta[b], nu[b], omega[b], cmds[b, k], ep.actuator[b, k], ep.current[b, k],
-                dt=CONTROL_DT, substeps=DEFAULT_SUBSTEPS)
+                rexrov2,
+                eta[b],
+                nu[b],
+                omega[b],
+                cmds[b, k],
+                ep.actuator[b, k],
+                ep.current[b, k],
+                dt=CONTROL_DT,
+                substeps=DEFAULT_SUBSTEPS,
+            )
         np.testing.assert_allclose(sim.eta, eta, rtol=1e-12, atol=1e-12, err_msg=f"eta, step {k}")
         np.testing.assert_allclose(sim.nu, nu, rtol=1e-12, atol=1e-12, err_msg=f"nu, step {k}")
-        np.testing.assert_allclose(sim.omega, omega, rtol=1e-12, atol=1e-10,
-                                   err_msg=f"omega, step {k}")
+        np.testing.assert_allclose(sim.omega, omega, rtol=1e-12, atol=1e-10, err_msg=f"omega, step {k}")
     assert clipped > 10  # saturation was exercised
     assert np.abs(np.array(nu)).max() > 0.1  # the vehicles really moved
 
@@ -525,8 +608,7 @@ def test_batched_rows_independent_permutation(rexrov2):
     out = _run_batch(sim, cmds)
     perm = np.array([3, 0, 4, 1, 2])
     ep = sim.episodes
-    ep_p = dataclasses.replace(ep, **{f.name: getattr(ep, f.name)[perm]
-                                      for f in dataclasses.fields(ep)})
+    ep_p = dataclasses.replace(ep, **{f.name: getattr(ep, f.name)[perm] for f in dataclasses.fields(ep)})
     sim_p = BatchSimulator(rexrov2, batch_size=B, scenario="actuator_noise_current")
     sim_p.reset(episodes=ep_p)
     out_p = _run_batch(sim_p, cmds[perm])
@@ -536,8 +618,9 @@ def test_batched_rows_independent_permutation(rexrov2):
         np.testing.assert_array_equal(w[perm], wp)
     # a single row simulated alone is identical too
     sim_1 = BatchSimulator(rexrov2, batch_size=1, scenario="actuator_noise_current")
-    sim_1.reset(episodes=dataclasses.replace(ep, **{f.name: getattr(ep, f.name)[2:3]
-                                                    for f in dataclasses.fields(ep)}))
+    sim_1.reset(
+        episodes=dataclasses.replace(ep, **{f.name: getattr(ep, f.name)[2:3] for f in dataclasses.fields(ep)})
+    )
     out_1 = _run_batch(sim_1, cmds[2:3])
     np.testing.assert_array_equal(out_1[-1][0][0], out[-1][0][2])
 
@@ -569,7 +652,7 @@ def test_gauss_markov_stationary_statistics(mu, dt):
     proc = GaussMarkov(mean=mean, mu=mu, sigma=sigma, lo=-100.0, hi=100.0)
     B, T = 200, 20000
     rng = np.random.default_rng(31)
-    var = sigma ** 2 / (2 * mu)
+    var = sigma**2 / (2 * mu)
     x0 = mean + math.sqrt(var) * rng.standard_normal(B)  # start in the stationary law
     X = gauss_markov(proc, x0, rng.standard_normal((B, T)), dt)
     assert X.shape == (B, T)

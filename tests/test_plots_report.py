@@ -13,15 +13,18 @@ import numpy as np
 import pytest
 
 from uuvpid.config import load_config
-from uuvpid.study.plots import plot_errors, plot_mse, plot_run, plot_stability, plot_training_curves
 from uuvpid.study.claims import NOT_REPRODUCED, NOT_TESTABLE, REPRODUCED, evaluate_claims
+from uuvpid.study.plots import plot_errors, plot_mse, plot_run, plot_stability, plot_training_curves
 from uuvpid.study.report import write_report
 
 SCENARIOS = ("nominal", "sensor_noise", "actuator_noise_current")
 CONTROLLERS = ("naive", "lb", "lb_constrained", "naive_alpha_paper")
-LABELS = {"naive": "naive PID (`naive`)", "lb": "LB PID (`lb`)",
-          "lb_constrained": "LB PID, positive actions (`lb_constrained`)",
-          "naive_alpha_paper": "naive PID, paper's alpha (`naive_alpha_paper`)"}
+LABELS = {
+    "naive": "naive PID (`naive`)",
+    "lb": "LB PID (`lb`)",
+    "lb_constrained": "LB PID, positive actions (`lb_constrained`)",
+    "naive_alpha_paper": "naive PID, paper's alpha (`naive_alpha_paper`)",
+}
 E, T = 2, 40
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -32,13 +35,21 @@ BASE = {
     "lb_constrained": dict(mse=0.015, final_mse=5e-5, state=92.0, paper=100.0, rigorous=20.0),
     "naive_alpha_paper": dict(mse=0.010, final_mse=1e-6, state=80.0, paper=100.0, rigorous=0.0),
 }
-SCALE = {"nominal": {"naive": 1.0, "lb": 1.0}, "sensor_noise": {"naive": 2.0, "lb": 1.5},
-         "actuator_noise_current": {"naive": 3.0, "lb": 2.0}}
+SCALE = {
+    "nominal": {"naive": 1.0, "lb": 1.0},
+    "sensor_noise": {"naive": 2.0, "lb": 1.5},
+    "actuator_noise_current": {"naive": 3.0, "lb": 2.0},
+}
 
 
 def _entry(mse, final_mse, state, paper, rigorous):
-    d = {"mse": mse, "final_mse": final_mse, "state_stability_pct": state,
-         "param_stability_paper_pct": paper, "param_stability_rigorous_pct": rigorous}
+    d = {
+        "mse": mse,
+        "final_mse": final_mse,
+        "state_stability_pct": state,
+        "param_stability_paper_pct": paper,
+        "param_stability_rigorous_pct": rigorous,
+    }
     out = {}
     for k, v in d.items():
         out[k], out[f"{k}_std"] = float(v), 0.1 * abs(float(v))
@@ -148,8 +159,13 @@ def test_plot_functions_draw_into_given_axes():
     f2 = plot_errors(eta, "sensor_noise", "lb")
     a0, a1 = f2.axes[:2]
     assert "[m]" in a0.get_ylabel() and "[deg]" in a1.get_ylabel()
-    flags = {"naive": {"state_ok": np.ones((3, 20), bool), "paper_ok": np.ones((3, 20), bool),
-                       "margins": np.ones((3, 20, 5))}}
+    flags = {
+        "naive": {
+            "state_ok": np.ones((3, 20), bool),
+            "paper_ok": np.ones((3, 20), bool),
+            "margins": np.ones((3, 20, 5)),
+        }
+    }
     f3 = plot_stability(flags, "nominal")
     (line,) = f3.axes[2].get_lines()  # rigorous panel, from the margins
     assert np.allclose(line.get_ydata(), 100.0)
@@ -160,8 +176,9 @@ def test_plot_functions_draw_into_given_axes():
 # ------------------------------------------------------------------------------------- report
 def test_report_names_scenarios_tables_figures_and_claims(run_dir):
     root, paths = run_dir
-    text = write_report(root, {"train_wall_s": {"lb": 1.5, "lb_constrained": 1.25},
-                               "eval_wall_s": 2.0, "total_wall_s": 7.5}).read_text()
+    text = write_report(
+        root, {"train_wall_s": {"lb": 1.5, "lb_constrained": 1.25}, "eval_wall_s": 2.0, "total_wall_s": 7.5}
+    ).read_text()
     assert text.startswith("# ")
     for s in SCENARIOS:
         assert f"### Scenario `{s}`" in text
@@ -222,14 +239,20 @@ def _tweak(fn):
     return met
 
 
-@pytest.mark.parametrize("flipped, tweak", [
-    ("b", lambda s, p: p["lb"].__setitem__("mse", 3.0 * p["naive"]["mse"]) if s != "nominal" else None),
-    ("c", lambda s, p: p["lb"].__setitem__("state_stability_pct", 50.0)),
-    ("d", lambda s, p: p["naive"].__setitem__("param_stability_rigorous_pct", 90.0)),
-    # an LB PID that always satisfies the constraints also closes the gap of (e)
-    ("de", lambda s, p: p["lb"].update(param_stability_paper_pct=100.0, param_stability_rigorous_pct=100.0)),
-    ("e", lambda s, p: p["lb"].__setitem__("param_stability_paper_pct", 85.0)),
-])
+@pytest.mark.parametrize(
+    "flipped, tweak",
+    [
+        ("b", lambda s, p: p["lb"].__setitem__("mse", 3.0 * p["naive"]["mse"]) if s != "nominal" else None),
+        ("c", lambda s, p: p["lb"].__setitem__("state_stability_pct", 50.0)),
+        ("d", lambda s, p: p["naive"].__setitem__("param_stability_rigorous_pct", 90.0)),
+        # an LB PID that always satisfies the constraints also closes the gap of (e)
+        (
+            "de",
+            lambda s, p: p["lb"].update(param_stability_paper_pct=100.0, param_stability_rigorous_pct=100.0),
+        ),
+        ("e", lambda s, p: p["lb"].__setitem__("param_stability_paper_pct", 85.0)),
+    ],
+)
 def test_each_claim_flips_when_its_numbers_change(flipped, tweak):
     v = _verdicts(_tweak(tweak))
     assert {k for k in "abcde" if v[k] == NOT_REPRODUCED} == set(flipped)

@@ -37,7 +37,7 @@ def np_mlp(w, x):
     parts, i = [], 0
     for s in SHAPES:
         n = int(np.prod(s))
-        parts.append(w[i:i + n].reshape(s))
+        parts.append(w[i : i + n].reshape(s))
         i += n
     assert i == w.size
     W1, b1, W2, b2, Wm, bm, Ws, bs = parts
@@ -136,8 +136,9 @@ def test_sample_actions():
     mu, sigma = np_mlp(w, x)
     np.testing.assert_allclose(sample_actions(w, x, xi), mu + sigma * xi, rtol=1e-12)
     np.testing.assert_allclose(sample_actions(w, x, xi, deterministic=True), mu, rtol=1e-12)
-    np.testing.assert_allclose(sample_actions(w, x, xi, positive_actions=True),
-                               np.log1p(np.exp(mu + sigma * xi)), rtol=1e-12)
+    np.testing.assert_allclose(
+        sample_actions(w, x, xi, positive_actions=True), np.log1p(np.exp(mu + sigma * xi)), rtol=1e-12
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -190,8 +191,9 @@ def test_deterministic_action_equals_mu(rexrov2, input_scaling):
         # and the wrench: g + J^T [kp e + ki I - kd eta_dot] with the gains of that action
         g = gains_from_action(rexrov2, ep.eta0[b], mu, P)
         J = np.array(ref.jacobian(list(ep.eta0[b])))
-        tau = (np.array(ref.restoring(rexrov2, list(ep.eta0[b])))
-               + J.T @ (g.kp @ e0 + g.ki @ (CONTROL_DT * e0) - g.kd @ (J @ ep.nu0[b])))
+        tau = np.array(ref.restoring(rexrov2, list(ep.eta0[b]))) + J.T @ (
+            g.kp @ e0 + g.ki @ (CONTROL_DT * e0) - g.kd @ (J @ ep.nu0[b])
+        )
         np.testing.assert_allclose(r.tau_cmd[b, 0], tau, rtol=1e-9, atol=1e-7)
         assert r.alpha[b, 0] == pytest.approx(float(g.alpha), rel=1e-12)
 
@@ -205,8 +207,7 @@ def test_stochastic_action_uses_episode_noise(rexrov2):
     for b in range(2):
         x, _ = _net_input(rexrov2, ep.eta0[b], ep.nu0[b])
         mu, sigma = np_mlp(w, x)
-        np.testing.assert_allclose(r.action[b, 0], mu + sigma * ep.action_noise[b, 0], rtol=1e-10,
-                                   atol=1e-12)
+        np.testing.assert_allclose(r.action[b, 0], mu + sigma * ep.action_noise[b, 0], rtol=1e-10, atol=1e-12)
         assert np.abs(r.action[b, 0] - mu).max() > 1e-3
 
 
@@ -218,9 +219,13 @@ def test_population_members(rexrov2):
     ep = sample_episodes("nominal", 3, 20, rexrov2.n_thrusters, np.random.default_rng(11))
     r = rollout(rexrov2, LBPolicy(W, P).kernel(3, np.array([2, 0, 1])), ep, log=0)
     for b, m in enumerate([2, 0, 1]):
-        one = dataclasses.replace(ep, **{k: getattr(ep, k)[b:b + 1] for k in
-                                         ("eta0", "nu0", "sensor", "sensor_nu", "actuator",
-                                          "current", "action_noise")})
+        one = dataclasses.replace(
+            ep,
+            **{
+                k: getattr(ep, k)[b : b + 1]
+                for k in ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current", "action_noise")
+            },
+        )
         rb = rollout(rexrov2, LBPolicy(W[m], P).kernel(1), one, log=0)
         assert r.cost[b] == rb.cost[0]
 
@@ -308,7 +313,8 @@ def test_existing_run_dir_refused_then_overwrite(tmp_path):
     again = train(quick(2, 6), out_dir=out, overwrite=True)
     np.testing.assert_array_equal(first.policy.weights, again.policy.weights)
     assert without_wall(read_log(out / "train_log.csv")) == without_wall(
-        [{k: "" if v is None else str(v) for k, v in r.items()} for r in first.log])
+        [{k: "" if v is None else str(v) for k, v in r.items()} for r in first.log]
+    )
 
 
 def test_policy_file_round_trip(tmp_path):
@@ -330,8 +336,12 @@ def test_cli_train_writes_run_and_refuses_rerun(tmp_path, capsys, snapshot):
     out = tmp_path / "run"
     assert main(["train", "--config", "quick", "--epochs", "2", "--out", str(out), "--quiet"]) == 0
     assert capsys.readouterr().out == ""  # --quiet
-    assert sorted(p.name for p in out.iterdir()) == ["checkpoint.npz", "config.toml", "policy.npz",
-                                                    "train_log.csv"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "checkpoint.npz",
+        "config.toml",
+        "policy.npz",
+        "train_log.csv",
+    ]
     text = (out / "train_log.csv").read_text()
     assert text.splitlines()[0] == HEADER
     assert ",".join(LOG_COLUMNS) == HEADER
@@ -349,8 +359,7 @@ def test_cli_resume(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     assert main(["train", "--config", "quick", "--epochs", "2", "--out", str(a), "--quiet"]) == 0
     first = read_log(a / "train_log.csv")
-    assert main(["train", "--config", "quick", "--epochs", "4", "--out", str(a), "--quiet",
-                 "--resume"]) == 0
+    assert main(["train", "--config", "quick", "--epochs", "4", "--out", str(a), "--quiet", "--resume"]) == 0
     la = read_log(a / "train_log.csv")
     assert len(la) == 4 and la[:2] == first
     assert main(["train", "--config", "quick", "--epochs", "4", "--out", str(b), "--quiet"]) == 0
@@ -381,19 +390,22 @@ def test_cli_unknown_preset(tmp_path, capsys):
 # config
 
 
-@pytest.mark.parametrize("text,key", [
-    ("bogus = 1\n", "bogus"),
-    ("[vehicle]\nbogus = 1\n", "bogus"),
-    ("[sim]\nbogus = 1\n", "bogus"),
-    ("[policy]\nbogus = 1\n", "bogus"),
-    ("[cem]\nbogus = 1\n", "bogus"),
-    ("[train]\nbogus = 1\n", "bogus"),
-    ("[evaluate]\nbogus = 1\n", "bogus"),
-    ("[scenarios.nominal]\nbogus = 1\n", "bogus"),
-    ("[scenarios.nominal.current_speed]\nbogus = 1\n", "bogus"),
-    ("[scenarios.new_one]\nbogus = 1\n", "bogus"),
-    ('preset = "quick"\n[train]\nepoch = 3\n', "epoch"),
-])
+@pytest.mark.parametrize(
+    "text,key",
+    [
+        ("bogus = 1\n", "bogus"),
+        ("[vehicle]\nbogus = 1\n", "bogus"),
+        ("[sim]\nbogus = 1\n", "bogus"),
+        ("[policy]\nbogus = 1\n", "bogus"),
+        ("[cem]\nbogus = 1\n", "bogus"),
+        ("[train]\nbogus = 1\n", "bogus"),
+        ("[evaluate]\nbogus = 1\n", "bogus"),
+        ("[scenarios.nominal]\nbogus = 1\n", "bogus"),
+        ("[scenarios.nominal.current_speed]\nbogus = 1\n", "bogus"),
+        ("[scenarios.new_one]\nbogus = 1\n", "bogus"),
+        ('preset = "quick"\n[train]\nepoch = 3\n', "epoch"),
+    ],
+)
 def test_config_unknown_keys_rejected(tmp_path, text, key):
     f = tmp_path / "c.toml"
     f.write_text(text)
@@ -402,8 +414,14 @@ def test_config_unknown_keys_rejected(tmp_path, text, key):
 
 
 def test_config_bad_values_rejected(tmp_path):
-    for text in ("[train]\nepochs = 0\n", "[sim]\ndt = -1.0\n", '[policy]\nalpha_mode = "nope"\n',
-                 '[train]\nscenario = "undefined"\n', "seed = -1\n", "[cem]\npopsize = 1\n"):
+    for text in (
+        "[train]\nepochs = 0\n",
+        "[sim]\ndt = -1.0\n",
+        '[policy]\nalpha_mode = "nope"\n',
+        '[train]\nscenario = "undefined"\n',
+        "seed = -1\n",
+        "[cem]\npopsize = 1\n",
+    ):
         f = tmp_path / "c.toml"
         f.write_text(text)
         with pytest.raises(ValueError):
@@ -427,8 +445,10 @@ def test_config_preset_inheritance(tmp_path):
     assert c.name == "quick" and c.cem == paper.cem
     assert q.evaluate.episodes == 3 and q.evaluate.controllers == paper.evaluate.controllers
     # the scenario override keeps the built-in scenario's other fields
-    f.write_text('preset = "paper"\n[scenarios.actuator_noise_current]\nactuator_sigma = 10.0\n'
-                 '[scenarios.actuator_noise_current.current_speed]\nmean = 0.5\n')
+    f.write_text(
+        'preset = "paper"\n[scenarios.actuator_noise_current]\nactuator_sigma = 10.0\n'
+        "[scenarios.actuator_noise_current.current_speed]\nmean = 0.5\n"
+    )
     c = load_config(f)
     s, s0 = c.scenario("actuator_noise_current"), paper.scenario("actuator_noise_current")
     assert s.actuator_sigma == 10.0 and s.current_speed.mean == 0.5
@@ -449,12 +469,14 @@ def test_config_to_toml_round_trip(name, tmp_path):
 
 def test_config_to_toml_round_trip_custom(tmp_path):
     f = tmp_path / "c.toml"
-    f.write_text('preset = "paper"\nseed = 7\n[policy]\ninput_scaling = true\nP_max_cond = 50.0\n'
-                 '[scenarios.strong_current]\nactuator_sigma = 5.0\n'
-                 '[scenarios.strong_current.current_speed]\nmean = 0.8\nmu = 0.1\nsigma = 0.05\n'
-                 'lo = 0.0\nhi = 1.5\n'
-                 '[scenarios.strong_current.current_horizontal_angle]\ninit_range = [-1.0, 1.0]\n'
-                 '[evaluate]\nscenarios = ["nominal", "strong_current"]\n')
+    f.write_text(
+        'preset = "paper"\nseed = 7\n[policy]\ninput_scaling = true\nP_max_cond = 50.0\n'
+        "[scenarios.strong_current]\nactuator_sigma = 5.0\n"
+        "[scenarios.strong_current.current_speed]\nmean = 0.8\nmu = 0.1\nsigma = 0.05\n"
+        "lo = 0.0\nhi = 1.5\n"
+        "[scenarios.strong_current.current_horizontal_angle]\ninit_range = [-1.0, 1.0]\n"
+        '[evaluate]\nscenarios = ["nominal", "strong_current"]\n'
+    )
     c = load_config(f)
     assert c.seed == 7 and c.policy.input_scaling and c.policy.P_max_cond == 50.0
     assert c.scenario("strong_current").current_horizontal_angle.init_range == (-1.0, 1.0)

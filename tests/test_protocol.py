@@ -40,8 +40,12 @@ def _cfg(**evaluate):
 def _gains(cfg, a) -> ConstantGains:
     """The compiled twin of a step controller that always gives the raw action ``a`` (19,)."""
     pc = cfg.policy
-    return ConstantGains(np.asarray(a, float), make_P(pc.P_kind, pc.P_seed, pc.P_max_cond),
-                         alpha_mode=pc.alpha_mode, positive_actions=pc.positive_actions)
+    return ConstantGains(
+        np.asarray(a, float),
+        make_P(pc.P_kind, pc.P_seed, pc.P_max_cond),
+        alpha_mode=pc.alpha_mode,
+        positive_actions=pc.positive_actions,
+    )
 
 
 class FixedAction:
@@ -73,11 +77,18 @@ class FakeAgent:
 
 def _policy_file(path: Path, name: str = "lb", params=A_STABLE) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    return save_policy(path, ConstantGains(np.asarray(params, float), np.eye(6), name=name),
-                       load_config("quick"), name, "final", 1.0)
+    return save_policy(
+        path,
+        ConstantGains(np.asarray(params, float), np.eye(6), name=name),
+        load_config("quick"),
+        name,
+        "final",
+        1.0,
+    )
 
 
 # ============================================================================ resolve_controller
+
 
 def test_fixed_names_resolve_to_the_naive_pids():
     for name, mode in (("naive", "corrected"), ("naive_alpha_paper", "paper")):
@@ -102,11 +113,14 @@ def test_paths_and_run_directories_resolve_to_their_policy(tmp_path):
     np.testing.assert_array_equal(c.params, A_STABLE + 1)
 
 
-@pytest.mark.parametrize("spec,needles", [
-    ("lb", ["'lb'", "trained", "policy.npz"]),
-    ("no_such_thing", ["'no_such_thing'", "not found", "naive"]),
-    (3.5, ["float"]),
-])
+@pytest.mark.parametrize(
+    "spec,needles",
+    [
+        ("lb", ["'lb'", "trained", "policy.npz"]),
+        ("no_such_thing", ["'no_such_thing'", "not found", "naive"]),
+        (3.5, ["float"]),
+    ],
+)
 def test_unknown_names_and_paths_name_the_argument(spec, needles):
     for argument in ("controller", "--controller"):
         with pytest.raises(ValueError) as exc:
@@ -128,8 +142,7 @@ def test_a_run_directory_without_the_variant_and_a_damaged_file_are_errors(tmp_p
 def test_simulate_closed_loop_and_the_cli_share_the_resolver(tmp_path):
     f = _policy_file(tmp_path / "policy.npz")
     by_path = simulate_closed_loop("rexrov2", [0.3, 0, 0, 0, 0, 0], steps=10, controller=str(f))
-    by_obj = simulate_closed_loop("rexrov2", [0.3, 0, 0, 0, 0, 0], steps=10,
-                                  controller=resolve_controller(f))
+    by_obj = simulate_closed_loop("rexrov2", [0.3, 0, 0, 0, 0, 0], steps=10, controller=resolve_controller(f))
     np.testing.assert_array_equal(by_path.eta, by_obj.eta)
     with pytest.raises(ValueError, match=r"^controller: controller 'lb' is trained"):
         simulate_closed_loop("rexrov2", np.zeros(6), steps=5, controller="lb")
@@ -138,12 +151,17 @@ def test_simulate_closed_loop_and_the_cli_share_the_resolver(tmp_path):
     from uuvpid.cli import main
 
     assert main(["simulate", "--controller", "nope", "--steps", "5", "--quiet"]) == 2
-    assert main(["evaluate", "--config", "quick", "--policy", "lb=naive", "--out",
-                 str(tmp_path / "e"), "--quiet"]) == 2  # a name is not a policy file
+    assert (
+        main(
+            ["evaluate", "--config", "quick", "--policy", "lb=naive", "--out", str(tmp_path / "e"), "--quiet"]
+        )
+        == 2
+    )  # a name is not a policy file
     assert not (tmp_path / "e").exists()
 
 
 # ============================================================================ ClosedLoopResult
+
 
 @pytest.fixture(scope="module")
 def result():
@@ -206,6 +224,7 @@ def test_a_diverged_result_is_drawn_with_its_divergence_marked():
 
 # ============================================================================ step controllers
 
+
 def test_a_step_controller_matches_its_compiled_twin_bit_for_bit():
     cfg = _cfg()
     step = FixedAction(A_STABLE)
@@ -230,8 +249,19 @@ def test_step_rollout_logs_divergence_as_rollout_does():
     s = step_rollout(plant, FixedAction(A_STABLE), ep, pid=ActionPID(np.eye(6)), dt=0.05, substeps=2)
     assert r.diverged_step.tolist() == s.diverged_step.tolist() == [-1, 1, 0]
     np.testing.assert_array_equal(r.cost, s.cost)
-    for k in ("eta", "nu", "tau_cmd", "action", "alpha", "V", "V_dot", "V_next", "margins",
-              "lmin_PQ", "paper_ok"):
+    for k in (
+        "eta",
+        "nu",
+        "tau_cmd",
+        "action",
+        "alpha",
+        "V",
+        "V_dot",
+        "V_next",
+        "margins",
+        "lmin_PQ",
+        "paper_ok",
+    ):
         np.testing.assert_array_equal(getattr(r, k), getattr(s, k), err_msg=k)
 
 
@@ -260,6 +290,7 @@ def test_names_paths_and_objects_mix_in_one_evaluation(tmp_path):
 
 # ============================================================================ the DRL adapter
 
+
 def test_an_agent_is_evaluated_through_the_adapter():
     cfg = _cfg()
     raw = np.concatenate([np.linspace(-12, 12, 18), [0.4]])  # partly outside the action bound
@@ -273,11 +304,13 @@ def test_an_agent_is_evaluated_through_the_adapter():
     twin = evaluate(cfg, controllers={"naive": None, "twin": _gains(cfg, clipped)})
     for s in cfg.evaluate.scenarios:
         assert res.metrics[s]["drl_fake"]["mse"] == twin.metrics[s]["twin"]["mse"]
-        np.testing.assert_array_equal(res.timeseries[f"{s}__drl_fake"]["eta"],
-                                      twin.timeseries[f"{s}__twin"]["eta"])
+        np.testing.assert_array_equal(
+            res.timeseries[f"{s}__drl_fake"]["eta"], twin.timeseries[f"{s}__twin"]["eta"]
+        )
         # the same episodes as every other controller of the evaluation
-        np.testing.assert_array_equal(res.timeseries[f"{s}__drl_fake"]["eta"][:, 0],
-                                      res.timeseries[f"{s}__naive"]["eta"][:, 0])
+        np.testing.assert_array_equal(
+            res.timeseries[f"{s}__drl_fake"]["eta"][:, 0], res.timeseries[f"{s}__naive"]["eta"][:, 0]
+        )
     # the first observation: x = [p, eta, I] of the initial (noise-free, nominal) state, scaled
     assert cfg.evaluate.scenarios[0] == "nominal"
     eta0 = res.timeseries["nominal__drl_fake"]["eta"][:, 0]

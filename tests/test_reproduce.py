@@ -26,8 +26,18 @@ from uuvpid.study.plots import figure_names
 from uuvpid.study.report import NOT_REPRODUCED, NOT_TESTABLE, REPRODUCED
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-TS_FIELDS = {"eta", "V", "V_dot", "V_next", "lmin_PQ", "alpha", "margins", "paper_ok", "rigorous_ok",
-             "state_ok"}
+TS_FIELDS = {
+    "eta",
+    "V",
+    "V_dot",
+    "V_next",
+    "lmin_PQ",
+    "alpha",
+    "margins",
+    "paper_ok",
+    "rigorous_ok",
+    "state_ok",
+}
 
 
 def _png_ok(path: Path) -> tuple[int, int]:
@@ -135,8 +145,10 @@ def test_reproduce_training_outputs(quick_run):
             rows = list(csv.DictReader(f))
         assert tuple(rows[0]) == LOG_COLUMNS
         assert [int(r["epoch"]) for r in rows] == list(range(1, cfg.train.epochs + 1))
-        assert all(float(r["best_cost"]) <= float(r["elite_mean_cost"]) <= float(r["population_mean_cost"])
-                   for r in rows)
+        assert all(
+            float(r["best_cost"]) <= float(r["elite_mean_cost"]) <= float(r["population_mean_cost"])
+            for r in rows
+        )
         pol = load_policy(out / "train" / v / "policy.npz")
         assert pol.name == v and pol.positive_actions is positive
         # the policy records the config it was trained with: the run's, with the variant's switches
@@ -196,9 +208,11 @@ def test_reproduce_refuses_existing_run_dir_and_keeps_its_bytes(quick_run, run_c
 
 def test_reproduce_honours_a_custom_config_and_seed(tmp_path, run_cli):
     cfg_file = tmp_path / "small.toml"
-    cfg_file.write_text('preset = "quick"\nname = "small"\n[train]\nepochs = 2\nvalidation_episodes = 2\n'
-                        '[evaluate]\nepisodes = 2\nsteps = 20\nscenarios = ["sensor_noise"]\n'
-                        'controllers = ["naive", "lb"]\n')
+    cfg_file.write_text(
+        'preset = "quick"\nname = "small"\n[train]\nepochs = 2\nvalidation_episodes = 2\n'
+        '[evaluate]\nepisodes = 2\nsteps = 20\nscenarios = ["sensor_noise"]\n'
+        'controllers = ["naive", "lb"]\n'
+    )
     out = tmp_path / "run"
     rc, stdout, stderr = run_cli(["reproduce", "--config", cfg_file, "--seed", "7", "--out", out])
     assert rc == 0, stderr
@@ -206,7 +220,12 @@ def test_reproduce_honours_a_custom_config_and_seed(tmp_path, run_cli):
         assert word in stdout, (word, stdout)
     cfg = load_config(out / "config.toml")
     assert (cfg.name, cfg.seed, cfg.train.epochs, cfg.evaluate.episodes, cfg.evaluate.steps) == (
-        "small", 7, 2, 2, 20)
+        "small",
+        7,
+        2,
+        2,
+        20,
+    )
     assert json.loads((out / "run.json").read_text())["seed"] == 7
     m = json.loads((out / "metrics.json").read_text())
     assert list(m) == ["sensor_noise"] and controllers_of(m["sensor_noise"]) == ["naive", "lb"]
@@ -215,15 +234,21 @@ def test_reproduce_honours_a_custom_config_and_seed(tmp_path, run_cli):
     with open(out / "train" / "lb" / "train_log.csv") as f:
         assert len(f.read().strip().splitlines()) == 1 + 2
     assert {p.name for p in (out / "figures").glob("*.png")} == {
-        "training_curve.png", "mse_sensor_noise.png", "stability_sensor_noise.png",
-        "errors_sensor_noise_naive.png", "errors_sensor_noise_lb.png"}
+        "training_curve.png",
+        "mse_sensor_noise.png",
+        "stability_sensor_noise.png",
+        "errors_sensor_noise_naive.png",
+        "errors_sensor_noise_lb.png",
+    }
     text = (out / "report.md").read_text()
     assert "### Scenario `sensor_noise`" in text and "### Scenario `nominal`" not in text
     # another seed, other initial states
     ts = load_timeseries(out / "timeseries.npz")
     ref = evaluate(load_config(cfg_file, {"evaluate": {"controllers": ["naive"]}}))  # seed 0
-    assert not np.array_equal(ts["sensor_noise__naive"]["eta"][:, 0],
-                              ref.timeseries["sensor_noise__naive"]["eta"][:, 0])
+    assert not np.array_equal(
+        ts["sensor_noise__naive"]["eta"][:, 0], ref.timeseries["sensor_noise__naive"]["eta"][:, 0]
+    )
     same = evaluate(load_config(cfg_file, {"seed": 7, "evaluate": {"controllers": ["naive"]}}))
-    np.testing.assert_array_equal(ts["sensor_noise__naive"]["eta"],
-                                  same.timeseries["sensor_noise__naive"]["eta"])
+    np.testing.assert_array_equal(
+        ts["sensor_noise__naive"]["eta"], same.timeseries["sensor_noise__naive"]["eta"]
+    )

@@ -62,8 +62,10 @@ def test_one_specialisation_per_kernel_in_a_rollout(rexrov2):
     from uuvpid.physics.scenarios import sample_episodes
 
     rng = np.random.default_rng(0)
-    for B, ctrl in ((3, LyapunovPID.naive()),
-                    (2, LBPolicy(weights=rng.standard_normal((2, N_WEIGHTS)), P=make_P()))):
+    for B, ctrl in (
+        (3, LyapunovPID.naive()),
+        (2, LBPolicy(weights=rng.standard_normal((2, N_WEIGHTS)), P=make_P())),
+    ):
         ep = sample_episodes("nominal", B, 5, rexrov2.n_thrusters, rng)
         for log in (0, 1, 2):
             r = rollout(rexrov2, ctrl.kernel(B), ep, log=log)

@@ -13,13 +13,13 @@ import uuvpid
 from uuvpid import lyapunov
 from uuvpid.artifacts import load_policy
 from uuvpid.cli import main
-from uuvpid.control.closed_loop import rollout
 from uuvpid.config import load_config
+from uuvpid.control.closed_loop import rollout
 from uuvpid.control.controllers import ConstantGains, LBPolicy
 from uuvpid.control.lyapunov import CERT_EPS_MIN, CERT_LAMBDA_MIN, make_P
 from uuvpid.control.policy import N_WEIGHTS
-from uuvpid.physics.scenarios import SCENARIOS, sample_episodes
 from uuvpid.learning.train import constant_params, naive_start, train
+from uuvpid.physics.scenarios import SCENARIOS, sample_episodes
 
 # the smallest c4 margin the certified construction guarantees (docs/tuning.md §2)
 C4_BOUND = (1 - math.exp(-CERT_EPS_MIN)) * CERT_LAMBDA_MIN / 2
@@ -60,8 +60,12 @@ def test_certified_raw_inverts_certified_action():
 @pytest.mark.parametrize("variant", ["constant", "constant_certified"])
 def test_search_starts_at_the_naive_lambdas(variant):
     pc = load_config("tuned").for_variant(variant).policy
-    c = ConstantGains(params=constant_params(naive_start(pc), pc), P=np.eye(6),
-                      positive_actions=pc.positive_actions, certified=pc.certified)
+    c = ConstantGains(
+        params=constant_params(naive_start(pc), pc),
+        P=np.eye(6),
+        positive_actions=pc.positive_actions,
+        certified=pc.certified,
+    )
     np.testing.assert_allclose(c.action()[:18], 0.5, rtol=1e-12)
 
 
@@ -69,24 +73,48 @@ def test_residual_with_zero_weights_is_exactly_the_constant():
     rng = np.random.default_rng(0)
     a0 = rng.standard_normal(19) * 3
     const = ConstantGains(params=a0, P=np.eye(6), certified=True)
-    res = LBPolicy(weights=np.zeros(N_WEIGHTS), P=np.eye(6), certified=True, deterministic=True,
-                   input_scaling=True, offset=a0, offset_scale=np.maximum(1, np.logaddexp(0, a0)))
+    res = LBPolicy(
+        weights=np.zeros(N_WEIGHTS),
+        P=np.eye(6),
+        certified=True,
+        deterministic=True,
+        input_scaling=True,
+        offset=a0,
+        offset_scale=np.maximum(1, np.logaddexp(0, a0)),
+    )
     v = uuvpid.load_vehicle("rexrov2")
-    ep = sample_episodes(SCENARIOS["actuator_noise_current"], 3, 60, v.n_thrusters,
-                         np.random.default_rng(1))
+    ep = sample_episodes(SCENARIOS["actuator_noise_current"], 3, 60, v.n_thrusters, np.random.default_rng(1))
     r1, r2 = rollout(v, const.kernel(3), ep, log=2), rollout(v, res.kernel(3), ep, log=2)
     np.testing.assert_array_equal(r1.eta, r2.eta)
     np.testing.assert_array_equal(r1.margins, r2.margins)
 
 
 def _tiny(epochs=3):
-    return load_config("tuned", {"variants": {
-        "constant_certified": {"train": {"epochs": epochs, "validation_every": 2,
-                                         "episodes_per_candidate": 2, "validation_episodes": 3,
-                                         "steps": 40}},
-        "residual_certified": {"train": {"epochs": 2, "validation_every": 1,
-                                         "episodes_per_candidate": 2, "validation_episodes": 3,
-                                         "steps": 40}}}})
+    return load_config(
+        "tuned",
+        {
+            "variants": {
+                "constant_certified": {
+                    "train": {
+                        "epochs": epochs,
+                        "validation_every": 2,
+                        "episodes_per_candidate": 2,
+                        "validation_episodes": 3,
+                        "steps": 40,
+                    }
+                },
+                "residual_certified": {
+                    "train": {
+                        "epochs": 2,
+                        "validation_every": 1,
+                        "episodes_per_candidate": 2,
+                        "validation_episodes": 3,
+                        "steps": 40,
+                    }
+                },
+            }
+        },
+    )
 
 
 def test_cmaes_training_resumes_bit_for_bit(tmp_path):
@@ -138,8 +166,15 @@ def test_policy_files_round_trip(tmp_path):
     back = load_policy(tmp_path / "c.npz")
     assert isinstance(back, ConstantGains) and back.certified
     np.testing.assert_array_equal(back.params, c.params)
-    r = LBPolicy(weights=np.ones(N_WEIGHTS), P=np.eye(6), certified=True, deterministic=True,
-                 offset=np.ones(19), offset_scale=np.full(19, 2.0), input_scaling=True)
+    r = LBPolicy(
+        weights=np.ones(N_WEIGHTS),
+        P=np.eye(6),
+        certified=True,
+        deterministic=True,
+        offset=np.ones(19),
+        offset_scale=np.full(19, 2.0),
+        input_scaling=True,
+    )
     save_policy(tmp_path / "r.npz", r, cfg, "residual_certified", "mean@1", 1.0)
     back = load_policy(tmp_path / "r.npz")
     np.testing.assert_array_equal(back.offset_scale, r.offset_scale)
@@ -149,8 +184,9 @@ def test_policy_files_round_trip(tmp_path):
 def test_scenarios_share_initial_states_and_floor_is_reported():
     from uuvpid.study.evaluate import evaluate
 
-    cfg = load_config("paper", {"evaluate": {"episodes": 3, "steps": 60, "controllers": ["naive"],
-                                             "floor_horizon": 40}})
+    cfg = load_config(
+        "paper", {"evaluate": {"episodes": 3, "steps": 60, "controllers": ["naive"], "floor_horizon": 40}}
+    )
     res = evaluate(cfg)
     eta0 = [res.timeseries[f"{s}__naive"]["eta"][:, 0] for s in cfg.evaluate.scenarios]
     for e in eta0[1:]:
@@ -159,18 +195,21 @@ def test_scenarios_share_initial_states_and_floor_is_reported():
         fl = res.metrics[s]["floor"]
         assert len(fl["mse_per_episode"]) == 3 and 0 < fl["mse"]
         assert res.metrics[s]["naive"]["mse_over_floor"] == pytest.approx(
-            res.metrics[s]["naive"]["mse"] / fl["mse"])
+            res.metrics[s]["naive"]["mse"] / fl["mse"]
+        )
 
 
 def test_tuned_preset_end_to_end_cli(tmp_path, capsys):
     """reproduce --config tuned (tiny budget) -> tuned in metrics.json, evaluate and export accept it."""
     cfg = tmp_path / "tiny.toml"
-    cfg.write_text('preset = "tuned"\n[train]\nepochs = 2\nvalidation_episodes = 2\n'
-                   '[evaluate]\nepisodes = 2\nsteps = 60\nfloor_horizon = 40\n'
-                   '[variants.constant_certified.train]\nepochs = 3\nvalidation_episodes = 3\n'
-                   'episodes_per_candidate = 2\nsteps = 40\n'
-                   '[variants.residual_certified.train]\nepochs = 2\nvalidation_episodes = 3\n'
-                   'episodes_per_candidate = 2\nsteps = 40\n')
+    cfg.write_text(
+        'preset = "tuned"\n[train]\nepochs = 2\nvalidation_episodes = 2\n'
+        "[evaluate]\nepisodes = 2\nsteps = 60\nfloor_horizon = 40\n"
+        "[variants.constant_certified.train]\nepochs = 3\nvalidation_episodes = 3\n"
+        "episodes_per_candidate = 2\nsteps = 40\n"
+        "[variants.residual_certified.train]\nepochs = 2\nvalidation_episodes = 3\n"
+        "episodes_per_candidate = 2\nsteps = 40\n"
+    )
     out = tmp_path / "run"
     assert main(["reproduce", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
     m = json.loads((out / "metrics.json").read_text())
@@ -182,8 +221,25 @@ def test_tuned_preset_end_to_end_cli(tmp_path, capsys):
         assert "floor" in per and "paired_vs_naive" in per["tuned"]
     assert "## The tuned PID" in (out / "report.md").read_text()
     ev = tmp_path / "ev"
-    assert main(["evaluate", "--policy", f"tuned={out}", "--out", str(ev), "--seed", "5",
-                 "--episodes", "2", "--steps", "60", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--policy",
+                f"tuned={out}",
+                "--out",
+                str(ev),
+                "--seed",
+                "5",
+                "--episodes",
+                "2",
+                "--steps",
+                "60",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     m2 = json.loads((ev / "metrics.json").read_text())
     assert set(m2["nominal"]) >= {"naive", "tuned", "floor"}
     assert main(["export", str(out), "--out", str(tmp_path / "c.json"), "--quiet"]) == 0
@@ -218,13 +274,29 @@ def test_common_episodes_are_exactly_the_same_k_for_every_candidate(monkeypatch)
 
 def test_resume_with_per_variant_budgets_through_the_cli(tmp_path):
     cfg = tmp_path / "c.toml"
-    cfg.write_text('preset = "tuned"\n[variants.constant_certified.train]\nepochs = 3\n'
-                   'episodes_per_candidate = 2\nvalidation_every = 2\nvalidation_episodes = 2\nsteps = 30\n')
+    cfg.write_text(
+        'preset = "tuned"\n[variants.constant_certified.train]\nepochs = 3\n'
+        "episodes_per_candidate = 2\nvalidation_every = 2\nvalidation_episodes = 2\nsteps = 30\n"
+    )
     out = tmp_path / "run"
     args = ["train", "--config", str(cfg), "--variant", "constant_certified", "--out", str(out), "--quiet"]
     assert main(args + ["--epochs", "1"]) == 0
-    assert main(["train", "--variant", "constant_certified", "--out", str(out), "--quiet",
-                 "--resume", "--epochs", "3"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--variant",
+                "constant_certified",
+                "--out",
+                str(out),
+                "--quiet",
+                "--resume",
+                "--epochs",
+                "3",
+            ]
+        )
+        == 0
+    )
     c = load_config(out / "config.toml")
     assert c.train.episodes_per_candidate == 2 and c.train.epochs == 3
     rows = (out / "train_log.csv").read_text().strip().splitlines()

@@ -12,14 +12,16 @@ import uuvpid
 from uuvpid import Vehicle, builtin_vehicles, load_vehicle
 from uuvpid.physics.vehicle import vehicle_from_dict
 
-RR2_MA = np.array([  # Berg 2012 p.28 as in the xacro (FRD), (3,6)/(6,3) symmetrised to 10.7745
-    [779.79, -6.8773, -103.32, 8.5426, -165.54, -7.8033],
-    [-6.8773, 1222.0, 51.29, 409.44, -5.8488, 62.726],
-    [-103.32, 51.29, 3659.9, 6.1112, -386.42, 10.7745],
-    [8.5426, 409.44, 6.1112, 534.9, -10.027, 21.019],
-    [-165.54, -5.8488, -386.42, -10.027, 842.69, -1.1162],
-    [-7.8033, 62.726, 10.7745, 21.019, -1.1162, 224.32],
-])
+RR2_MA = np.array(
+    [  # Berg 2012 p.28 as in the xacro (FRD), (3,6)/(6,3) symmetrised to 10.7745
+        [779.79, -6.8773, -103.32, 8.5426, -165.54, -7.8033],
+        [-6.8773, 1222.0, 51.29, 409.44, -5.8488, 62.726],
+        [-103.32, 51.29, 3659.9, 6.1112, -386.42, 10.7745],
+        [8.5426, 409.44, 6.1112, 534.9, -10.027, 21.019],
+        [-165.54, -5.8488, -386.42, -10.027, 842.69, -1.1162],
+        [-7.8033, 62.726, 10.7745, 21.019, -1.1162, 224.32],
+    ]
+)
 INERTIA_FRD = np.array([[525.39, -1.44, -33.41], [-1.44, 794.2, 2.6], [-33.41, 2.6, 691.23]])
 
 
@@ -89,8 +91,9 @@ def test_rexrov2_values():
     np.testing.assert_allclose(v.M_rb, Mrb, atol=1e-12)
     np.testing.assert_allclose(v.M, Mrb + RR2_MA, atol=1e-12)
     # eigenvalues of the (symmetrised) added mass, docs/vehicle_model.md §11 (derived)
-    np.testing.assert_allclose(np.linalg.eigvalsh(v.M_a),
-                               [220.1, 344.0, 606.3, 962.3, 1415.5, 3715.3], atol=0.06)
+    np.testing.assert_allclose(
+        np.linalg.eigvalsh(v.M_a), [220.1, 344.0, 606.3, 962.3, 1415.5, 3715.3], atol=0.06
+    )
 
 
 def test_rexrov2_thrusters_and_allocation():
@@ -111,8 +114,9 @@ def test_rexrov2_thrusters_and_allocation():
         np.testing.assert_allclose(A[:3, i], t.axis)
         np.testing.assert_allclose(A[3:, i], np.cross(t.position, t.axis))
     np.testing.assert_allclose(v.allocation_pinv @ A, np.eye(6), atol=1e-12)
-    np.testing.assert_allclose(np.linalg.svd(A, compute_uv=False),
-                               [1.754, 1.560, 1.548, 1.246, 1.052, 0.609], atol=6e-4)
+    np.testing.assert_allclose(
+        np.linalg.svd(A, compute_uv=False), [1.754, 1.560, 1.548, 1.246, 1.052, 0.609], atol=6e-4
+    )
 
 
 def test_rexrov2_simple_values():
@@ -155,8 +159,9 @@ def test_round_trip_through_toml(tmp_path, good):
 
 def test_diagonal_and_full_forms_agree(good):
     a = vehicle_from_dict(dict(good, added_mass=[1.0, 2, 3, 4, 5, 6], linear_damping=[1.0] * 6))
-    b = vehicle_from_dict(dict(good, added_mass=np.diag([1.0, 2, 3, 4, 5, 6]).tolist(),
-                               linear_damping=np.eye(6).tolist()))
+    b = vehicle_from_dict(
+        dict(good, added_mass=np.diag([1.0, 2, 3, 4, 5, 6]).tolist(), linear_damping=np.eye(6).tolist())
+    )
     np.testing.assert_array_equal(a.M_a, b.M_a)
     np.testing.assert_array_equal(a.D_lin, b.D_lin)
 
@@ -174,11 +179,13 @@ def _bad_cases():
     def drop(k):
         def f(d):
             del d[k]
+
         return f
 
     def setk(k, val):
         def f(d):
             d[k] = val
+
         return f
 
     def thr(k, val):
@@ -187,6 +194,7 @@ def _bad_cases():
                 del d["thrusters"][0][k]
             else:
                 d["thrusters"][0][k] = val
+
         return f
 
     def nonsym(d):
@@ -202,18 +210,29 @@ def _bad_cases():
         ("wrong shape inertia", setk("inertia", [[1.0, 0.0], [0.0, 1.0]]), r"inertia.*shape"),
         ("wrong shape cog", setk("cog", [0.0, 0.0]), r"cog.*shape"),
         ("wrong shape added mass", setk("added_mass", [1.0] * 5), r"added_mass.*shape"),
-        ("wrong shape quadratic", setk("quadratic_damping", np.eye(6).tolist()),
-         r"quadratic_damping.*shape"),
+        ("wrong shape quadratic", setk("quadratic_damping", np.eye(6).tolist()), r"quadratic_damping.*shape"),
         ("non-symmetric added mass", nonsym, r"added_mass.*symmetric"),
         ("negative added mass", indefinite_ma, r"added_mass.*(definite|semi)"),
-        ("non-PD inertia", setk("inertia", [[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
-         r"inertia.*positive definite"),
-        ("non-symmetric inertia", setk("inertia", [[1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [0, 0, 1.0]]),
-         r"inertia.*symmetric"),
-        ("negative linear damping", setk("linear_damping", [74.82, 69.48, -1.0, 268.8, 309.77, 105]),
-         r"linear_damping"),
-        ("negative quadratic damping", setk("quadratic_damping", [1.0, 1, 1, 1, -1, 1]),
-         r"quadratic_damping"),
+        (
+            "non-PD inertia",
+            setk("inertia", [[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
+            r"inertia.*positive definite",
+        ),
+        (
+            "non-symmetric inertia",
+            setk("inertia", [[1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [0, 0, 1.0]]),
+            r"inertia.*symmetric",
+        ),
+        (
+            "negative linear damping",
+            setk("linear_damping", [74.82, 69.48, -1.0, 268.8, 309.77, 105]),
+            r"linear_damping",
+        ),
+        (
+            "negative quadratic damping",
+            setk("quadratic_damping", [1.0, 1, 1, 1, -1, 1]),
+            r"quadratic_damping",
+        ),
         ("negative mass", setk("mass", -5.0), r"mass"),
         ("string mass", setk("mass", "heavy"), r"mass"),
         ("zero volume", setk("volume", 0.0), r"volume"),

@@ -14,10 +14,9 @@ variants existed lack the newer keys and load as the network parameterisation.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
-
-import math
 
 import numpy as np
 
@@ -37,8 +36,9 @@ def find_policy(run_dir: str | Path, variant: str = "lb") -> Path:
     raise ValueError(f"no trained policy found in {p} (looked for policy.npz and train/{variant}/policy.npz)")
 
 
-def save_policy(path: str | Path, controller, config, variant: str, selected: str,
-                validation_cost: float) -> Path:
+def save_policy(
+    path: str | Path, controller, config, variant: str, selected: str, validation_cost: float
+) -> Path:
     """Write a trained controller (an `LBPolicy` or `ConstantGains`) to an .npz file, atomically."""
     if isinstance(controller, ConstantGains):
         param, weights, offset, oscale = "constant", controller.params, None, None
@@ -48,16 +48,23 @@ def save_policy(path: str | Path, controller, config, variant: str, selected: st
         weights, offset, scaling = controller.weights, controller.offset, controller.input_scaling
         oscale = controller.offset_scale
     return atomic_savez(
-        path, weights=np.asarray(weights, dtype=float), P=np.asarray(controller.P, dtype=float),
-        variant=np.array(variant), parameterization=np.array(param),
-        alpha_mode=np.array(controller.alpha_mode), input_scaling=np.array(bool(scaling)),
+        path,
+        weights=np.asarray(weights, dtype=float),
+        P=np.asarray(controller.P, dtype=float),
+        variant=np.array(variant),
+        parameterization=np.array(param),
+        alpha_mode=np.array(controller.alpha_mode),
+        input_scaling=np.array(bool(scaling)),
         positive_actions=np.array(bool(controller.positive_actions)),
         certified=np.array(bool(controller.certified)),
         offset=np.zeros(19) if offset is None else np.asarray(offset, dtype=float),
         offset_scale=np.ones(19) if oscale is None else np.asarray(oscale, dtype=float),
-        selected=np.array(selected), validation_cost=np.array(validation_cost),
-        config_hash=np.array(config.hash()), plant=np.array(config.vehicle.plant),
-        model=np.array(config.vehicle.model))
+        selected=np.array(selected),
+        validation_cost=np.array(validation_cost),
+        config_hash=np.array(config.hash()),
+        plant=np.array(config.vehicle.plant),
+        model=np.array(config.vehicle.model),
+    )
 
 
 def load_policy(path: str | Path, deterministic: bool = False, variant: str = "lb"):
@@ -108,18 +115,26 @@ def load_policy(path: str | Path, deterministic: bool = False, variant: str = "l
         cond = np.linalg.cond(P)
         if not math.isfinite(cond) or cond > 1e12:
             raise ValueError(f"P: singular (condition number {cond:.3g})")
-        common: dict[str, Any] = dict(P=P, alpha_mode=text("alpha_mode"),
-                                      positive_actions=flag("positive_actions"),
-                      certified=flag("certified", False), name=name)
+        common: dict[str, Any] = dict(
+            P=P,
+            alpha_mode=text("alpha_mode"),
+            positive_actions=flag("positive_actions"),
+            certified=flag("certified", False),
+            name=name,
+        )
         w = vector("weights", N_ACTION if param == "constant" else N_WEIGHTS)
         if param == "constant":
             return ConstantGains(params=w, **common)
         if param == "residual":
-            return LBPolicy(weights=w, input_scaling=flag("input_scaling"), deterministic=True,
-                            offset=vector("offset", N_ACTION),
-                            offset_scale=vector("offset_scale", N_ACTION), **common)
-        return LBPolicy(weights=w, input_scaling=flag("input_scaling"),
-                        deterministic=deterministic, **common)
+            return LBPolicy(
+                weights=w,
+                input_scaling=flag("input_scaling"),
+                deterministic=True,
+                offset=vector("offset", N_ACTION),
+                offset_scale=vector("offset_scale", N_ACTION),
+                **common,
+            )
+        return LBPolicy(weights=w, input_scaling=flag("input_scaling"), deterministic=deterministic, **common)
     except KeyError as exc:
         raise ValueError(f"{p}: not a uuvpid policy file (missing field {exc})") from None
     except (TypeError, ValueError, np.linalg.LinAlgError) as exc:

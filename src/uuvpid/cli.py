@@ -1,4 +1,9 @@
-"""Command line: ``uuvpid reproduce | train | evaluate | plot | seeds | baseline | export | simulate``.
+"""Command line: ``uuvpid reproduce | train | evaluate | plot | seeds | baseline | export | simulate |
+vehicle check``.
+
+``--vehicle NAME|FILE`` (a built-in vehicle or a vehicle TOML file) sets the plant and, unless
+``--model`` names another, the controller's internal model of every command that simulates
+(the config's ``[vehicle]`` table otherwise).
 
 Every error in the input (bad config, unknown scenario, missing policy, an existing output
 directory) prints one line to stderr and exits with code 2; nothing is overwritten unless
@@ -75,11 +80,32 @@ def _config(args, overrides: dict | None = None, path=None):
         ov.setdefault("evaluate", {})["episodes"] = args.episodes
     if getattr(args, "steps", None) is not None and args.command == "evaluate":
         ov.setdefault("evaluate", {})["steps"] = args.steps
+    ov.update(_vehicle_overrides(args))
     for k, v in (overrides or {}).items():
         ov.setdefault(k, {}).update(v) if isinstance(v, dict) else ov.__setitem__(k, v)
     if path is not None:  # a variant's resolved config: it trains that variant only
         return load_config(path, ov, check_variants=False)
     return load_config(getattr(args, "config", None) or "paper", ov)
+
+
+def _vehicle_overrides(args) -> dict:
+    """``{"vehicle": {...}}`` from --vehicle (plant, and model unless --model) and --model; each
+    vehicle is loaded now, so that a bad file fails before anything runs."""
+    from .physics.vehicle import load_vehicle
+
+    vt: dict = {}
+    plant, model = getattr(args, "vehicle", None), getattr(args, "model", None)
+    for flag, name in (("--vehicle", plant), ("--model", model)):
+        if name is not None:
+            try:
+                load_vehicle(name)
+            except ValueError as exc:
+                raise UsageError(f"{flag}: {exc}") from None
+    if plant is not None:
+        vt.update(plant=plant, model=plant)
+    if model is not None:
+        vt["model"] = model
+    return {"vehicle": vt} if vt else {}
 
 
 def _check_out_dir(path: Path, overwrite: bool) -> None:
@@ -133,8 +159,10 @@ def _output_dir(path: Path, overwrite: bool, what: str = "output directory"):
     except BaseException as exc:
         _remove_new(path, before, created)
         if before and isinstance(exc, ValueError):  # reused with --overwrite: say so, in one line
-            raise UsageError(f"{exc} ({what} {path} was reused with --overwrite: the files written "
-                             "before this run are kept, the new ones were removed)") from None
+            raise UsageError(
+                f"{exc} ({what} {path} was reused with --overwrite: the files written "
+                "before this run are kept, the new ones were removed)"
+            ) from None
         raise
 
 
@@ -161,14 +189,21 @@ def _resume_config(args, out: Path):
 
     if not (out / "checkpoint.npz").is_file():
         raise UsageError(f"{out}: nothing to resume (no checkpoint.npz)")
-    saved = (load_config(out / "config.toml", check_variants=False)
-             if (out / "config.toml").is_file() else None)
+    saved = (
+        load_config(out / "config.toml", check_variants=False) if (out / "config.toml").is_file() else None
+    )
     if saved is None and (args.epochs is None or args.config is None):
-        raise UsageError(f"{out}: no config.toml, so the run's configuration is unknown; pass the "
-                         "run's --config and --epochs")
+        raise UsageError(
+            f"{out}: no config.toml, so the run's configuration is unknown; pass the "
+            "run's --config and --epochs"
+        )
     cfg = _config(args, path=out / "config.toml" if args.config is None else None)
     vc = cfg.for_variant(args.variant)
-    epochs = args.epochs if args.epochs is not None else saved.train.epochs
+    if args.epochs is not None:
+        epochs = args.epochs
+    else:
+        assert saved is not None  # checked above: without config.toml, --epochs is required
+        epochs = saved.train.epochs
     return vc.replace(train=replace(vc.train, epochs=epochs))
 
 
@@ -191,18 +226,29 @@ def cmd_train(args) -> int:
     before = _snapshot(out)
     t0 = time.perf_counter()
     try:
-        res = train(cfg, args.variant, out, resume=args.resume, overwrite=args.overwrite,
-                    progress=_progress(args), base=args.base)
+        res = train(
+            cfg,
+            args.variant,
+            out,
+            resume=args.resume,
+            overwrite=args.overwrite,
+            progress=_progress(args),
+            base=args.base,
+        )
     except KeyboardInterrupt:
         if (out / "checkpoint.npz").is_file():
-            print(f"uuvpid train: interrupted; continue with: uuvpid train --out {out} --variant "
-                  f"{args.variant} --resume", file=sys.stderr)
+            print(
+                f"uuvpid train: interrupted; continue with: uuvpid train --out {out} --variant "
+                f"{args.variant} --resume",
+                file=sys.stderr,
+            )
         raise
     except ValueError as exc:
         if args.resume:
             if _snapshot(out) != before:  # it had started: the checkpoint is only ever replaced
-                raise UsageError(f"{exc} ({out} keeps its last complete checkpoint: --resume "
-                                 "continues from it)") from None
+                raise UsageError(
+                    f"{exc} ({out} keeps its last complete checkpoint: --resume continues from it)"
+                ) from None
             raise
         if _snapshot(out) != before or (created and out.exists()):  # a fresh run failed: remove it
             if before:  # --overwrite of an older run: its files were already replaced
@@ -213,9 +259,12 @@ def cmd_train(args) -> int:
         raise
     if res.log:
         last = res.log[-1]
-        _say(args, f"trained {args.variant}: {len(res.log)} epochs, best cost {last['best_cost']:.4g}, "
-                   f"elite mean {last['elite_mean_cost']:.4g}; kept the {res.selected} "
-                   f"(validation cost {res.validation_cost:.4g}); {time.perf_counter() - t0:.1f} s")
+        _say(
+            args,
+            f"trained {args.variant}: {len(res.log)} epochs, best cost {last['best_cost']:.4g}, "
+            f"elite mean {last['elite_mean_cost']:.4g}; kept the {res.selected} "
+            f"(validation cost {res.validation_cost:.4g}); {time.perf_counter() - t0:.1f} s",
+        )
     _say(args, f"policy: {out / 'policy.npz'}")
     return 0
 
@@ -229,16 +278,15 @@ def _policies(specs: list[str]) -> dict:
     for spec in specs or []:
         name, _, path = spec.rpartition("=")
         if not Path(path).exists():  # a name such as 'naive' is not a policy
-            raise UsageError(f"--policy: {path!r} not found (expected a policy.npz file or a run "
-                             "directory)")
+            raise UsageError(f"--policy: {path!r} not found (expected a policy.npz file or a run directory)")
         pol = resolve_controller(path, variant=name or "lb", argument="--policy")
         pols[name or pol.name] = pol
     return pols
 
 
 def cmd_evaluate(args) -> int:
-    from .fileio import atomic_write_text
     from .config import CONTROLLERS
+    from .fileio import atomic_write_text
     from .study.evaluate import evaluate
 
     _check_flags(args)
@@ -247,9 +295,10 @@ def cmd_evaluate(args) -> int:
         if c not in CONTROLLERS:
             raise UsageError(f"unknown controller {c!r}; choose from {', '.join(CONTROLLERS)}")
     pols = _policies(args.policy)
-    controllers = args.controllers or ([c for c in cfg.evaluate.controllers
-                                        if c.startswith("naive") or c in pols]
-                                       + [c for c in pols if c not in cfg.evaluate.controllers])
+    controllers = args.controllers or (
+        [c for c in cfg.evaluate.controllers if c.startswith("naive") or c in pols]
+        + [c for c in pols if c not in cfg.evaluate.controllers]
+    )
     for c in controllers:
         need = "lb" if c == "lb_deterministic" else c
         if not c.startswith("naive") and need not in pols:
@@ -258,8 +307,9 @@ def cmd_evaluate(args) -> int:
         cfg.scenario(s)
     out = Path(args.out)
     with _output_dir(out, args.overwrite):
-        res = evaluate(cfg, pols, out, controllers=controllers, scenarios=args.scenario,
-                       progress=_progress(args))
+        res = evaluate(
+            cfg, pols, out, controllers=controllers, scenarios=args.scenario, progress=_progress(args)
+        )
         atomic_write_text(out / "config.toml", cfg.to_toml())
     _print_table(args, res.metrics)
     _say(args, f"metrics: {out / 'metrics.json'} ({res.wall_s:.1f} s)")
@@ -282,8 +332,10 @@ def cmd_plot(args) -> int:
         paths = plot_run(run)
         report = write_report(run, info)
     except (KeyError, TypeError, IndexError, AttributeError) as exc:  # content of another layout
-        raise UsageError(f"{run}: metrics.json or timeseries.npz does not have the layout uuvpid "
-                         f"writes ({type(exc).__name__}: {exc})") from None
+        raise UsageError(
+            f"{run}: metrics.json or timeseries.npz does not have the layout uuvpid "
+            f"writes ({type(exc).__name__}: {exc})"
+        ) from None
     _say(args, f"{len(paths)} figures in {run / 'figures'}; report: {report}")
     return 0
 
@@ -296,8 +348,10 @@ def cmd_reproduce(args) -> int:
     quick = {}
     if args.quick:  # the quick preset's budget on top of the chosen config, nothing else
         q = load_config("quick")
-        quick = {"train": {"epochs": q.train.epochs, "validation_episodes": q.train.validation_episodes},
-                 "evaluate": {"episodes": q.evaluate.episodes, "steps": q.evaluate.steps}}
+        quick = {
+            "train": {"epochs": q.train.epochs, "validation_episodes": q.train.validation_episodes},
+            "evaluate": {"episodes": q.evaluate.episodes, "steps": q.evaluate.steps},
+        }
     cfg = _config(args, quick)
     if args.quick:
         cfg = _quick_variants(cfg, q)
@@ -311,8 +365,14 @@ def cmd_reproduce(args) -> int:
         # checks the extra 'rl' is there, before hours of training
         extra.append(DRLBaseline(args.baseline, args.baseline_steps))
     with _output_dir(out, args.overwrite, "run directory"):
-        res = reproduce(cfg, out, overwrite=args.overwrite, progress=_progress(args), extra=extra,
-                        say=lambda m: _say(args, m))
+        res = reproduce(
+            cfg,
+            out,
+            overwrite=args.overwrite,
+            progress=_progress(args),
+            extra=extra,
+            say=lambda m: _say(args, m),
+        )
     _print_table(args, res["metrics"])
     _say(args, f"report: {res['report']}")
     return 0
@@ -348,15 +408,20 @@ def cmd_seeds(args) -> int:
     out = Path(args.out or f"runs/{cfg.name}-seeds")
     with _output_dir(out, args.overwrite):
         atomic_write_text(out / "config.toml", cfg.to_toml())
-        _say(args, f"[seeds] {len(seeds)} training seeds x the LB variants of {cfg.name}; "
-                   f"evaluation on the episodes of seed {cfg.seed}")
+        _say(
+            args,
+            f"[seeds] {len(seeds)} training seeds x the LB variants of {cfg.name}; "
+            f"evaluation on the episodes of seed {cfg.seed}",
+        )
         res = seed_study(cfg, seeds, out, progress=_progress(args))
     if not args.quiet:
         for sc, per in res["summary"].items():
             print(f"  {sc}")
             for c, m in per.items():
-                print(f"    {c:<18} MSE {m['mse']['mean']:.4g} ± {m['mse']['std']:.2g}   state "
-                      f"{m['state_stability_pct']['mean']:.1f} ± {m['state_stability_pct']['std']:.1f} %")
+                print(
+                    f"    {c:<18} MSE {m['mse']['mean']:.4g} ± {m['mse']['std']:.2g}   state "
+                    f"{m['state_stability_pct']['mean']:.1f} ± {m['state_stability_pct']['std']:.1f} %"
+                )
     _say(args, f"{res['wall_s']:.0f} s; summary: {out / 'seeds.md'}")
     return 0
 
@@ -377,23 +442,41 @@ def cmd_sweep(args) -> int:
     executor = make_executor(args.executor, address=args.address, cpus_per_cell=args.cpus_per_cell)
     status = {c.id: CellStore(out).status(c.id) for c in sweep.cells}
     n_done = sum(s == "done" for s in status.values())
-    _say(args, f"[sweep] {sweep.name}: {len(sweep.cells)} cells ({n_done} done, "
-               f"{len(sweep.cells) - n_done} to run), evaluated on {', '.join(sweep.scenarios)} "
-               f"(evaluation seed {sweep.evaluation_seed})")
+    _say(
+        args,
+        f"[sweep] {sweep.name}: {len(sweep.cells)} cells ({n_done} done, "
+        f"{len(sweep.cells) - n_done} to run), evaluated on {', '.join(sweep.scenarios)} "
+        f"(evaluation seed {sweep.evaluation_seed})",
+    )
     _say(args, format_cells(sweep, status))
     try:
-        res = run_sweep(sweep, out, executor, max_retries=args.max_retries, progress=_progress(args),
-                        say=lambda m: _say(args, m))
+        res = run_sweep(
+            sweep,
+            out,
+            executor,
+            max_retries=args.max_retries,
+            progress=_progress(args),
+            say=lambda m: _say(args, m),
+        )
     except KeyboardInterrupt:
-        print(f"uuvpid sweep: interrupted; the finished cells are kept in {out / 'cells'}: run the same "
-              "command again to continue", file=sys.stderr)
+        print(
+            f"uuvpid sweep: interrupted; the finished cells are kept in {out / 'cells'}: run the same "
+            "command again to continue",
+            file=sys.stderr,
+        )
         raise
-    _say(args, f"[sweep] {len(res.ran) - len(res.failed)} cell(s) run, {len(res.skipped)} already done, "
-               f"{len(res.failed)} failed; {res.wall_s:.1f} s; results: {out / 'results.csv'}, "
-               f"summary: {out / 'summary.md'}")
+    _say(
+        args,
+        f"[sweep] {len(res.ran) - len(res.failed)} cell(s) run, {len(res.skipped)} already done, "
+        f"{len(res.failed)} failed; {res.wall_s:.1f} s; results: {out / 'results.csv'}, "
+        f"summary: {out / 'summary.md'}",
+    )
     if res.failed:
-        print(f"uuvpid sweep: {len(res.failed)} cell(s) failed (errors in {out / 'summary.md'}); run the "
-              "same command again to retry them", file=sys.stderr)
+        print(
+            f"uuvpid sweep: {len(res.failed)} cell(s) failed (errors in {out / 'summary.md'}); run the "
+            "same command again to retry them",
+            file=sys.stderr,
+        )
         return 1
     return 0
 
@@ -409,22 +492,28 @@ def cmd_baseline(args) -> int:
     _check_out_dir(out, args.overwrite)
     require_sb3()  # the optional extra 'rl', before anything is written
     with _output_dir(out, args.overwrite):
-        _say(args, f"[baseline] {args.algo.upper()} for {args.steps} environment steps on "
-                   f"{cfg.train.scenario}, then {cfg.evaluate.episodes} x {cfg.evaluate.steps}-step "
-                   "episodes per scenario")
+        _say(
+            args,
+            f"[baseline] {args.algo.upper()} for {args.steps} environment steps on "
+            f"{cfg.train.scenario}, then {cfg.evaluate.episodes} x {cfg.evaluate.steps}-step "
+            "episodes per scenario",
+        )
         res = train_baseline(args.algo, cfg, args.steps, out / "agent")
         write_results(out, res["metrics"], res["series"])
         atomic_write_text(out / "config.toml", cfg.to_toml())
     _print_table(args, res["metrics"])
-    _say(args, f"trained in {res['train_wall_s']:.1f} s, evaluated in {res['eval_wall_s']:.1f} s; "
-               f"metrics: {out / 'metrics.json'} (uuvpid plot {out} draws the figures)")
+    _say(
+        args,
+        f"trained in {res['train_wall_s']:.1f} s, evaluated in {res['eval_wall_s']:.1f} s; "
+        f"metrics: {out / 'metrics.json'} (uuvpid plot {out} draws the figures)",
+    )
     return 0
 
 
 def cmd_export(args) -> int:
     from .artifacts import find_policy, load_policy
-    from .fileio import atomic_write_text
     from .control.controllers import LyapunovPID
+    from .fileio import atomic_write_text
     from .interop.export import bundle_from_controller, bundle_of_policy, export_onnx, onnx_available
 
     out = Path(args.out)
@@ -448,12 +537,23 @@ def cmd_export(args) -> int:
             raise UsageError("--onnx needs the optional extra: pip install 'uuvpid[export]'")
     if args.variant is None:  # a reproduce run of the tuned preset exports its tuned PID
         args.variant = "tuned" if (Path(args.source) / "train" / "tuned").is_dir() else "lb"
+    if args.vehicle is not None and args.model is not None and args.vehicle != args.model:
+        raise UsageError("--vehicle and --model name the controller's model twice, differently")
+    model = args.vehicle or args.model
+    if model is not None:
+        from .physics.vehicle import load_vehicle
+
+        load_vehicle(model)  # a bad vehicle fails before anything is written
     if args.source == "naive":
-        bundle = bundle_from_controller(LyapunovPID.naive(), model=args.model or "rexrov2")
+        bundle = bundle_from_controller(LyapunovPID.naive(), model=model or "rexrov2")
     else:
-        if args.model is not None:
-            raise UsageError("--model is only for 'naive' (a trained policy names its own model)")
         bundle = bundle_of_policy(args.source, variant=args.variant, deterministic=args.deterministic)
+        if model is not None and bundle["model"]["vehicle"] != load_vehicle(model).to_dict():
+            raise UsageError(
+                f"--vehicle {model}: the policy was trained with the model "
+                f"{bundle['model']['name']!r}, which the bundle keeps (a trained policy "
+                "names its own model)"
+            )
     text = json.dumps(bundle, indent=1) + "\n"
     if onnx_path is not None:
         onnx_new = not onnx_path.exists()
@@ -489,8 +589,9 @@ def cmd_simulate(args) -> int:
         except ValueError:
             eta0 = np.zeros(0)
         if eta0.shape != (6,) or not np.all(np.isfinite(eta0)):
-            raise UsageError(f"--eta0: expected 6 comma-separated finite numbers "
-                             f"(x,y,z,phi,theta,psi), got {args.eta0!r}")
+            raise UsageError(
+                f"--eta0: expected 6 comma-separated finite numbers (x,y,z,phi,theta,psi), got {args.eta0!r}"
+            )
         try:
             check_pose(eta0, "--eta0")
         except ValueError as exc:
@@ -507,33 +608,100 @@ def cmd_simulate(args) -> int:
     ctrl = args.controller
     if ctrl not in FIXED_CONTROLLERS and not Path(ctrl).exists():  # before the vehicle is read
         resolve_controller(ctrl, argument="--controller")  # raises, naming the option
-    load_vehicle(args.vehicle)
+    cfg = None
+    if args.config is not None:  # its [vehicle] and its (vehicle-sized) scenarios
+        from .config import load_config
+
+        cfg = load_config(args.config)
+    if args.vehicle is None:
+        args.vehicle = cfg.vehicle.plant if cfg is not None else "rexrov2"
+        if args.model is None and cfg is not None:
+            args.model = cfg.vehicle.model
+    plant = load_vehicle(args.vehicle)
     if args.model is not None:
         load_vehicle(args.model)
-    get_scenario(args.scenario)
+    sc = cfg.scenario(args.scenario) if cfg is not None else get_scenario(args.scenario)
     ctrl = resolve_controller(ctrl, argument="--controller")
-    if eta0 is None:
+    if eta0 is None:  # the scenario's initial-state ranges (sized for the vehicle by a preset)
         rng = np.random.default_rng(args.seed)
-        eta0 = rng.uniform(-1, 1, 6) * np.array([1, 1, 1, 0.1, 0.1, 0.5])
-    tr = simulate_closed_loop(args.vehicle, eta0, steps=args.steps, controller=ctrl,
-                              scenario=args.scenario, seed=args.seed, model=args.model)
+        eta0 = rng.uniform(-1, 1, 6) * np.array(
+            [sc.init_position] * 3 + [sc.init_roll_pitch] * 2 + [sc.init_yaw]
+        )
+    # actuator noise relative to the thruster limits, in newtons for this plant
+    tr = simulate_closed_loop(
+        plant,
+        eta0,
+        steps=args.steps,
+        controller=ctrl,
+        scenario=sc.for_vehicle(plant),
+        seed=args.seed,
+        model=args.model,
+    )
     e2 = squared_error(tr.eta)
-    _say(args, f"{args.steps} steps ({args.steps * 0.05:.1f} s) of {args.controller} on {args.vehicle}, "
-               f"scenario {args.scenario if isinstance(args.scenario, str) else args.scenario.name}")
+    _say(
+        args,
+        f"{args.steps} steps ({args.steps * 0.05:.1f} s) of {args.controller} on {args.vehicle}, "
+        f"scenario {args.scenario if isinstance(args.scenario, str) else args.scenario.name}",
+    )
     k_div = int(tr.diverged_step)
     if k_div >= 0:  # a result, not a crash: say where it stopped
-        _say(args, f"  diverged at step {k_div} ({k_div * 0.05:.2f} s): the state left the bounds of "
-                   "uuvpid.control.closed_loop (or became NaN); the trajectory stops there")
+        _say(
+            args,
+            f"  diverged at step {k_div} ({k_div * 0.05:.2f} s): the state left the bounds of "
+            "uuvpid.control.closed_loop (or became NaN); the trajectory stops there",
+        )
         if out is not None:
             written = tr.save(out)
             _say(args, f"  trajectory: {written}")
         return 0
-    _say(args, f"  MSE {e2[1:].mean():.4g}, final MSE {e2[-max(1, args.steps // 10):].mean():.4g}, "
-               f"state stability {100 * np.mean((tr.V > 0) & (tr.V_dot < 0)):.1f} %")
+    _say(
+        args,
+        f"  MSE {e2[1:].mean():.4g}, final MSE {e2[-max(1, args.steps // 10) :].mean():.4g}, "
+        f"state stability {100 * np.mean((tr.V > 0) & (tr.V_dot < 0)):.1f} %",
+    )
     _say(args, "  final eta: " + ", ".join(f"{x:+.4f}" for x in tr.eta[-1]))
     if out is not None:
         written = tr.save(out)
         _say(args, f"  trajectory: {written}")
+    return 0
+
+
+def cmd_vehicle(args) -> int:
+    """``uuvpid vehicle check FILE``: what the file describes, and what its thrusters can do."""
+    from .physics.capacity import AXES, stability_at_rest, wrench_capacity
+    from .physics.vehicle import load_vehicle
+
+    v = load_vehicle(args.file)
+    net = v.buoyancy - v.weight
+    kind = "neutral" if abs(net) <= 1e-9 * v.weight else "positively buoyant" if net > 0 else "heavy"
+    print(f"vehicle {v.name!r} ({args.file})")
+    print(
+        f"  mass {v.mass:g} kg; weight {v.weight:.4g} N, buoyancy {v.buoyancy:.4g} N: "
+        f"net buoyancy {net:+.3g} N ({kind})"
+    )
+    if v.n_thrusters == 0:
+        print("  no thrusters: it can be simulated under a given body wrench only")
+    else:
+        rank = int(np.linalg.matrix_rank(v.allocation))
+        fwd, rev = v.max_thrust, v.max_thrust_reverse
+        span = lambda a: f"{a.min():g}" if a.min() == a.max() else f"{a.min():g}-{a.max():g}"  # noqa: E731
+        sym = "symmetric" if np.array_equal(fwd, rev) else "asymmetric"
+        print(
+            f"  {v.n_thrusters} thrusters, allocation rank {rank}"
+            f"{' (fully actuated)' if rank == 6 else ''}; limits +{span(fwd)} N forward, "
+            f"-{span(rev)} N reverse ({sym})"
+        )
+        cap = wrench_capacity(v)
+        print("  wrench capacity (pure axis, the other five components zero; FRD: +Z down):")
+        for j, name in enumerate(AXES):
+            unit = "N" if j < 3 else "N m"
+            print(f"    {name:<8} +{cap[j, 0]:.4g} / -{cap[j, 1]:.4g} {unit}")
+    st = stability_at_rest(v)
+    und = f"; undamped at rest (no linear damping): {', '.join(st.undamped)}" if st.undamped else ""
+    print(
+        f"  open loop at rest (linearised; x, y, z, yaw drift freely): {st.verdict}, "
+        f"largest real part {st.max_real:.3g} 1/s{und}"
+    )
     return 0
 
 
@@ -542,8 +710,11 @@ def _print_table(args, metrics: dict) -> None:
         return
     for sname, per in metrics.items():
         print(f"  {sname}")
-        print(f"    {'controller':<18} {'MSE':>10} {'final MSE':>10} {'state %':>8} {'param % (paper)':>16} "
-              f"{'(rigorous)':>10}")
+        print(
+            f"    {'controller':<18} {'MSE':>10} {'final MSE':>10} {'state %':>8} {'param % (paper)':>16} "
+            f"{'(rigorous)':>10}"
+        )
+
         def f(x, spec, width):  # a metric, or n/a (null in metrics.json: every episode diverged)
             return format(x, f">{width}{spec}") if isinstance(x, (int, float)) else format("n/a", f">{width}")
 
@@ -552,9 +723,11 @@ def _print_table(args, metrics: dict) -> None:
                 print(f"    {'(floor, a bound)':<18} {f(m['mse'], '.4g', 10)}")
                 continue
             div = f"   {m['diverged']} of {m['episodes']} episodes diverged" if m.get("diverged") else ""
-            print(f"    {c:<18} {f(m['mse'], '.4g', 10)} {f(m['final_mse'], '.3g', 10)} "
-                  f"{f(m['state_stability_pct'], '.1f', 8)} {f(m['param_stability_paper_pct'], '.1f', 16)} "
-                  f"{f(m['param_stability_rigorous_pct'], '.1f', 10)}{div}")
+            print(
+                f"    {c:<18} {f(m['mse'], '.4g', 10)} {f(m['final_mse'], '.3g', 10)} "
+                f"{f(m['state_stability_pct'], '.1f', 8)} {f(m['param_stability_paper_pct'], '.1f', 16)} "
+                f"{f(m['param_stability_rigorous_pct'], '.1f', 10)}{div}"
+            )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -563,18 +736,39 @@ def _print_table(args, metrics: dict) -> None:
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    p = argparse.ArgumentParser(prog="uuvpid", description=(
-        "Train, evaluate and analyse Cross-Entropy-tuned adaptive PID controllers for the 6-DOF "
-        "RexROV2 ROV (Kohler et al.), on a fast batched simulator."))
+    p = argparse.ArgumentParser(
+        prog="uuvpid",
+        description=(
+            "Train, evaluate and analyse Cross-Entropy-tuned adaptive PID controllers for the 6-DOF "
+            "RexROV2 ROV (Kohler et al.), on a fast batched simulator."
+        ),
+    )
     p.add_argument("--version", action="version", version=f"uuvpid {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def common(sp, config=True):
         if config:
-            sp.add_argument("--config", default=None, metavar="FILE|PRESET",
-                            help="a TOML file or a shipped preset (paper, tuned, quick, improved); "
-                                 "default paper (train --resume: the run's own config.toml)")
+            sp.add_argument(
+                "--config",
+                default=None,
+                metavar="FILE|PRESET",
+                help="a TOML file or a shipped preset (paper, tuned, quick, improved); "
+                "default paper (train --resume: the run's own config.toml)",
+            )
             sp.add_argument("--seed", type=int, help="override the config's seed")
+            sp.add_argument(
+                "--vehicle",
+                default=None,
+                metavar="NAME|FILE",
+                help="the plant, and the controller's model unless --model: a built-in "
+                "vehicle or a vehicle TOML file (default: the config's [vehicle])",
+            )
+            sp.add_argument(
+                "--model",
+                default=None,
+                metavar="NAME|FILE",
+                help="the controller's internal model, if not the plant's",
+            )
         sp.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
     r = sub.add_parser("reproduce", help="the whole study: train, evaluate, plot, report")
@@ -583,8 +777,13 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--quick", action="store_true", help="a small budget for a smoke run")
     r.add_argument("--overwrite", action="store_true", help="reuse an existing run directory")
     r.add_argument("--baseline", choices=["sac", "ppo"], help="add a DRL-tuned PID (extra 'rl')")
-    r.add_argument("--baseline-steps", type=int, default=20000, metavar="N",
-                   help="environment steps for --baseline (default 20000)")
+    r.add_argument(
+        "--baseline-steps",
+        type=int,
+        default=20000,
+        metavar="N",
+        help="environment steps for --baseline (default 20000)",
+    )
     r.set_defaults(func=cmd_reproduce)
 
     t = sub.add_parser("train", help="train one LB-PID variant with CEM")
@@ -593,22 +792,32 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--epochs", type=int, help="override train.epochs")
     from .config import VARIANTS
 
-    t.add_argument("--variant", default="lb", choices=list(VARIANTS),
-                   help="which LB variant (default lb, the paper's)")
-    t.add_argument("--resume", action="store_true",
-                   help="continue the run in --out from its checkpoint, with the run's own config "
-                        "and epoch budget (unless --config / --epochs are given)")
-    t.add_argument("--base", metavar="PATH",
-                   help="residual variants: the constant solution to correct (its run directory "
-                        "or policy.npz)")
+    t.add_argument(
+        "--variant", default="lb", choices=list(VARIANTS), help="which LB variant (default lb, the paper's)"
+    )
+    t.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its checkpoint, with the run's own config "
+        "and epoch budget (unless --config / --epochs are given)",
+    )
+    t.add_argument(
+        "--base",
+        metavar="PATH",
+        help="residual variants: the constant solution to correct (its run directory or policy.npz)",
+    )
     t.add_argument("--overwrite", action="store_true", help="start again in an existing --out")
     t.set_defaults(func=cmd_train)
 
     e = sub.add_parser("evaluate", help="evaluate controllers on the scenarios")
     common(e)
     e.add_argument("--out", metavar="DIR", required=True, help="output directory")
-    e.add_argument("--policy", action="append", metavar="[NAME=]PATH",
-                   help="a trained policy (policy.npz or its run directory); repeatable")
+    e.add_argument(
+        "--policy",
+        action="append",
+        metavar="[NAME=]PATH",
+        help="a trained policy (policy.npz or its run directory); repeatable",
+    )
     e.add_argument("--controllers", nargs="+", metavar="NAME", help="controllers to compare")
     e.add_argument("--scenario", action="append", metavar="NAME", help="scenario(s) (default: the config's)")
     e.add_argument("--episodes", type=int, help="override evaluate.episodes")
@@ -623,24 +832,45 @@ def _parser() -> argparse.ArgumentParser:
 
     sd = sub.add_parser("seeds", help="train the LB variants with many seeds; spread across seeds")
     common(sd)
-    sd.add_argument("--seeds", default="0,1,2,3,4", metavar="S,S,...", help="training seeds (default 0,1,2,3,4)")
+    sd.add_argument(
+        "--seeds", default="0,1,2,3,4", metavar="S,S,...", help="training seeds (default 0,1,2,3,4)"
+    )
     sd.add_argument("--out", metavar="DIR", help="output directory (default runs/<config>-seeds)")
     sd.add_argument("--episodes", type=int, help="override evaluate.episodes")
     sd.add_argument("--overwrite", action="store_true", help="reuse an existing output directory")
     sd.set_defaults(func=cmd_seeds)
 
-    sw = sub.add_parser("sweep", help="a grid of trainings (seeds, variants, config keys) on Ray or "
-                                      "serially; resumable, with statistics across seeds")
+    sw = sub.add_parser(
+        "sweep",
+        help="a grid of trainings (seeds, variants, config keys) on Ray or "
+        "serially; resumable, with statistics across seeds",
+    )
     sw.add_argument("sweep_file", metavar="SWEEP.toml", help="the sweep file (docs/sweeps.md §1)")
-    sw.add_argument("--out", required=True, metavar="DIR",
-                    help="sweep directory; running again with the same DIR skips the finished cells")
-    sw.add_argument("--executor", choices=["ray", "serial"], default="ray",
-                    help="ray (default: one Ray task per cell) or serial (in this process, for debugging)")
-    sw.add_argument("--address", metavar="ADDR",
-                    help="a running Ray cluster: auto or host:port (default: start a local Ray instance)")
+    sw.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="sweep directory; running again with the same DIR skips the finished cells",
+    )
+    sw.add_argument(
+        "--executor",
+        choices=["ray", "serial"],
+        default="ray",
+        help="ray (default: one Ray task per cell) or serial (in this process, for debugging)",
+    )
+    sw.add_argument(
+        "--address",
+        metavar="ADDR",
+        help="a running Ray cluster: auto or host:port (default: start a local Ray instance)",
+    )
     sw.add_argument("--cpus-per-cell", type=int, default=1, metavar="N", help="CPUs per cell (default 1)")
-    sw.add_argument("--max-retries", type=int, default=2, metavar="K",
-                    help="retries of a cell that fails before it is recorded as failed (default 2)")
+    sw.add_argument(
+        "--max-retries",
+        type=int,
+        default=2,
+        metavar="K",
+        help="retries of a cell that fails before it is recorded as failed (default 2)",
+    )
     common(sw, config=False)
     sw.set_defaults(func=cmd_sweep)
 
@@ -653,21 +883,48 @@ def _parser() -> argparse.ArgumentParser:
     bl.add_argument("--overwrite", action="store_true", help="reuse an existing output directory")
     bl.set_defaults(func=cmd_baseline)
 
-    x = sub.add_parser("export", help="write a deployable controller bundle (JSON) for uuvpid.interop.runtime")
-    x.add_argument("source", metavar="RUN_DIR|naive",
-                   help="a run directory (train or reproduce), a policy.npz, or 'naive'")
+    x = sub.add_parser(
+        "export", help="write a deployable controller bundle (JSON) for uuvpid.interop.runtime"
+    )
+    x.add_argument(
+        "source",
+        metavar="RUN_DIR|naive",
+        help="a run directory (train or reproduce), a policy.npz, or 'naive'",
+    )
     x.add_argument("--out", required=True, metavar="FILE.json", help="bundle to write")
-    x.add_argument("--variant", default=None,
-                   help="which trained variant of a reproduce run (default: tuned if the run has it, else lb)")
+    x.add_argument(
+        "--variant",
+        default=None,
+        help="which trained variant of a reproduce run (default: tuned if the run has it, else lb)",
+    )
     x.add_argument("--deterministic", action="store_true", help="use the policy mean, no sampling")
     x.add_argument("--model", default=None, help="vehicle model for 'naive' (default rexrov2)")
-    x.add_argument("--onnx", metavar="FILE.onnx", help="also write the policy network as ONNX (extra 'export')")
+    x.add_argument(
+        "--vehicle",
+        default=None,
+        metavar="NAME|FILE",
+        help="the controller's vehicle model (as --model; for a policy: must be its own)",
+    )
+    x.add_argument(
+        "--onnx", metavar="FILE.onnx", help="also write the policy network as ONNX (extra 'export')"
+    )
     x.add_argument("--overwrite", action="store_true", help="replace existing files")
     common(x, config=False)
     x.set_defaults(func=cmd_export)
 
     s = sub.add_parser("simulate", help="one closed-loop episode, summarised")
-    s.add_argument("--vehicle", default="rexrov2", help="built-in name or TOML file (default rexrov2)")
+    s.add_argument(
+        "--vehicle",
+        default=None,
+        metavar="NAME|FILE",
+        help="built-in name or TOML file (default: the --config's plant, else rexrov2)",
+    )
+    s.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE|PRESET",
+        help="take the vehicle and the scenarios (sized for it) from a config",
+    )
     s.add_argument("--model", default=None, help="the controller's model (default: the plant)")
     s.add_argument("--controller", default="naive", help="naive, naive_alpha_paper, or a policy path")
     s.add_argument("--scenario", default="nominal", help="nominal, sensor_noise, actuator_noise_current")
@@ -678,6 +935,16 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     common(s, config=False)
     s.set_defaults(func=cmd_simulate)
+
+    vh = sub.add_parser("vehicle", help="vehicle files: check one")
+    vsub = vh.add_subparsers(dest="vehicle_command", required=True, metavar="ACTION")
+    vc = vsub.add_parser(
+        "check",
+        help="mass, buoyancy, allocation rank, wrench capacities and "
+        "open-loop stability at rest of a vehicle",
+    )
+    vc.add_argument("file", metavar="FILE|NAME", help="a vehicle TOML file or a built-in name")
+    vc.set_defaults(func=cmd_vehicle)
     return p
 
 
@@ -697,12 +964,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"uuvpid {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # unreadable or unwritable files
-        print(f"uuvpid {args.command}: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "),
-              file=sys.stderr)
+        print(
+            f"uuvpid {args.command}: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "),
+            file=sys.stderr,
+        )
         return 2
     except MemoryError:
-        print(f"uuvpid {args.command}: error: out of memory (fewer episodes or steps, or a smaller "
-              "population, need less)", file=sys.stderr)
+        print(
+            f"uuvpid {args.command}: error: out of memory (fewer episodes or steps, or a smaller "
+            "population, need less)",
+            file=sys.stderr,
+        )
         return 2
     except KeyboardInterrupt:
         print(f"uuvpid {args.command}: interrupted", file=sys.stderr)

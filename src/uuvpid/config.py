@@ -28,14 +28,27 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 
-from .control import registry as _registry
 from .constants import ALPHA_MODES, P_KINDS
+from .control import registry as _registry
 from .learning.optim.cem import CEMConfig
 from .learning.optim.cmaes import CMAESConfig
 from .physics.scenarios import SCENARIOS, Scenario
 
-__all__ = ["MAX_STEPS", "Config", "EvalConfig", "OptimizerConfig", "PolicyConfig", "SimConfig", "TrainConfig",
-           "VehicleConfig", "CONTROLLERS", "TUNED_VARIANTS", "VARIANTS", "load_config", "presets"]
+__all__ = [
+    "MAX_STEPS",
+    "Config",
+    "EvalConfig",
+    "OptimizerConfig",
+    "PolicyConfig",
+    "SimConfig",
+    "TrainConfig",
+    "VehicleConfig",
+    "CONTROLLERS",
+    "TUNED_VARIANTS",
+    "VARIANTS",
+    "load_config",
+    "presets",
+]
 
 # Trained variants and their config overrides, the certified tuned variants, and every controller
 # the evaluation knows (fixed, trained and derived: `lb_deterministic` is the trained `lb` policy
@@ -85,8 +98,16 @@ def _int(obj, table: str, key: str, lo: int = 1, hi: int | None = None) -> None:
         object.__setattr__(obj, key, int(v))
 
 
-def _num(obj, table: str, key: str, lo: float | None = None, hi: float | None = None, *,
-         lo_open: bool = False, hi_open: bool = False) -> None:
+def _num(
+    obj,
+    table: str,
+    key: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+) -> None:
     """Check that field ``key`` of ``obj`` is a finite real number in the given range."""
     v = getattr(obj, key)
     ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
@@ -114,11 +135,15 @@ def _bool(obj, table: str, key: str) -> None:
 def _str(obj, table: str, key: str, choices=None, empty: bool = True) -> None:
     v = getattr(obj, key)
     if choices is not None:
-        _check(isinstance(v, str) and v in choices,
-               f"{table}.{key}: expected one of {', '.join(choices)}, got {_show(v)}")
+        _check(
+            isinstance(v, str) and v in choices,
+            f"{table}.{key}: expected one of {', '.join(choices)}, got {_show(v)}",
+        )
     else:
-        _check(isinstance(v, str) and (empty or v != ""),
-               f"{table}.{key}: expected a {'' if empty else 'non-empty '}string, got {_show(v)}")
+        _check(
+            isinstance(v, str) and (empty or v != ""),
+            f"{table}.{key}: expected a {'' if empty else 'non-empty '}string, got {_show(v)}",
+        )
 
 
 @dataclass(frozen=True)
@@ -173,11 +198,15 @@ class PolicyConfig:
         _str(self, t, "parameterization", PARAMETERIZATIONS)
         _str(self, t, "residual_base")
         _num(self, t, "start_omega", 0, 100, hi_open=True)
-        _check(self.certified is not True or self.P_kind != "uniform",
-               "policy.certified needs P_kind = 'orthogonal' or 'identity' (with the paper's "
-               "U(0, 1) P, Lambda > 0 does not make sym(P diag(Lambda) P^-1) positive definite)")
-        _check(self.parameterization == "residual" or not self.residual_base,
-               "policy.residual_base is only used with parameterization = 'residual'")
+        _check(
+            self.certified is not True or self.P_kind != "uniform",
+            "policy.certified needs P_kind = 'orthogonal' or 'identity' (with the paper's "
+            "U(0, 1) P, Lambda > 0 does not make sym(P diag(Lambda) P^-1) positive definite)",
+        )
+        _check(
+            self.parameterization == "residual" or not self.residual_base,
+            "policy.residual_base is only used with parameterization = 'residual'",
+        )
 
 
 @dataclass(frozen=True)
@@ -223,8 +252,10 @@ class OptimizerConfig:
 
 
 def _str_tuple(v, field_name: str) -> tuple:
-    _check(isinstance(v, (list, tuple)) and all(isinstance(x, str) for x in v),
-           f"{field_name}: expected a list of names (e.g. [\"nominal\"]), got {_show(v)}")
+    _check(
+        isinstance(v, (list, tuple)) and all(isinstance(x, str) for x in v),
+        f'{field_name}: expected a list of names (e.g. ["nominal"]), got {_show(v)}',
+    )
     return tuple(v)
 
 
@@ -272,34 +303,59 @@ class Config:
     variant: str = ""  # set on a config resolved for one trained variant (by `for_variant`)
 
     def __post_init__(self):
-        _check(isinstance(self.name, str) and self.name != "",
-               f"name: expected a non-empty string, got {_show(self.name)}")
-        _check(_is_int(self.seed) and self.seed >= 0, f"seed: expected an integer >= 0, got {_show(self.seed)}")
+        _check(
+            isinstance(self.name, str) and self.name != "",
+            f"name: expected a non-empty string, got {_show(self.name)}",
+        )
+        _check(
+            _is_int(self.seed) and self.seed >= 0, f"seed: expected an integer >= 0, got {_show(self.seed)}"
+        )
         object.__setattr__(self, "seed", int(self.seed))
-        for k, cls in (("vehicle", VehicleConfig), ("sim", SimConfig), ("policy", PolicyConfig),
-                       ("train", TrainConfig), ("evaluate", EvalConfig), ("optimizer", OptimizerConfig),
-                       ("cem", CEMConfig), ("cmaes", CMAESConfig)):
+        for k, cls in (
+            ("vehicle", VehicleConfig),
+            ("sim", SimConfig),
+            ("policy", PolicyConfig),
+            ("train", TrainConfig),
+            ("evaluate", EvalConfig),
+            ("optimizer", OptimizerConfig),
+            ("cem", CEMConfig),
+            ("cmaes", CMAESConfig),
+        ):
             _check(isinstance(getattr(self, k), cls), f"[{k}]: expected a {cls.__name__}")
-        _check(isinstance(self.scenarios, dict) and all(isinstance(v, Scenario) for v in self.scenarios.values()),
-               "[scenarios]: expected a table of scenarios")
+        _check(
+            isinstance(self.scenarios, dict)
+            and all(isinstance(v, Scenario) for v in self.scenarios.values()),
+            "[scenarios]: expected a table of scenarios",
+        )
         for s in (self.train.scenario, *self.train.scenarios, *self.evaluate.scenarios):
             _check(s in self.scenarios, f"unknown scenario {s!r}; defined: {', '.join(self.scenarios)}")
         # an option the chosen optimiser would ignore is an error, not a silent no-op
         if self.optimizer.name == "cem":
-            _check(self.cmaes == CMAESConfig(),
-                   "[cmaes] options are set but optimizer.name = 'cem' ignores them")
+            _check(
+                self.cmaes == CMAESConfig(), "[cmaes] options are set but optimizer.name = 'cem' ignores them"
+            )
         else:
-            _check(self.cem == CEMConfig(),
-                   f"[cem] options are set but optimizer.name = {self.optimizer.name!r} ignores them")
-        _check(self.variant == "" or self.variant in VARIANTS,
-               f"variant: unknown variant {self.variant!r}; choose from {', '.join(VARIANTS)}")
-        _check(not (self.policy.certified and self.policy.alpha_mode == "paper"),
-               "policy.certified needs alpha_mode = 'corrected' (the paper's alpha breaks c4)")
-        _check(not (self.policy.parameterization == "constant" and self.optimizer.name == "cem"),
-               "policy.parameterization = 'constant' needs optimizer.name = 'cmaes' (CEM starts at "
-               "cem.init_mean and would ignore policy.start_omega)")
-        _check(self.policy.parameterization != "residual" or self.policy.residual_base,
-               "policy.residual_base: a residual policy needs the variant or policy it corrects")
+            _check(
+                self.cem == CEMConfig(),
+                f"[cem] options are set but optimizer.name = {self.optimizer.name!r} ignores them",
+            )
+        _check(
+            self.variant == "" or self.variant in VARIANTS,
+            f"variant: unknown variant {self.variant!r}; choose from {', '.join(VARIANTS)}",
+        )
+        _check(
+            not (self.policy.certified and self.policy.alpha_mode == "paper"),
+            "policy.certified needs alpha_mode = 'corrected' (the paper's alpha breaks c4)",
+        )
+        _check(
+            not (self.policy.parameterization == "constant" and self.optimizer.name == "cem"),
+            "policy.parameterization = 'constant' needs optimizer.name = 'cmaes' (CEM starts at "
+            "cem.init_mean and would ignore policy.start_omega)",
+        )
+        _check(
+            self.policy.parameterization != "residual" or self.policy.residual_base,
+            "policy.residual_base: a residual policy needs the variant or policy it corrects",
+        )
         _check(isinstance(self.variants, dict), "[variants] must be a table")
         for v, ov in self.variants.items():
             _check(v in VARIANTS, f"[variants.{v}]: unknown variant; choose from {', '.join(VARIANTS)}")
@@ -335,11 +391,11 @@ class Config:
         """SHA-256 (16 hex digits) of the canonical JSON of the resolved config."""
         return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
 
-    def replace(self, **kw) -> "Config":
+    def replace(self, **kw) -> Config:
         """A copy with top-level fields replaced."""
         return replace(self, **kw)
 
-    def for_variant(self, variant: str) -> "Config":
+    def for_variant(self, variant: str) -> Config:
         """The config a trained variant uses: this one with the variant's switches applied."""
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; choose from {', '.join(VARIANTS)}")
@@ -440,8 +496,10 @@ def _raw(name_or_path, depth: int = 0) -> dict:
     d, src = _read(name_or_path)
     if "preset" in d:
         _check(depth < 5, f"config {src}: preset chain too deep")
-        _check(isinstance(d["preset"], str) and d["preset"] != "",
-               f"config {src}: preset: expected a preset name or a file, got {_show(d['preset'])}")
+        _check(
+            isinstance(d["preset"], str) and d["preset"] != "",
+            f"config {src}: preset: expected a preset name or a file, got {_show(d['preset'])}",
+        )
         base = _raw(d.pop("preset"), depth + 1)
         d = _merge(base, d)
     return d
@@ -454,7 +512,7 @@ def _prefixed(table: str, cls, msg: str) -> str:
         return msg
     short = table.rsplit(".", 1)[-1]
     if msg.startswith(f"{short}."):  # the class's own prefix (e.g. "cmaes.sigma0: ...")
-        return f"{table}.{msg[len(short) + 1:]}"
+        return f"{table}.{msg[len(short) + 1 :]}"
     head = re.match(r"[A-Za-z_][A-Za-z0-9_]*", msg)
     if head and head.group(0) in {f.name for f in fields(cls)}:
         return f"{table}.{msg}"
@@ -474,12 +532,20 @@ def config_from_dict(d: dict, check_variants: bool = True) -> Config:
     if unknown:
         raise ValueError(f"config: unknown top-level key(s): {', '.join(unknown)}")
     kw = {k: d[k] for k in ("name", "seed", "variant") if k in d}
-    for k, cls in (("vehicle", VehicleConfig), ("sim", SimConfig), ("policy", PolicyConfig),
-                   ("train", TrainConfig), ("evaluate", EvalConfig), ("optimizer", OptimizerConfig)):
+    for k, cls in (
+        ("vehicle", VehicleConfig),
+        ("sim", SimConfig),
+        ("policy", PolicyConfig),
+        ("train", TrainConfig),
+        ("evaluate", EvalConfig),
+        ("optimizer", OptimizerConfig),
+    ):
         if k in d:
             kw[k] = _sub(cls, d[k], k)
     opt_tables: tuple[tuple[str, type[CEMConfig] | type[CMAESConfig]], ...] = (
-        ("cem", CEMConfig), ("cmaes", CMAESConfig))
+        ("cem", CEMConfig),
+        ("cmaes", CMAESConfig),
+    )
     for k, opt_cls in opt_tables:
         if k in d:
             _check(isinstance(d[k], dict), f"[{k}] must be a table")
@@ -507,8 +573,9 @@ def config_from_dict(d: dict, check_variants: bool = True) -> Config:
     return cfg
 
 
-def load_config(name_or_path: str | Path = "paper", overrides: dict | None = None, *,
-                check_variants: bool = True) -> Config:
+def load_config(
+    name_or_path: str | Path = "paper", overrides: dict | None = None, *, check_variants: bool = True
+) -> Config:
     """Load a preset or TOML file (following ``preset = ...``), then apply nested ``overrides``.
 
     ``check_variants=False`` skips building the configs of the variants it would train (see

@@ -30,8 +30,16 @@ RIGOROUS_TOL = 1e-9
 
 # --- the policy network (the paper's layout; flat order in docs/training_and_evaluation.md §1) ---
 N_IN, N_HIDDEN, N_OUT = 18, 32, N_ACTION
-LAYER_SHAPES = ((N_HIDDEN, N_IN), (N_HIDDEN,), (N_HIDDEN, N_HIDDEN), (N_HIDDEN,),
-                (N_OUT, N_HIDDEN), (N_OUT,), (N_OUT, N_HIDDEN), (N_OUT,))
+LAYER_SHAPES = (
+    (N_HIDDEN, N_IN),
+    (N_HIDDEN,),
+    (N_HIDDEN, N_HIDDEN),
+    (N_HIDDEN,),
+    (N_OUT, N_HIDDEN),
+    (N_OUT,),
+    (N_OUT, N_HIDDEN),
+    (N_OUT,),
+)
 N_WEIGHTS = sum(rows * (cols[0] if cols else 1) for rows, *cols in LAYER_SHAPES)  # 2918
 SIGMA_MIN = 1e-6
 # the layers as the exported bundle describes them (weights, then bias, of each)

@@ -13,15 +13,25 @@ import contextlib
 import csv
 import io
 import json
-import math
 import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RunDirError", "atomic_savefig", "atomic_savez", "atomic_write_bytes", "atomic_write_text",
-           "check_out_dir", "load_json", "load_npz", "npz_path", "prepare_run_dir", "read_csv_rows"]
+__all__ = [
+    "RunDirError",
+    "atomic_savefig",
+    "atomic_savez",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "check_out_dir",
+    "load_json",
+    "load_npz",
+    "npz_path",
+    "prepare_run_dir",
+    "read_csv_rows",
+]
 
 
 class RunDirError(ValueError):
@@ -148,8 +158,10 @@ def check_out_dir(path: str | Path, overwrite: bool = False) -> None:
     if path.exists() and not path.is_dir():
         raise RunDirError(f"output directory {path} exists and is not a directory")
     if path.exists() and any(path.iterdir()) and not overwrite:
-        raise RunDirError(f"output directory {path} already exists and is not empty "
-                          "(choose another --out, or pass --overwrite)")
+        raise RunDirError(
+            f"output directory {path} already exists and is not empty "
+            "(choose another --out, or pass --overwrite)"
+        )
     for parent in path.parents:  # the first existing ancestor must be a directory
         if parent.exists():
             if not parent.is_dir():

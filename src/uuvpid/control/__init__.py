@@ -9,8 +9,16 @@ from __future__ import annotations
 
 import importlib
 
-_CONTROLLERS = ("ActionPID", "ConstantGains", "FixedWrench", "LBPolicy", "LyapunovPID", "PD",
-                "NaivePID", "ControllerKernel")
+_CONTROLLERS = (
+    "ActionPID",
+    "ConstantGains",
+    "FixedWrench",
+    "LBPolicy",
+    "LyapunovPID",
+    "PD",
+    "NaivePID",
+    "ControllerKernel",
+)
 
 __all__ = list(_CONTROLLERS)
 

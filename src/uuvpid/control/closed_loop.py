@@ -34,10 +34,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from .._jit import njit
 from numba import prange
 
-from .controllers import KIND_FIXED_GAINS, _control
+from .._jit import njit
+from ..constants import CONTROL_DT, DEFAULT_SUBSTEPS, N_ACTION
 from ..physics.kernels import damping as _damping
 from ..physics.kernels import jacobian_inv as _jacobian_inv
 from ..physics.kernels import new_workspace as _new_workspace
@@ -46,12 +46,21 @@ from ..physics.kernels import thruster_command as _command
 from ..physics.kernels import thruster_period as _thruster_period
 from ..physics.kernels import thruster_wrench as _wrench
 from ..physics.kernels import wrap_angle as _wrap
-from .lyapunov import GW_JINV, GW_KD, GW_KI, GW_KP, GW_M_ETA, N_GW, _V, _V_dot, _margins
 from ..physics.scenarios import Episodes
-from ..constants import CONTROL_DT, DEFAULT_SUBSTEPS, N_ACTION
+from .controllers import KIND_FIXED_GAINS, _control
+from .lyapunov import _V, GW_JINV, GW_KD, GW_KI, GW_KP, GW_M_ETA, N_GW, _margins, _V_dot
 
-__all__ = ["ANGLE_MAX", "PITCH_MAX", "POSITION_MAX", "VELOCITY_MAX", "LoopState", "LoopStepper",
-           "RolloutLog", "rollout", "state_within_bounds"]
+__all__ = [
+    "ANGLE_MAX",
+    "PITCH_MAX",
+    "POSITION_MAX",
+    "VELOCITY_MAX",
+    "LoopState",
+    "LoopStepper",
+    "RolloutLog",
+    "rollout",
+    "state_within_bounds",
+]
 
 # Divergence bounds on the true state (module docstring); compiled in as constants.
 POSITION_MAX = 1.0e4  # m, |x|, |y|, |z|
@@ -79,10 +88,13 @@ def state_within_bounds(eta, nu) -> np.ndarray:
     """
     eta, nu = np.asarray(eta, dtype=float), np.asarray(nu, dtype=float)
     with np.errstate(invalid="ignore"):
-        return (np.all(np.abs(nu) <= VELOCITY_MAX, axis=-1)
-                & np.all(np.abs(eta[..., :3]) <= POSITION_MAX, axis=-1)
-                & (np.abs(eta[..., 4]) <= PITCH_MAX)
-                & (np.abs(eta[..., 3]) <= ANGLE_MAX) & (np.abs(eta[..., 5]) <= ANGLE_MAX))
+        return (
+            np.all(np.abs(nu) <= VELOCITY_MAX, axis=-1)
+            & np.all(np.abs(eta[..., :3]) <= POSITION_MAX, axis=-1)
+            & (np.abs(eta[..., 4]) <= PITCH_MAX)
+            & (np.abs(eta[..., 3]) <= ANGLE_MAX)
+            & (np.abs(eta[..., 5]) <= ANGLE_MAX)
+        )
 
 
 @njit
@@ -123,8 +135,9 @@ def _lmin_P_Q(model, nu, gw, alpha, diag):
 
 
 @njit
-def _metrics_now(plant, model, gw, dJi, alpha, eta, nu, omega, integral, v_c, ws, R, v6, J6, z,
-                 nud, tau_thr, marg, diag):
+def _metrics_now(
+    plant, model, gw, dJi, alpha, eta, nu, omega, integral, v_c, ws, R, v6, J6, z, nud, tau_thr, marg, diag
+):
     """V(x_k; g_k), the frozen-gain V_dot, the margins (into marg) and lmin(P), lmin(Q) (into
     diag) on the true state.
 
@@ -168,9 +181,34 @@ def _sq_error(eta):
 
 
 @njit(parallel=True)
-def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, action_noise,
-             dt, n_sub, log, o_eta, o_nu, o_tau, o_action, o_alpha, o_V, o_Vdot, o_Vnext,
-             o_margins, o_diag, o_paper, cost, o_diverged):
+def _rollout(
+    plant,
+    model,
+    ck,
+    eta0,
+    nu0,
+    sensor,
+    sensor_nu,
+    actuator,
+    current,
+    action_noise,
+    dt,
+    n_sub,
+    log,
+    o_eta,
+    o_nu,
+    o_tau,
+    o_action,
+    o_alpha,
+    o_V,
+    o_Vdot,
+    o_Vnext,
+    o_margins,
+    o_diag,
+    o_paper,
+    cost,
+    o_diverged,
+):
     B, T = eta0.shape[0], current.shape[1]
     n_thr = actuator.shape[2]
     lyap = ck.kind >= KIND_FIXED_GAINS
@@ -203,13 +241,32 @@ def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, 
             for i in range(6):
                 eta_m[i] = eta[i] + sensor[b, k, i]
                 nu_m[i] = nu[i] + sensor_nu[b, k, i]
-            alpha, ok = _control(ck, model, b, eta_m, nu_m, integral, action_noise[b, k], dt,
-                                 gw, dJi, cw, action, tau)
+            alpha, ok = _control(
+                ck, model, b, eta_m, nu_m, integral, action_noise[b, k], dt, gw, dJi, cw, action, tau
+            )
             if log >= 2:
                 if lyap:
                     o_V[b, k], o_Vdot[b, k] = _metrics_now(
-                        plant, model, gw, dJi, alpha, eta, nu, omega, integral, current[b, k], ws,
-                        R, v6, J6, z, nud, tau_thr, marg, o_diag[b, k])
+                        plant,
+                        model,
+                        gw,
+                        dJi,
+                        alpha,
+                        eta,
+                        nu,
+                        omega,
+                        integral,
+                        current[b, k],
+                        ws,
+                        R,
+                        v6,
+                        J6,
+                        z,
+                        nud,
+                        tau_thr,
+                        marg,
+                        o_diag[b, k],
+                    )
                     o_paper[b, k] = ok
                     for i in range(5):
                         o_margins[b, k, i] = marg[i]
@@ -251,13 +308,28 @@ def _rollout(plant, model, ck, eta0, nu0, sensor, sensor_nu, actuator, current, 
             cost[b] = c
         else:
             cost[b] = np.inf
-            _fill_diverged(d, log, o_eta, o_nu, o_tau, o_action, o_alpha, o_V, o_Vdot, o_Vnext,
-                           o_margins, o_diag, o_paper, b)
+            _fill_diverged(
+                d,
+                log,
+                o_eta,
+                o_nu,
+                o_tau,
+                o_action,
+                o_alpha,
+                o_V,
+                o_Vdot,
+                o_Vnext,
+                o_margins,
+                o_diag,
+                o_paper,
+                b,
+            )
 
 
 @njit
-def _fill_diverged(d, log, o_eta, o_nu, o_tau, o_action, o_alpha, o_V, o_Vdot, o_Vnext, o_margins,
-                   o_diag, o_paper, b):
+def _fill_diverged(
+    d, log, o_eta, o_nu, o_tau, o_action, o_alpha, o_V, o_Vdot, o_Vnext, o_margins, o_diag, o_paper, b
+):
     """NaN (flags False) in the logs of episode b from the diverged state d on."""
     if log >= 1:
         o_eta[b, d:] = np.nan
@@ -268,7 +340,7 @@ def _fill_diverged(d, log, o_eta, o_nu, o_tau, o_action, o_alpha, o_V, o_Vdot, o
     if log >= 2:
         o_V[b, d:] = np.nan
         o_Vdot[b, d:] = np.nan
-        o_Vnext[b, max(d - 1, 0):] = np.nan
+        o_Vnext[b, max(d - 1, 0) :] = np.nan
         o_margins[b, d:] = np.nan
         o_diag[b, d:] = np.nan
         o_paper[b, d:] = False
@@ -309,6 +381,13 @@ class RolloutLog:
     paper_ok: np.ndarray | None = None
     diverged_step: np.ndarray | None = None
 
+    def logged(self, name: str) -> np.ndarray:
+        """The field ``name``, or a ValueError saying which log level records it."""
+        value = getattr(self, name)
+        if value is None:
+            raise ValueError(f"{name} was not logged: rollout(..., log=2) records every field")
+        return value
+
     @property
     def diverged(self) -> np.ndarray:
         """Which episodes diverged, (B,) bool."""
@@ -317,38 +396,46 @@ class RolloutLog:
     @property
     def t(self) -> np.ndarray:
         """Sample times of ``eta``/``nu`` [s]."""
-        return np.arange(self.eta.shape[1]) * self.dt
+        return np.arange(self.logged("eta").shape[1]) * self.dt
 
     @property
     def V_dot_fd_frozen(self) -> np.ndarray:
         """[V(x_{k+1}; g_k) - V(x_k; g_k)] / dt, (B, T)."""
-        return (self.V_next - self.V) / self.dt
+        return (self.logged("V_next") - self.logged("V")) / self.dt
 
     @property
     def V_dot_fd_realized(self) -> np.ndarray:
         """[V(x_{k+1}; g_{k+1}) - V(x_k; g_k)] / dt, (B, T - 1)."""
-        return np.diff(self.V, axis=1) / self.dt
+        return np.asarray(np.diff(self.logged("V"), axis=1) / self.dt)
 
     @property
     def state_stable(self) -> np.ndarray:
         """V > 0 and V_dot < 0 per step, (B, T) bool."""
-        return (self.V > 0) & (self.V_dot < 0)
+        return np.asarray((self.logged("V") > 0) & (self.logged("V_dot") < 0))
 
     @property
     def fd_sign_agreement(self) -> float:
         """Fraction of steps where the analytic V_dot and FD_frozen have the same sign."""
-        return float(np.mean(np.sign(self.V_dot) == np.sign(self.V_dot_fd_frozen)))
+        return float(np.mean(np.sign(self.logged("V_dot")) == np.sign(self.V_dot_fd_frozen)))
 
     @property
     def rigorous_ok(self) -> np.ndarray:
         """All five margins > RIGOROUS_TOL per step, (B, T) bool."""
         from .lyapunov import RIGOROUS_TOL
 
-        return np.all(self.margins > RIGOROUS_TOL, axis=-1)
+        return np.asarray(np.all(self.logged("margins") > RIGOROUS_TOL, axis=-1))
 
 
-def rollout(plant, controller_kernel, episodes: Episodes, *, model=None, log: int = 1,
-            dt: float = CONTROL_DT, substeps: int = DEFAULT_SUBSTEPS) -> RolloutLog:
+def rollout(
+    plant,
+    controller_kernel,
+    episodes: Episodes,
+    *,
+    model=None,
+    log: int = 1,
+    dt: float = CONTROL_DT,
+    substeps: int = DEFAULT_SUBSTEPS,
+) -> RolloutLog:
     """Run B closed-loop episodes in compiled code.
 
     Parameters
@@ -374,33 +461,70 @@ def rollout(plant, controller_kernel, episodes: Episodes, *, model=None, log: in
         raise ValueError(f"log must be 0, 1 or 2, got {log}")
     model = plant if model is None else model
     if plant.n_thrusters == 0:
-        raise ValueError(f"vehicle {plant.name!r} has no thrusters: the closed loop needs them "
-                         "(use simulate_open_loop to apply a body wrench directly)")
+        raise ValueError(
+            f"vehicle {plant.name!r} has no thrusters: the closed loop needs them "
+            "(use simulate_open_loop to apply a body wrench directly)"
+        )
     B, T = episodes.batch, episodes.steps
     if episodes.actuator.shape[2] != plant.n_thrusters:
-        raise ValueError(f"episodes: drawn for {episodes.actuator.shape[2]} thrusters, the plant has "
-                         f"{plant.n_thrusters}")
+        raise ValueError(
+            f"episodes: drawn for {episodes.actuator.shape[2]} thrusters, the plant has {plant.n_thrusters}"
+        )
     if controller_kernel.member.shape != (B,):
-        raise ValueError(f"controller kernel built for batch {controller_kernel.member.shape[0]}, "
-                         f"episodes have {B}")
+        raise ValueError(
+            f"controller kernel built for batch {controller_kernel.member.shape[0]}, episodes have {B}"
+        )
 
     def arr(*shape, on=1, dtype=float):
         return np.empty(shape if log >= on else (0,) * len(shape), dtype=dtype)
 
-    out = dict(eta=arr(B, T + 1, 6), nu=arr(B, T + 1, 6), tau_cmd=arr(B, T, 6),
-               action=arr(B, T, N_ACTION), alpha=arr(B, T), V=arr(B, T, on=2), V_dot=arr(B, T, on=2),
-               V_next=arr(B, T, on=2), margins=arr(B, T, 5, on=2), lmin_PQ=arr(B, T, 2, on=2),
-               paper_ok=arr(B, T, on=2, dtype=np.bool_))
+    out = dict(
+        eta=arr(B, T + 1, 6),
+        nu=arr(B, T + 1, 6),
+        tau_cmd=arr(B, T, 6),
+        action=arr(B, T, N_ACTION),
+        alpha=arr(B, T),
+        V=arr(B, T, on=2),
+        V_dot=arr(B, T, on=2),
+        V_next=arr(B, T, on=2),
+        margins=arr(B, T, 5, on=2),
+        lmin_PQ=arr(B, T, 2, on=2),
+        paper_ok=arr(B, T, on=2, dtype=np.bool_),
+    )
     cost = np.empty(B)
     diverged_step = np.empty(B, np.int64)
     c = np.ascontiguousarray
-    _rollout(plant.kernel(), model.kernel(), controller_kernel, c(episodes.eta0), c(episodes.nu0),
-             c(episodes.sensor), c(episodes.sensor_nu), c(episodes.actuator), c(episodes.current),
-             c(episodes.action_noise), float(dt), int(substeps), int(log), out["eta"], out["nu"],
-             out["tau_cmd"], out["action"], out["alpha"], out["V"], out["V_dot"], out["V_next"],
-             out["margins"], out["lmin_PQ"], out["paper_ok"], cost, diverged_step)
-    return RolloutLog(cost=cost, dt=dt, diverged_step=diverged_step,
-                      **{k: v for k, v in out.items() if v.size})
+    _rollout(
+        plant.kernel(),
+        model.kernel(),
+        controller_kernel,
+        c(episodes.eta0),
+        c(episodes.nu0),
+        c(episodes.sensor),
+        c(episodes.sensor_nu),
+        c(episodes.actuator),
+        c(episodes.current),
+        c(episodes.action_noise),
+        float(dt),
+        int(substeps),
+        int(log),
+        out["eta"],
+        out["nu"],
+        out["tau_cmd"],
+        out["action"],
+        out["alpha"],
+        out["V"],
+        out["V_dot"],
+        out["V_next"],
+        out["margins"],
+        out["lmin_PQ"],
+        out["paper_ok"],
+        cost,
+        diverged_step,
+    )
+    return RolloutLog(
+        cost=cost, dt=dt, diverged_step=diverged_step, **{k: v for k, v in out.items() if v.size}
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -408,9 +532,34 @@ def rollout(plant, controller_kernel, episodes: Episodes, *, model=None, log: in
 
 
 @njit(parallel=True)
-def _loop_step(plant, model, ck, eta, nu, omega, integral, actions, sensor, sensor_nu, sensor_next,
-               actuator, current, dt, n_sub, metrics, tau_out, alpha_out, ok_out, V_out, Vdot_out,
-               Vnext_out, margins_out, diag_out, k, dstep):
+def _loop_step(
+    plant,
+    model,
+    ck,
+    eta,
+    nu,
+    omega,
+    integral,
+    actions,
+    sensor,
+    sensor_nu,
+    sensor_next,
+    actuator,
+    current,
+    dt,
+    n_sub,
+    metrics,
+    tau_out,
+    alpha_out,
+    ok_out,
+    V_out,
+    Vdot_out,
+    Vnext_out,
+    margins_out,
+    diag_out,
+    k,
+    dstep,
+):
     """One control step (step k of the episodes) of B vehicles whose controller action (B, 19) is
     given (kind ACTION).
 
@@ -441,15 +590,31 @@ def _loop_step(plant, model, ck, eta, nu, omega, integral, actions, sensor, sens
                 nu_m[i] = nu[b, i] + sensor_nu[b, i]
             xi = actions[b].copy()
             tau = np.empty(6)
-            alpha, ok = _control(ck, model, b, eta_m, nu_m, integral[b], xi, dt, gw, dJi, cw,
-                                 actions[b], tau)
+            alpha, ok = _control(ck, model, b, eta_m, nu_m, integral[b], xi, dt, gw, dJi, cw, actions[b], tau)
             alpha_out[b], ok_out[b] = alpha, ok
             z = np.empty(6)
             if metrics:
-                V_out[b], Vdot_out[b] = _metrics_now(plant, model, gw, dJi, alpha, eta[b], nu[b],
-                                                     omega[b], integral[b], current[b], ws, R, v6,
-                                                     np.empty((6, 6)), z, np.empty(6), np.empty(6),
-                                                     margins_out[b], diag_out[b])
+                V_out[b], Vdot_out[b] = _metrics_now(
+                    plant,
+                    model,
+                    gw,
+                    dJi,
+                    alpha,
+                    eta[b],
+                    nu[b],
+                    omega[b],
+                    integral[b],
+                    current[b],
+                    ws,
+                    R,
+                    v6,
+                    np.empty((6, 6)),
+                    z,
+                    np.empty(6),
+                    np.empty(6),
+                    margins_out[b],
+                    diag_out[b],
+                )
             omega_cmd = np.empty(omega.shape[1])
             for i in range(6):
                 tau_out[b, i] = tau[i]
@@ -461,8 +626,9 @@ def _loop_step(plant, model, ck, eta, nu, omega, integral, actions, sensor, sens
                     eta[b, i] = np.nan
                     nu[b, i] = np.nan
             elif metrics:
-                Vnext_out[b] = _V_next(model, eta[b], nu[b], integral[b], sensor_next[b], dt, gw,
-                                       alpha, v6, z)
+                Vnext_out[b] = _V_next(
+                    model, eta[b], nu[b], integral[b], sensor_next[b], dt, gw, alpha, v6, z
+                )
 
 
 @dataclass(frozen=True)
@@ -516,28 +682,46 @@ class LoopStepper:
     batch : int
     """
 
-    def __init__(self, plant, controller, batch: int, model=None, dt: float = CONTROL_DT,
-                 substeps: int = DEFAULT_SUBSTEPS):
+    def __init__(
+        self,
+        plant,
+        controller,
+        batch: int,
+        model=None,
+        dt: float = CONTROL_DT,
+        substeps: int = DEFAULT_SUBSTEPS,
+    ):
         self.plant, self.model = plant, plant if model is None else model
         self.ck = controller.kernel(batch)
         self.batch, self.dt, self.substeps = int(batch), float(dt), int(substeps)
-        self.episodes = None
+        self.episodes: Episodes | None = None
 
     def reset(self, episodes: Episodes) -> np.ndarray:
         """Start the episodes; returns the first observation (B, 18)."""
         B = self.batch
-        self.set_state(LoopState(eta=episodes.eta0, nu=episodes.nu0,
-                                 omega=np.zeros((B, self.plant.n_thrusters)), integral=np.zeros((B, 6))),
-                       episodes)
+        self.set_state(
+            LoopState(
+                eta=episodes.eta0,
+                nu=episodes.nu0,
+                omega=np.zeros((B, self.plant.n_thrusters)),
+                integral=np.zeros((B, 6)),
+            ),
+            episodes,
+        )
         return self.observe()
 
     def get_state(self) -> LoopState:
         """A copy of the current state (what `set_state` takes back)."""
         if self.episodes is None:
             raise RuntimeError("call reset() first")
-        return LoopState(eta=self.eta.copy(), nu=self.nu.copy(), omega=self.omega.copy(),
-                         integral=self.integral.copy(), k=self.k,
-                         diverged_step=self.diverged_step.copy())
+        return LoopState(
+            eta=self.eta.copy(),
+            nu=self.nu.copy(),
+            omega=self.omega.copy(),
+            integral=self.integral.copy(),
+            k=self.k,
+            diverged_step=self.diverged_step.copy(),
+        )
 
     def set_state(self, state: LoopState, episodes: Episodes | None = None) -> None:
         """Put the loops in ``state`` (copied), on ``episodes`` if given, else on the current ones.
@@ -561,8 +745,7 @@ class LoopStepper:
 
         eta, nu = arr("eta", (B, 6)), arr("nu", (B, 6))
         omega, integral = arr("omega", (B, n)), arr("integral", (B, 6))
-        d = (np.full(B, -1, np.int64) if state.diverged_step is None
-             else arr("diverged_step", (B,), np.int64))
+        d = np.full(B, -1, np.int64) if state.diverged_step is None else arr("diverged_step", (B,), np.int64)
         k = state.k
         if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or not 0 <= k <= ep.steps:
             raise ValueError(f"state.k: expected an integer from 0 to {ep.steps}, got {k!r}")
@@ -573,6 +756,8 @@ class LoopStepper:
     def measured(self) -> tuple[np.ndarray, np.ndarray]:
         """Measured (eta, nu) at the current step."""
         ep = self.episodes
+        if ep is None:
+            raise RuntimeError("call reset() first")
         return self.eta + ep.sensor[:, self.k], self.nu + ep.sensor_nu[:, self.k]
 
     def observe(self) -> np.ndarray:
@@ -605,16 +790,45 @@ class LoopStepper:
         ep, k, B = self.episodes, self.k, self.batch
         if not np.all(np.isfinite(a[self.diverged_step < 0])):  # diverged rows ignore theirs
             raise ValueError("actions: contains NaN or inf")
-        out = {"tau_cmd": np.full((B, 6), np.nan), "alpha": np.full(B, np.nan),
-               "paper_ok": np.zeros(B, np.bool_),
-               "V": np.full(B, np.nan), "V_dot": np.full(B, np.nan), "V_next": np.full(B, np.nan),
-               "margins": np.full((B, 5), np.nan), "lmin_PQ": np.full((B, 2), np.nan)}
+        out = {
+            "tau_cmd": np.full((B, 6), np.nan),
+            "alpha": np.full(B, np.nan),
+            "paper_ok": np.zeros(B, np.bool_),
+            "V": np.full(B, np.nan),
+            "V_dot": np.full(B, np.nan),
+            "V_next": np.full(B, np.nan),
+            "margins": np.full((B, 5), np.nan),
+            "lmin_PQ": np.full((B, 2), np.nan),
+        }
         c = np.ascontiguousarray
-        _loop_step(self.plant.kernel(), self.model.kernel(), self.ck, self.eta, self.nu, self.omega,
-                   self.integral, a, c(ep.sensor[:, k]), c(ep.sensor_nu[:, k]), c(ep.sensor[:, k + 1]),
-                   c(ep.actuator[:, k]), c(ep.current[:, k]), self.dt, self.substeps, bool(metrics),
-                   out["tau_cmd"], out["alpha"], out["paper_ok"], out["V"], out["V_dot"], out["V_next"],
-                   out["margins"], out["lmin_PQ"], int(k), self.diverged_step)
+        _loop_step(
+            self.plant.kernel(),
+            self.model.kernel(),
+            self.ck,
+            self.eta,
+            self.nu,
+            self.omega,
+            self.integral,
+            a,
+            c(ep.sensor[:, k]),
+            c(ep.sensor_nu[:, k]),
+            c(ep.sensor[:, k + 1]),
+            c(ep.actuator[:, k]),
+            c(ep.current[:, k]),
+            self.dt,
+            self.substeps,
+            bool(metrics),
+            out["tau_cmd"],
+            out["alpha"],
+            out["paper_ok"],
+            out["V"],
+            out["V_dot"],
+            out["V_next"],
+            out["margins"],
+            out["lmin_PQ"],
+            int(k),
+            self.diverged_step,
+        )
         idle = (self.diverged_step >= 0) & (self.diverged_step <= k)  # not controlled on this step
         a[idle] = np.nan
         self.k += 1

@@ -15,21 +15,43 @@ compiled closed loop (`uuvpid.control.closed_loop`) runs.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
-from .._jit import njit
 
+from .._jit import njit
 from ..physics.kernels import jacobian as _jacobian
 from ..physics.kernels import jacobian_inv as _jacobian_inv
 from ..physics.kernels import restoring as _restoring
 from ..physics.kernels import wrap_angle as _wrap
-from .lyapunov import (ALPHA_MODES, CERT_FLOOR, GW_J, GW_JINV, GW_KD, GW_KI, GW_KP, GW_M1, GW_M3,
-                       NAIVE_EPS, N_ACTION, _fill_from_lambda, _gains, naive_matrices)
+from .lyapunov import (
+    ALPHA_MODES,
+    CERT_FLOOR,
+    GW_J,
+    GW_JINV,
+    GW_KD,
+    GW_KI,
+    GW_KP,
+    GW_M1,
+    GW_M3,
+    N_ACTION,
+    NAIVE_EPS,
+    _fill_from_lambda,
+    _gains,
+    naive_matrices,
+)
 from .policy import DEFAULT_INPUT_SCALE, N_IN, N_WEIGHTS, _forward, _softplus
 
-__all__ = ["ActionPID", "ConstantGains", "FixedWrench", "LBPolicy", "LyapunovPID", "PD",
-           "ControllerKernel", "NaivePID"]
+__all__ = [
+    "ActionPID",
+    "ConstantGains",
+    "FixedWrench",
+    "LBPolicy",
+    "LyapunovPID",
+    "PD",
+    "ControllerKernel",
+    "NaivePID",
+]
 
 KIND_WRENCH, KIND_PD, KIND_FIXED_GAINS, KIND_POLICY, KIND_ACTION, KIND_CONSTANT = 0, 1, 2, 3, 4, 5
 
@@ -58,16 +80,32 @@ class ControllerKernel(NamedTuple):
 
 
 def _base_kernel(kind: int, batch: int, **kw) -> ControllerKernel:
-    d = dict(kind=kind, wrench=np.zeros(6), kp_diag=np.zeros(6), kd_diag=np.zeros(6),
-             M_fixed=np.zeros((3, 6, 6)), eps=0.0, fixed_params_positive=False, P=np.eye(6),
-             P_inv=np.eye(6), weights=np.zeros((1, N_WEIGHTS)), member=np.zeros(batch, np.int64),
-             alpha_mode=0, positive_actions=False, deterministic=False, input_scale=np.ones(N_IN),
-             action_floor=np.zeros(N_ACTION), action_offset=np.zeros(N_ACTION),
-             action_scale=np.ones(N_ACTION))
+    d: dict[str, Any] = dict(
+        kind=kind,
+        wrench=np.zeros(6),
+        kp_diag=np.zeros(6),
+        kd_diag=np.zeros(6),
+        M_fixed=np.zeros((3, 6, 6)),
+        eps=0.0,
+        fixed_params_positive=False,
+        P=np.eye(6),
+        P_inv=np.eye(6),
+        weights=np.zeros((1, N_WEIGHTS)),
+        member=np.zeros(batch, np.int64),
+        alpha_mode=0,
+        positive_actions=False,
+        deterministic=False,
+        input_scale=np.ones(N_IN),
+        action_floor=np.zeros(N_ACTION),
+        action_offset=np.zeros(N_ACTION),
+        action_scale=np.ones(N_ACTION),
+    )
     d.update(kw)
-    return ControllerKernel(**{k: (np.ascontiguousarray(v, dtype=float)
-                                   if isinstance(v, np.ndarray) and k != "member" else v)
-                               for k, v in d.items()})
+    fields: dict[str, Any] = {
+        k: (np.ascontiguousarray(v, dtype=float) if isinstance(v, np.ndarray) and k != "member" else v)
+        for k, v in d.items()
+    }
+    return ControllerKernel(**fields)
 
 
 @dataclass(frozen=True)
@@ -92,8 +130,9 @@ class PD:
 
     def kernel(self, batch: int) -> ControllerKernel:
         """Arrays for the compiled loop."""
-        return _base_kernel(KIND_PD, batch, kp_diag=np.asarray(self.kp, dtype=float),
-                            kd_diag=np.asarray(self.kd, dtype=float))
+        return _base_kernel(
+            KIND_PD, batch, kp_diag=np.asarray(self.kp, dtype=float), kd_diag=np.asarray(self.kd, dtype=float)
+        )
 
 
 @dataclass(frozen=True)
@@ -114,8 +153,9 @@ class LyapunovPID:
     @classmethod
     def naive(cls, alpha_mode: str = "corrected") -> LyapunovPID:
         """The paper's naive (Lyapunov-based) PID: M_i = (0.5 - 1e-5) I + 1e-5 ones, eps = 1e-5."""
-        return cls(alpha_mode=alpha_mode,
-                   name="naive" if alpha_mode == "corrected" else f"naive_alpha_{alpha_mode}")
+        return cls(
+            alpha_mode=alpha_mode, name="naive" if alpha_mode == "corrected" else f"naive_alpha_{alpha_mode}"
+        )
 
     def kernel(self, batch: int) -> ControllerKernel:
         """Arrays for the compiled loop."""
@@ -123,8 +163,14 @@ class LyapunovPID:
         # the paper's check for directly-given M_i: their eigenvalues (the Lambda) and eps > 0
         ev = np.linalg.eigvals(M)
         positive = bool(np.all(np.isreal(ev)) and np.all(ev.real > 0) and self.eps > 0)
-        return _base_kernel(KIND_FIXED_GAINS, batch, M_fixed=M, eps=float(self.eps),
-                            fixed_params_positive=positive, alpha_mode=ALPHA_MODES[self.alpha_mode])
+        return _base_kernel(
+            KIND_FIXED_GAINS,
+            batch,
+            M_fixed=M,
+            eps=float(self.eps),
+            fixed_params_positive=positive,
+            alpha_mode=ALPHA_MODES[self.alpha_mode],
+        )
 
 
 def NaivePID(alpha_mode: str = "corrected") -> LyapunovPID:
@@ -183,16 +229,25 @@ class LBPolicy:
         w = np.atleast_2d(np.asarray(self.weights, dtype=float))
         m = _member(batch, member, w.shape[0])
         P = np.asarray(self.P, dtype=float)
-        return _base_kernel(KIND_POLICY, batch, P=P, P_inv=np.linalg.inv(P), weights=w, member=m,
-                            alpha_mode=ALPHA_MODES[self.alpha_mode],
-                            positive_actions=bool(self.positive_actions or self.certified),
-                            deterministic=bool(self.deterministic),
-                            input_scale=DEFAULT_INPUT_SCALE if self.input_scaling else np.ones(N_IN),
-                            action_floor=CERT_FLOOR if self.certified else np.zeros(N_ACTION),
-                            action_offset=(np.zeros(N_ACTION) if self.offset is None
-                                           else np.asarray(self.offset, dtype=float)),
-                            action_scale=(np.ones(N_ACTION) if self.offset_scale is None
-                                          else np.asarray(self.offset_scale, dtype=float)))
+        return _base_kernel(
+            KIND_POLICY,
+            batch,
+            P=P,
+            P_inv=np.linalg.inv(P),
+            weights=w,
+            member=m,
+            alpha_mode=ALPHA_MODES[self.alpha_mode],
+            positive_actions=bool(self.positive_actions or self.certified),
+            deterministic=bool(self.deterministic),
+            input_scale=DEFAULT_INPUT_SCALE if self.input_scaling else np.ones(N_IN),
+            action_floor=CERT_FLOOR if self.certified else np.zeros(N_ACTION),
+            action_offset=(
+                np.zeros(N_ACTION) if self.offset is None else np.asarray(self.offset, dtype=float)
+            ),
+            action_scale=(
+                np.ones(N_ACTION) if self.offset_scale is None else np.asarray(self.offset_scale, dtype=float)
+            ),
+        )
 
 
 def _member(batch: int, member, n: int) -> np.ndarray:
@@ -242,12 +297,18 @@ class ConstantGains:
         """Arrays for the compiled loop; ``member`` (B,) maps vehicles to parameter rows."""
         a = np.atleast_2d(np.asarray(self.params, dtype=float))
         P = np.asarray(self.P, dtype=float)
-        return _base_kernel(KIND_CONSTANT, batch, P=P, P_inv=np.linalg.inv(P), weights=a,
-                            member=_member(batch, member, a.shape[0]),
-                            alpha_mode=ALPHA_MODES[self.alpha_mode],
-                            positive_actions=bool(self.positive_actions or self.certified),
-                            deterministic=True,
-                            action_floor=CERT_FLOOR if self.certified else np.zeros(N_ACTION))
+        return _base_kernel(
+            KIND_CONSTANT,
+            batch,
+            P=P,
+            P_inv=np.linalg.inv(P),
+            weights=a,
+            member=_member(batch, member, a.shape[0]),
+            alpha_mode=ALPHA_MODES[self.alpha_mode],
+            positive_actions=bool(self.positive_actions or self.certified),
+            deterministic=True,
+            action_floor=CERT_FLOOR if self.certified else np.zeros(N_ACTION),
+        )
 
 
 @dataclass(frozen=True)
@@ -266,9 +327,14 @@ class ActionPID:
     def kernel(self, batch: int) -> ControllerKernel:
         """Arrays for the compiled loop."""
         P = np.asarray(self.P, dtype=float)
-        return _base_kernel(KIND_ACTION, batch, P=P, P_inv=np.linalg.inv(P),
-                            alpha_mode=ALPHA_MODES[self.alpha_mode],
-                            positive_actions=bool(self.positive_actions))
+        return _base_kernel(
+            KIND_ACTION,
+            batch,
+            P=P,
+            P_inv=np.linalg.inv(P),
+            alpha_mode=ALPHA_MODES[self.alpha_mode],
+            positive_actions=bool(self.positive_actions),
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -321,7 +387,7 @@ def _control(ck, vm, b, eta, nu, integral, xi, dt, gw, dJi, cw, action, tau):
             u[i] = ck.kp_diag[i] * e[i] - ck.kd_diag[i] * ed[i]
     else:
         if ck.kind == KIND_FIXED_GAINS:
-            gw[GW_M1:GW_M3 + 1] = ck.M_fixed
+            gw[GW_M1 : GW_M3 + 1] = ck.M_fixed
             eps = ck.eps
             ok = ck.fixed_params_positive
             for i in range(N_ACTION):
@@ -350,7 +416,7 @@ def _control(ck, vm, b, eta, nu, integral, xi, dt, gw, dJi, cw, action, tau):
                 action[i] = a
                 ok = ok and a > 0.0
             for k in range(3):
-                _fill_from_lambda(ck.P, ck.P_inv, action[6 * k:6 * k + 6], gw[GW_M1 + k])
+                _fill_from_lambda(ck.P, ck.P_inv, action[6 * k : 6 * k + 6], gw[GW_M1 + k])
             eps = action[N_ACTION - 1]
         alpha = _gains(vm.M, eta, gw, dJi, eps, ck.alpha_mode)
         kd, ki, kp = gw[GW_KD], gw[GW_KI], gw[GW_KP]

@@ -30,21 +30,47 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from .._jit import njit
 
+from .._jit import njit
+from ..constants import (
+    ALPHA_MODES,
+    CERT_EPS_MIN,
+    CERT_LAMBDA_MIN,
+    EPS_MAX,
+    EPS_MIN,
+    N_ACTION,
+    NAIVE_EPS,
+    P_KINDS,
+    RIGOROUS_TOL,
+)
 from ..physics.kernels import jacobian as _jacobian
 from ..physics.kernels import jacobian_inv as _jacobian_inv
 from ..physics.kernels import jacobian_inv_derivatives as _jacobian_inv_derivatives
 from ..physics.kernels import wrap_angle as _wrap
 from ..physics.kinematics import as_batch
 from ..physics.vehicle import load_vehicle
-from ..constants import (ALPHA_MODES, CERT_EPS_MIN, CERT_LAMBDA_MIN, EPS_MAX, EPS_MIN, N_ACTION,
-                         NAIVE_EPS, P_KINDS, RIGOROUS_TOL)
 
-__all__ = ["Gains", "N_GW", "constraint_margins", "gains_from_action", "lyapunov_derivative",
-           "lyapunov_function", "make_P", "mass_matrix_ned", "mass_matrix_ned_derivatives",
-           "naive_gains", "naive_matrices", "random_P", "certified_action", "certified_raw",
-           "ALPHA_MODES", "CERT_LAMBDA_MIN", "CERT_EPS_MIN", "P_KINDS", "RIGOROUS_TOL"]
+__all__ = [
+    "Gains",
+    "N_GW",
+    "constraint_margins",
+    "gains_from_action",
+    "lyapunov_derivative",
+    "lyapunov_function",
+    "make_P",
+    "mass_matrix_ned",
+    "mass_matrix_ned_derivatives",
+    "naive_gains",
+    "naive_matrices",
+    "random_P",
+    "certified_action",
+    "certified_raw",
+    "ALPHA_MODES",
+    "CERT_LAMBDA_MIN",
+    "CERT_EPS_MIN",
+    "P_KINDS",
+    "RIGOROUS_TOL",
+]
 
 
 # The certified parameterisation (docs/tuning.md §2): Lambda_i = CERT_LAMBDA_MIN + softplus(a),
@@ -65,8 +91,10 @@ def random_P(rng: np.random.Generator, max_cond: float = 1e3, max_draws: int = 1
         P = rng.uniform(0.0, 1.0, (6, 6))
         if np.linalg.cond(P) <= max_cond:
             return P
-    raise ValueError(f"P_max_cond = {max_cond:g}: no U(0, 1) matrix with a condition number that "
-                     f"small in {max_draws} draws (their median is ~40; use >= 100)")
+    raise ValueError(
+        f"P_max_cond = {max_cond:g}: no U(0, 1) matrix with a condition number that "
+        f"small in {max_draws} draws (their median is ~40; use >= 100)"
+    )
 
 
 def make_P(kind: str = "uniform", seed: int = 0, max_cond: float = 1e3) -> np.ndarray:
@@ -341,8 +369,13 @@ def _V(M, eta, nu, z, gw, alpha, v6):
     cross = _quad(Mn, gw[GW_JINV], et)  # nu^T M J^-1 eta_tilde
     # sym() drops out of x^T A x; the mixed term needs it: et^T sym(ki) z
     kp, ki = gw[GW_KP], gw[GW_KI]
-    return (0.5 * kin + alpha * cross + 0.5 * _quad(et, kp, et) + _sym_quad(et, ki, z)
-            + 0.5 * alpha * _quad(z, ki, z))
+    return (
+        0.5 * kin
+        + alpha * cross
+        + 0.5 * _quad(et, kp, et)
+        + _sym_quad(et, ki, z)
+        + 0.5 * alpha * _quad(z, ki, z)
+    )
 
 
 @njit
@@ -373,9 +406,16 @@ def _V_dot(M, eta, nu, nu_dot, z, gw, dJi, alpha, v6, J):
     for i in range(6):
         nMn += nu[i] * Mn[i]
         nMnd += nu[i] * Mnd[i]
-    return (nMnd + alpha * _quad(Mnd, Ji, et) + alpha * _quad(Mn, Jd, et) + alpha * nMn
-            + _sym_quad(ed, kp, et) + _sym_quad(ed, ki, z) + _quad(et, ki, et)
-            + alpha * _sym_quad(et, ki, z))
+    return (
+        nMnd
+        + alpha * _quad(Mnd, Ji, et)
+        + alpha * _quad(Mn, Jd, et)
+        + alpha * nMn
+        + _sym_quad(ed, kp, et)
+        + _sym_quad(ed, ki, z)
+        + _quad(et, ki, et)
+        + alpha * _sym_quad(et, ki, z)
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -412,9 +452,9 @@ def _gains_many(M, eta, Ms, eps, mode, out, alpha):
     gw = np.empty((N_GW, 6, 6))
     dJi = np.empty((3, 6, 6))
     for n in range(eta.shape[0]):
-        gw[GW_M1:GW_M3 + 1] = Ms[n]
+        gw[GW_M1 : GW_M3 + 1] = Ms[n]
         alpha[n] = _gains(M, eta[n], gw, dJi, eps[n], mode)
-        out[n] = gw[GW_M_ETA:GW_M3 + 1]
+        out[n] = gw[GW_M_ETA : GW_M3 + 1]
 
 
 def _gain_batch(vehicle, eta, Ms, eps, alpha_mode) -> Gains:
@@ -437,8 +477,15 @@ def naive_gains(vehicle, eta, alpha_mode: str = "corrected") -> Gains:
     return _gain_batch(vehicle, eta, naive_matrices(), NAIVE_EPS, alpha_mode)
 
 
-def gains_from_action(vehicle, eta, action, P, alpha_mode: str = "corrected",
-                      positive_actions: bool = False, certified: bool = False) -> Gains:
+def gains_from_action(
+    vehicle,
+    eta,
+    action,
+    P,
+    alpha_mode: str = "corrected",
+    positive_actions: bool = False,
+    certified: bool = False,
+) -> Gains:
     """Gains from LB-PID actions a = [Lambda1, Lambda2, Lambda3, eps] (..., 19) at poses eta (..., 6).
 
     M_i = P diag(Lambda_i) P^-1 with P (6, 6); ``positive_actions`` applies softplus to a first,
@@ -459,11 +506,10 @@ def gains_from_action(vehicle, eta, action, P, alpha_mode: str = "corrected",
     elif positive_actions:
         a = np.logaddexp(0.0, a)
     Pinv = np.linalg.inv(P)
-    lam = a[:, :N_ACTION - 1].reshape(-1, 3, 6)
+    lam = a[:, : N_ACTION - 1].reshape(-1, 3, 6)
     Ms = np.einsum("ik,nak,kj->naij", P, lam, Pinv)
     e = np.broadcast_to(eta, lead + (6,))
-    return _gain_batch(vehicle, e, Ms.reshape(lead + (3, 6, 6)), a[:, N_ACTION - 1].reshape(lead),
-                       alpha_mode)
+    return _gain_batch(vehicle, e, Ms.reshape(lead + (3, 6, 6)), a[:, N_ACTION - 1].reshape(lead), alpha_mode)
 
 
 def mass_matrix_ned(vehicle, eta) -> np.ndarray:
@@ -496,8 +542,10 @@ def mass_matrix_ned_derivatives(vehicle, eta) -> np.ndarray:
 
 def _gain_arrays(gains: Gains, n: int) -> tuple[np.ndarray, np.ndarray]:
     stack = np.stack([getattr(gains, f) for f in _GAIN_FIELDS], axis=-3)
-    return (np.ascontiguousarray(np.broadcast_to(stack, (n, 8, 6, 6)).reshape(n, 8, 6, 6)),
-            np.ascontiguousarray(np.broadcast_to(gains.alpha, (n,)).reshape(n), dtype=float))
+    return (
+        np.ascontiguousarray(np.broadcast_to(stack, (n, 8, 6, 6)).reshape(n, 8, 6, 6)),
+        np.ascontiguousarray(np.broadcast_to(gains.alpha, (n,)).reshape(n), dtype=float),
+    )
 
 
 @njit
@@ -507,7 +555,7 @@ def _V_many(M, eta, nu, z, nud, G, alpha, want_dot, out):
     v6 = np.empty((4, 6))
     J = np.empty((6, 6))
     for n in range(eta.shape[0]):
-        gw[GW_M_ETA:GW_M3 + 1] = G[n]
+        gw[GW_M_ETA : GW_M3 + 1] = G[n]
         _jacobian_inv(eta[n], gw[GW_JINV])
         if want_dot:
             out[n] = _V_dot(M, eta[n], nu[n], nud[n], z[n], gw, dJi, alpha[n], v6, J)
@@ -521,8 +569,9 @@ def _V_common(vehicle, eta, nu, integral, gains, nu_dot=None):
     n = e.shape[0]
     nu_, _ = as_batch(np.broadcast_to(nu, lead + (6,)), 6, "nu")
     z, _ = as_batch(-np.broadcast_to(integral, lead + (6,)), 6, "integral")
-    nud = (np.zeros_like(e) if nu_dot is None
-           else as_batch(np.broadcast_to(nu_dot, lead + (6,)), 6, "nu_dot")[0])
+    nud = (
+        np.zeros_like(e) if nu_dot is None else as_batch(np.broadcast_to(nu_dot, lead + (6,)), 6, "nu_dot")[0]
+    )
     G, alpha = _gain_arrays(gains, n)
     out = np.empty(n)
     _V_many(v.M, e, nu_, z, nud, G, alpha, nu_dot is not None, out)
@@ -561,7 +610,7 @@ def _margins_many(G, alpha, out):
     """Margins (N, 5) of the gains G (N, 8, 6, 6) (order of _GAIN_FIELDS) and alpha (N,)."""
     gw = np.empty((N_GW, 6, 6))
     for n in range(G.shape[0]):
-        gw[GW_M_ETA:GW_M3 + 1] = G[n]
+        gw[GW_M_ETA : GW_M3 + 1] = G[n]
         _margins(gw, alpha[n], out[n])
 
 
@@ -571,8 +620,9 @@ def constraint_margins(gains: Gains) -> np.ndarray:
     alpha = np.asarray(gains.alpha, dtype=float)
     lead = np.broadcast_shapes(alpha.shape, *(m.shape[:-2] for m in mats))
     n = math.prod(lead)
-    G = np.ascontiguousarray(np.stack([np.broadcast_to(m, lead + (6, 6)) for m in mats], axis=-3)
-                             .reshape(n, 8, 6, 6))
+    G = np.ascontiguousarray(
+        np.stack([np.broadcast_to(m, lead + (6, 6)) for m in mats], axis=-3).reshape(n, 8, 6, 6)
+    )
     a = np.ascontiguousarray(np.broadcast_to(alpha, lead).reshape(n))
     # the compiled eigvalsh refuses NaN and inf: non-finite gains read NaN (c5 is still alpha)
     ok = np.all(np.isfinite(G), axis=(1, 2, 3)) & np.isfinite(a)

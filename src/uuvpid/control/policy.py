@@ -15,14 +15,23 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from .._jit import njit
 
+from .._jit import njit
 from ..constants import LAYER_SHAPES as _SHAPES
 from ..constants import N_HIDDEN, N_IN, N_OUT, N_WEIGHTS, SIGMA_MIN
 from ..physics.kinematics import as_batch
 
-__all__ = ["N_IN", "N_HIDDEN", "N_OUT", "N_WEIGHTS", "DEFAULT_INPUT_SCALE", "forward", "unflatten",
-           "flatten", "sample_actions"]
+__all__ = [
+    "N_IN",
+    "N_HIDDEN",
+    "N_OUT",
+    "N_WEIGHTS",
+    "DEFAULT_INPUT_SCALE",
+    "forward",
+    "unflatten",
+    "flatten",
+    "sample_actions",
+]
 
 
 # `input_scaling`: p [kg m/s] ~ 1e3 saturates the sigmoid layer; divide it by ~the mass scale,
@@ -38,7 +47,7 @@ def unflatten(w: np.ndarray) -> list[np.ndarray]:
     out, i = [], 0
     for s in _SHAPES:
         n = int(np.prod(s))
-        out.append(w[i:i + n].reshape(s))
+        out.append(w[i : i + n].reshape(s))
         i += n
     return out
 
@@ -46,8 +55,9 @@ def unflatten(w: np.ndarray) -> list[np.ndarray]:
 def flatten(params: list[np.ndarray]) -> np.ndarray:
     """Inverse of `unflatten`."""
     if len(params) != len(_SHAPES) or any(np.shape(p) != s for p, s in zip(params, _SHAPES)):
-        raise ValueError("params: expected [W1, b1, W2, b2, W_mu, b_mu, W_sigma, b_sigma] of shapes "
-                         f"{_SHAPES}")
+        raise ValueError(
+            f"params: expected [W1, b1, W2, b2, W_mu, b_mu, W_sigma, b_sigma] of shapes {_SHAPES}"
+        )
     return np.concatenate([np.ravel(p) for p in params])
 
 
@@ -123,8 +133,9 @@ def forward(weights, x) -> tuple[np.ndarray, np.ndarray]:
     return mu.reshape(lead + (N_OUT,)), sigma.reshape(lead + (N_OUT,))
 
 
-def sample_actions(weights, x, xi=None, deterministic: bool = False,
-                   positive_actions: bool = False) -> np.ndarray:
+def sample_actions(
+    weights, x, xi=None, deterministic: bool = False, positive_actions: bool = False
+) -> np.ndarray:
     """Actions a = mu + sigma xi (..., 19) for inputs x (..., 18) and standard normals xi (..., 19)."""
     mu, sigma = forward(weights, x)
     a = mu if deterministic or xi is None else mu + sigma * np.asarray(xi, dtype=float)

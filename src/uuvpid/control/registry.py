@@ -16,16 +16,21 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
-__all__ = ["CONTROLLERS", "ControllerSpec", "TUNED_VARIANTS", "VARIANTS", "controller_names",
-           "order", "spec"]
+__all__ = ["CONTROLLERS", "ControllerSpec", "TUNED_VARIANTS", "VARIANTS", "controller_names", "order", "spec"]
 
 # The tuning recipe of the tuned variants (docs/tuning.md §3): CMA-ES, and an objective that ranks
 # parameters rather than initial states: every candidate runs the same 8 episodes, drawn from all
 # three scenarios, and the kept solution is the best one on fixed validation episodes.
-_TUNING = {"optimizer": {"name": "cmaes"},
-           "train": {"episodes_per_candidate": 8, "common_random_numbers": True,
-                     "scenarios": ["nominal", "sensor_noise", "actuator_noise_current"],
-                     "validation_every": 5, "validation_episodes": 24}}
+_TUNING = {
+    "optimizer": {"name": "cmaes"},
+    "train": {
+        "episodes_per_candidate": 8,
+        "common_random_numbers": True,
+        "scenarios": ["nominal", "sensor_noise", "actuator_noise_current"],
+        "validation_every": 5,
+        "validation_episodes": 24,
+    },
+}
 
 
 @dataclass(frozen=True)
@@ -49,38 +54,117 @@ class ControllerSpec:
 _SPECS = (
     ControllerSpec("naive", "naive PID", "#1f77b4", "fixed", linewidth=2.6),  # blue, as in the paper
     ControllerSpec("lb", "LB PID", "#ff7f0e", "trained", linewidth=2.0),  # orange, as in the paper
-    ControllerSpec("lb_constrained", "LB PID, positive actions", "#2ca02c", "trained", "--",
-                   overrides={"policy": {"positive_actions": True}}),
+    ControllerSpec(
+        "lb_constrained",
+        "LB PID, positive actions",
+        "#2ca02c",
+        "trained",
+        "--",
+        overrides={"policy": {"positive_actions": True}},
+    ),
     ControllerSpec("naive_alpha_paper", "naive PID, paper's alpha", "#9467bd", "fixed", (0, (1.5, 1.5))),
-    ControllerSpec("lb_scaled", "LB PID, scaled inputs", "#d62728", "trained", "-.",
-                   overrides={"policy": {"input_scaling": True}}),
-    ControllerSpec("lb_alpha_paper", "LB PID, paper's alpha", "#8c564b", "trained", (0, (6, 2, 1.5, 2)),
-                   overrides={"policy": {"alpha_mode": "paper"}}),
-    ControllerSpec("lb_constrained_orth", "LB PID, positive actions, orthogonal P", "#17becf", "trained",
-                   overrides={"policy": {"positive_actions": True, "P_kind": "orthogonal"}}),
-    ControllerSpec("lb_crn", "LB PID, common random numbers in training", "#e377c2", "trained",
-                   overrides={"train": {"common_random_numbers": True}}),
-    ControllerSpec("lb_improved", "LB PID, all improvements", "#000000", "trained",
-                   overrides={"policy": {"input_scaling": True, "positive_actions": True,
-                                         "P_kind": "orthogonal"},
-                              "train": {"common_random_numbers": True}}),
-    ControllerSpec("lb_deterministic", "LB PID, mean action (no sampling)", "#ff7f0e", "derived",
-                   (0, (4, 2))),
+    ControllerSpec(
+        "lb_scaled",
+        "LB PID, scaled inputs",
+        "#d62728",
+        "trained",
+        "-.",
+        overrides={"policy": {"input_scaling": True}},
+    ),
+    ControllerSpec(
+        "lb_alpha_paper",
+        "LB PID, paper's alpha",
+        "#8c564b",
+        "trained",
+        (0, (6, 2, 1.5, 2)),
+        overrides={"policy": {"alpha_mode": "paper"}},
+    ),
+    ControllerSpec(
+        "lb_constrained_orth",
+        "LB PID, positive actions, orthogonal P",
+        "#17becf",
+        "trained",
+        overrides={"policy": {"positive_actions": True, "P_kind": "orthogonal"}},
+    ),
+    ControllerSpec(
+        "lb_crn",
+        "LB PID, common random numbers in training",
+        "#e377c2",
+        "trained",
+        overrides={"train": {"common_random_numbers": True}},
+    ),
+    ControllerSpec(
+        "lb_improved",
+        "LB PID, all improvements",
+        "#000000",
+        "trained",
+        overrides={
+            "policy": {"input_scaling": True, "positive_actions": True, "P_kind": "orthogonal"},
+            "train": {"common_random_numbers": True},
+        },
+    ),
+    ControllerSpec(
+        "lb_deterministic", "LB PID, mean action (no sampling)", "#ff7f0e", "derived", (0, (4, 2))
+    ),
     # the paper's state-dependent policy in the certified form (docs/tuning.md §2)
-    ControllerSpec("lb_certified", "LB PID, certified map", "#8c564b", "trained", "--",
-                   overrides={"policy": {"certified": True, "P_kind": "orthogonal"}}),
+    ControllerSpec(
+        "lb_certified",
+        "LB PID, certified map",
+        "#8c564b",
+        "trained",
+        "--",
+        overrides={"policy": {"certified": True, "P_kind": "orthogonal"}},
+    ),
     # the 19 gain-map parameters held constant: positive (exp), and certified
-    ControllerSpec("constant", "constant gains (CMA-ES)", "#bcbd22", "trained", (0, (1.5, 1.5)),
-                   overrides={"policy": {"parameterization": "constant", "positive_actions": True,
-                                         "P_kind": "identity", "start_omega": 2.5}, **_TUNING}),
-    ControllerSpec("constant_certified", "certified constant gains (CMA-ES)", "#2ca02c", "trained",
-                   overrides={"policy": {"parameterization": "constant", "certified": True,
-                                         "P_kind": "identity", "start_omega": 2.5}, **_TUNING}),
+    ControllerSpec(
+        "constant",
+        "constant gains (CMA-ES)",
+        "#bcbd22",
+        "trained",
+        (0, (1.5, 1.5)),
+        overrides={
+            "policy": {
+                "parameterization": "constant",
+                "positive_actions": True,
+                "P_kind": "identity",
+                "start_omega": 2.5,
+            },
+            **_TUNING,
+        },
+    ),
+    ControllerSpec(
+        "constant_certified",
+        "certified constant gains (CMA-ES)",
+        "#2ca02c",
+        "trained",
+        overrides={
+            "policy": {
+                "parameterization": "constant",
+                "certified": True,
+                "P_kind": "identity",
+                "start_omega": 2.5,
+            },
+            **_TUNING,
+        },
+    ),
     # a network correcting the tuned constant parameters; it starts exactly at them
-    ControllerSpec("residual_certified", "certified residual policy (CMA-ES)", "#d62728", "trained", "--",
-                   overrides={"policy": {"parameterization": "residual", "certified": True,
-                                         "P_kind": "identity", "input_scaling": True,
-                                         "residual_base": "constant_certified"}, **_TUNING}),
+    ControllerSpec(
+        "residual_certified",
+        "certified residual policy (CMA-ES)",
+        "#d62728",
+        "trained",
+        "--",
+        overrides={
+            "policy": {
+                "parameterization": "residual",
+                "certified": True,
+                "P_kind": "identity",
+                "input_scaling": True,
+                "residual_base": "constant_certified",
+            },
+            **_TUNING,
+        },
+    ),
     ControllerSpec("tuned", "tuned PID (best certified)", "#000000", "derived", (0, (5, 2)), 2.2),
     ControllerSpec("drl_sac", "PID tuned by SAC (DRL baseline)", "#bcbd22", "external"),
     ControllerSpec("drl_ppo", "PID tuned by PPO (DRL baseline)", "#7f7f7f", "external"),

@@ -25,8 +25,9 @@ def is_controller(obj) -> bool:
     return callable(getattr(obj, "kernel", None)) or callable(getattr(obj, "act", None))
 
 
-def resolve_controller(spec, *, variant: str | None = None, deterministic: bool = False,
-                       argument: str = "controller"):
+def resolve_controller(
+    spec, *, variant: str | None = None, deterministic: bool = False, argument: str = "controller"
+):
     """The controller object that ``spec`` names.
 
     Parameters
@@ -59,15 +60,21 @@ def resolve_controller(spec, *, variant: str | None = None, deterministic: bool 
     if isinstance(spec, str) and spec in FIXED_CONTROLLERS:
         return LyapunovPID.naive(FIXED_CONTROLLERS[spec])
     if not isinstance(spec, (str, Path)):
-        raise ValueError(f"{argument}: expected a controller name, a policy path or a controller "
-                         f"object, got {type(spec).__name__}")
+        raise ValueError(
+            f"{argument}: expected a controller name, a policy path or a controller "
+            f"object, got {type(spec).__name__}"
+        )
     if not Path(spec).exists():
         fixed = ", ".join(map(repr, FIXED_CONTROLLERS))
         if isinstance(spec, str) and spec in CONTROLLERS:  # a registered name that is trained
-            raise ValueError(f"{argument}: controller {spec!r} is trained, give its policy.npz or "
-                             f"run directory instead (names that need no file: {fixed})")
-        raise ValueError(f"{argument}: {str(spec)!r} not found: neither {fixed} nor an existing "
-                         "policy file or run directory")
+            raise ValueError(
+                f"{argument}: controller {spec!r} is trained, give its policy.npz or "
+                f"run directory instead (names that need no file: {fixed})"
+            )
+        raise ValueError(
+            f"{argument}: {str(spec)!r} not found: neither {fixed} nor an existing "
+            "policy file or run directory"
+        )
     try:
         return load_policy(spec, deterministic=deterministic, variant=variant or "lb")
     except ValueError as exc:

@@ -23,13 +23,25 @@ from .resolve import resolve_controller
 __all__ = ["ClosedLoopResult", "LOGGED", "simulate_closed_loop"]
 
 # The quantities a closed-loop result logs besides t, eta and nu (docs/training_and_evaluation.md §7).
-LOGGED = ("tau_cmd", "action", "alpha", "V", "V_dot", "V_next", "margins", "lmin_PQ", "paper_ok",
-          "cost", "diverged_step")
+LOGGED = (
+    "tau_cmd",
+    "action",
+    "alpha",
+    "V",
+    "V_dot",
+    "V_next",
+    "margins",
+    "lmin_PQ",
+    "paper_ok",
+    "cost",
+    "diverged_step",
+)
 
 
 def _logged(key: str, doc: str) -> property:
     """A read-only attribute for one logged quantity, kept in ``extras`` (where `Trajectory` and
     older scripts look for it)."""
+
     def get(self):
         try:
             return self.extras[key]
@@ -67,8 +79,9 @@ class ClosedLoopResult(Trajectory):
     lmin_PQ = _logged("lmin_PQ", "lmin sym(P) of V and lmin(Q) of the local V_dot form (..., T, 2).")
     paper_ok = _logged("paper_ok", "The paper's check (all 19 parameters > 0) per step (..., T) bool.")
     cost = _logged("cost", "Sum over the steps of 1/6 sum_i e_i^2 (...) [m^2, rad^2]; inf if diverged.")
-    diverged_step = _logged("diverged_step", "Index in eta of the first state out of bounds (...), "
-                                             "-1 if none.")
+    diverged_step = _logged(
+        "diverged_step", "Index in eta of the first state out of bounds (...), -1 if none."
+    )
 
     @property
     def dt(self) -> float:
@@ -107,9 +120,18 @@ class ClosedLoopResult(Trajectory):
         return plot_closed_loop(self, episode=episode, title=title, axes=axes, path=path)
 
 
-def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller="naive",
-                         scenario="nominal", seed: int = 0, *, model=None,
-                         substeps: int = DEFAULT_SUBSTEPS):
+def simulate_closed_loop(
+    vehicle,
+    eta0,
+    nu0=None,
+    steps: int = 2000,
+    controller="naive",
+    scenario="nominal",
+    seed: int = 0,
+    *,
+    model=None,
+    substeps: int = DEFAULT_SUBSTEPS,
+):
     """One closed-loop episode (or a batch) of the paper's loop: 20 Hz control, thrusters, RK4.
 
     Parameters
@@ -164,8 +186,9 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
         try:
             np.broadcast_to(n0, (e0.shape[0], 6))
         except ValueError:
-            raise ValueError(f"nu0: expected finite values of shape (6,) or ({e0.shape[0]}, 6), "
-                             f"got {n0.shape}") from None
+            raise ValueError(
+                f"nu0: expected finite values of shape (6,) or ({e0.shape[0]}, 6), got {n0.shape}"
+            ) from None
         if not np.all(np.isfinite(n0)):
             raise ValueError("nu0: contains NaN or inf (expected finite values)")
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
@@ -174,10 +197,10 @@ def simulate_closed_loop(vehicle, eta0, nu0=None, steps: int = 2000, controller=
     B = e0.shape[0]
     ctrl = resolve_controller(controller, argument="controller")
     if not hasattr(ctrl, "kernel"):  # a step controller (act) needs the stepped loop of evaluate
-        raise ValueError(f"controller: expected a compiled controller (with kernel(batch)), got "
-                         f"{type(ctrl).__name__}")
-    ep = sample_episodes(scenario, B, int(steps), plant.n_thrusters, np.random.default_rng(seed),
-                         CONTROL_DT, eta0=e0)
+        raise ValueError(
+            f"controller: expected a compiled controller (with kernel(batch)), got {type(ctrl).__name__}"
+        )
+    ep = sample_episodes(scenario, B, int(steps), plant, np.random.default_rng(seed), CONTROL_DT, eta0=e0)
     if nu0 is not None:
         ep = Episodes(**{**ep.__dict__, "nu0": np.broadcast_to(np.asarray(nu0, float), (B, 6)).copy()})
     r = rollout(plant, ctrl.kernel(B), ep, model=mdl, log=2, substeps=substeps)

@@ -27,8 +27,7 @@ from ..control.controllers import ActionPID
 from ..control.lyapunov import make_P
 from ..control.policy import DEFAULT_INPUT_SCALE
 
-__all__ = ["ALGORITHMS", "AgentController", "DRLBaseline", "require_sb3", "train_agent",
-           "train_baseline"]
+__all__ = ["ALGORITHMS", "AgentController", "DRLBaseline", "require_sb3", "train_agent", "train_baseline"]
 
 ALGORITHMS = ("sac", "ppo")
 ACTION_BOUND = 10.0  # the agents' action space [-10, 10]^19: finite, as stable-baselines3 needs
@@ -38,10 +37,12 @@ def require_sb3():
     try:
         import stable_baselines3 as sb3
     except ImportError:
-        raise ValueError("the DRL baseline needs the optional extra 'rl': first the CPU build of "
-                         "torch, pip install torch --index-url https://download.pytorch.org/whl/cpu "
-                         "(a plain pip install torch is a multi-GB CUDA build), then pip install "
-                         "'uuvpid[rl]'") from None
+        raise ValueError(
+            "the DRL baseline needs the optional extra 'rl': first the CPU build of "
+            "torch, pip install torch --index-url https://download.pytorch.org/whl/cpu "
+            "(a plain pip install torch is a multi-GB CUDA build), then pip install "
+            "'uuvpid[rl]'"
+        ) from None
     return sb3
 
 
@@ -64,8 +65,7 @@ class AgentController:
         The controller name in metrics.json.
     """
 
-    def __init__(self, agent, scale, action_bound: float, *, pid: ActionPID | None = None,
-                 name: str = "drl"):
+    def __init__(self, agent, scale, action_bound: float, *, pid: ActionPID | None = None, name: str = "drl"):
         scale = np.asarray(scale, dtype=float)
         if scale.shape != (18,) or not np.all(np.isfinite(scale)):
             raise ValueError(f"scale: expected 18 finite numbers, got shape {scale.shape}")
@@ -76,16 +76,20 @@ class AgentController:
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         """The agent's deterministic action (B, 19) for the observations x (B, 18), clipped."""
-        a, _ = self.agent.predict((np.asarray(observation) * self.scale).astype(np.float32),
-                                  deterministic=True)
+        a, _ = self.agent.predict(
+            (np.asarray(observation) * self.scale).astype(np.float32), deterministic=True
+        )
         return np.clip(np.asarray(a, dtype=float), -self.action_bound, self.action_bound)
 
 
 def _pid(config: Config) -> ActionPID:
     """The gain map of the environment the agent was trained on: the config's policy settings."""
     pc = config.policy
-    return ActionPID(make_P(pc.P_kind, pc.P_seed, pc.P_max_cond), alpha_mode=pc.alpha_mode,
-                     positive_actions=pc.positive_actions)
+    return ActionPID(
+        make_P(pc.P_kind, pc.P_seed, pc.P_max_cond),
+        alpha_mode=pc.alpha_mode,
+        positive_actions=pc.positive_actions,
+    )
 
 
 def _check(algo: str, steps) -> None:
@@ -95,8 +99,9 @@ def _check(algo: str, steps) -> None:
         raise ValueError(f"--steps must be >= 1, got {steps}")
 
 
-def train_agent(algo: str, config: Config, steps: int, out_dir: str | Path, *,
-                scaled_observations: bool = True) -> tuple[AgentController, dict]:
+def train_agent(
+    algo: str, config: Config, steps: int, out_dir: str | Path, *, scaled_observations: bool = True
+) -> tuple[AgentController, dict]:
     """Train SAC or PPO for ``steps`` environment steps and save it as ``out_dir/<algo>_agent.zip``.
 
     Returns the agent as an `AgentController` named ``drl_<algo>`` and the facts of the run
@@ -111,23 +116,43 @@ def train_agent(algo: str, config: Config, steps: int, out_dir: str | Path, *,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     pc = config.policy
-    env = RexROV2SetpointEnv(scenario=config.scenario(config.train.scenario),
-                             vehicle=config.vehicle.plant, model=config.vehicle.model,
-                             episode_steps=config.train.steps, scaled_observations=scaled_observations,
-                             positive_actions=pc.positive_actions, alpha_mode=pc.alpha_mode,
-                             P_seed=pc.P_seed, P_kind=pc.P_kind, action_bound=ACTION_BOUND)
+    env = RexROV2SetpointEnv(
+        scenario=config.scenario(config.train.scenario),
+        vehicle=config.vehicle.plant,
+        model=config.vehicle.model,
+        episode_steps=config.train.steps,
+        scaled_observations=scaled_observations,
+        positive_actions=pc.positive_actions,
+        alpha_mode=pc.alpha_mode,
+        P_seed=pc.P_seed,
+        P_kind=pc.P_kind,
+        action_bound=ACTION_BOUND,
+    )
     cls = {"sac": sb3.SAC, "ppo": sb3.PPO}[algo]
-    kw = {"learning_starts": min(1000, max(1, steps // 10))} if algo == "sac" else {
-        "n_steps": min(2048, max(64, steps // 4)), "batch_size": 64}
+    kw = (
+        {"learning_starts": min(1000, max(1, steps // 10))}
+        if algo == "sac"
+        else {"n_steps": min(2048, max(64, steps // 4)), "batch_size": 64}
+    )
     agent = cls("MlpPolicy", env, seed=config.seed, verbose=0, device="cpu", **kw)
     t0 = time.perf_counter()
     agent.learn(total_timesteps=steps, progress_bar=False)
     train_wall = time.perf_counter() - t0
     agent.save(out / f"{algo}_agent.zip")
-    ctrl = AgentController(agent, DEFAULT_INPUT_SCALE if scaled_observations else np.ones(18),
-                           ACTION_BOUND, pid=_pid(config), name=f"drl_{algo}")
-    info = {"algorithm": algo, "steps": int(steps), "train_wall_s": round(train_wall, 2),
-            "config_hash": config.hash(), "scaled_observations": scaled_observations}
+    ctrl = AgentController(
+        agent,
+        DEFAULT_INPUT_SCALE if scaled_observations else np.ones(18),
+        ACTION_BOUND,
+        pid=_pid(config),
+        name=f"drl_{algo}",
+    )
+    info = {
+        "algorithm": algo,
+        "steps": int(steps),
+        "train_wall_s": round(train_wall, 2),
+        "config_hash": config.hash(),
+        "scaled_observations": scaled_observations,
+    }
     return ctrl, info
 
 
@@ -137,8 +162,9 @@ def _write_facts(out: Path, info: dict) -> None:
     atomic_write_text(out / "baseline.json", json.dumps(info, indent=2) + "\n")
 
 
-def train_baseline(algo: str, config: Config, steps: int, out_dir: str | Path, *,
-                   scaled_observations: bool = True) -> dict:
+def train_baseline(
+    algo: str, config: Config, steps: int, out_dir: str | Path, *, scaled_observations: bool = True
+) -> dict:
     """Train SAC or PPO (`train_agent`), save the agent in ``out_dir``, evaluate it (`evaluate`).
 
     Returns ``{"metrics", "series", "algorithm", "steps", "train_wall_s", "eval_wall_s", ...}``:
@@ -174,7 +200,8 @@ class DRLBaseline:
 
     def train(self, config: Config, out_dir: str | Path) -> tuple[AgentController, dict]:
         """Train the agent (`train_agent`) into ``out_dir``; returns (controller, run facts)."""
-        ctrl, info = train_agent(self.algo, config, self.steps, out_dir,
-                                 scaled_observations=self.scaled_observations)
+        ctrl, info = train_agent(
+            self.algo, config, self.steps, out_dir, scaled_observations=self.scaled_observations
+        )
         _write_facts(Path(out_dir), info)
         return ctrl, info

@@ -16,35 +16,50 @@ import numpy as np
 
 from .. import __version__
 from ..artifacts import find_policy, load_policy
-from ..fileio import atomic_write_bytes, atomic_write_text, load_npz
+from ..constants import LAYERS, N_IN, N_OUT, SIGMA_MIN
 from ..control.controllers import ConstantGains, LBPolicy, LyapunovPID
 from ..control.lyapunov import CERT_FLOOR, EPS_MAX, EPS_MIN
-from ..constants import LAYERS, N_HIDDEN, N_IN, N_OUT, SIGMA_MIN
 from ..control.policy import DEFAULT_INPUT_SCALE
-from .runtime import BUNDLE_FORMAT, BUNDLE_VERSION, bundle_hash
+from ..fileio import atomic_write_bytes, atomic_write_text, load_npz
 from ..physics.simulator import CONTROL_DT
 from ..physics.vehicle import load_vehicle
+from .runtime import BUNDLE_FORMAT, BUNDLE_VERSION, bundle_hash
 
-__all__ = ["bundle_from_controller", "bundle_of_policy", "export_bundle", "export_onnx", "find_policy",
-           "onnx_available"]
+__all__ = [
+    "bundle_from_controller",
+    "bundle_of_policy",
+    "export_bundle",
+    "export_onnx",
+    "find_policy",
+    "onnx_available",
+]
 
 
-
-
-
-
-def bundle_from_controller(controller, model="rexrov2", dt: float = CONTROL_DT,
-                           provenance: dict | None = None) -> dict:
+def bundle_from_controller(
+    controller, model="rexrov2", dt: float = CONTROL_DT, provenance: dict | None = None
+) -> dict:
     """The bundle dict of an `LBPolicy` or `LyapunovPID` using the vehicle ``model``."""
     v = load_vehicle(model)
-    b = {"format": BUNDLE_FORMAT, "version": BUNDLE_VERSION, "created_by": f"uuvpid {__version__}",
-         "control_period": dt,
-         "model": {"name": v.name, "M": v.M.tolist(), "weight": v.weight, "buoyancy": v.buoyancy,
-                   "cog": v.cog.tolist(), "cob": v.cob.tolist(),
-                   "allocation": v.allocation.tolist(), "allocation_pinv": v.allocation_pinv.tolist(),
-                   "max_thrust": [t.max_thrust for t in v.thrusters],
-                   "vehicle": v.to_dict()},
-         "provenance": provenance or {}}
+    b = {
+        "format": BUNDLE_FORMAT,
+        "version": BUNDLE_VERSION,
+        "created_by": f"uuvpid {__version__}",
+        "control_period": dt,
+        "model": {
+            "name": v.name,
+            "M": v.M.tolist(),
+            "weight": v.weight,
+            "buoyancy": v.buoyancy,
+            "cog": v.cog.tolist(),
+            "cob": v.cob.tolist(),
+            "allocation": v.allocation.tolist(),
+            "allocation_pinv": v.allocation_pinv.tolist(),
+            "max_thrust": [t.max_thrust for t in v.thrusters],
+            "max_thrust_reverse": [t.max_thrust_reverse for t in v.thrusters],
+            "vehicle": v.to_dict(),
+        },
+        "provenance": provenance or {},
+    }
     if isinstance(controller, ConstantGains):  # constant parameters: the fixed-gain form
         a = np.asarray(controller.action(), dtype=float)
         if a.ndim != 1:
@@ -53,51 +68,77 @@ def bundle_from_controller(controller, model="rexrov2", dt: float = CONTROL_DT,
             raise ValueError(f"cannot export {controller.name!r}: its parameters or P contain NaN or inf")
         P = np.asarray(controller.P, dtype=float)
         Pi = np.linalg.inv(P)
-        M = np.stack([P @ np.diag(a[6 * k:6 * k + 6]) @ Pi for k in range(3)])
-        controller = LyapunovPID(M=M, eps=float(a[18]), alpha_mode=controller.alpha_mode,
-                                 name=controller.name)
+        M = np.stack([P @ np.diag(a[6 * k : 6 * k + 6]) @ Pi for k in range(3)])
+        controller = LyapunovPID(
+            M=M, eps=float(a[18]), alpha_mode=controller.alpha_mode, name=controller.name
+        )
     if isinstance(controller, LBPolicy):
         w = np.asarray(controller.weights, dtype=float)
         if w.ndim != 1:
             raise ValueError("export one policy (weights of shape (2918,)), not a population")
-        arrays = {"weights": w, "P": controller.P, "offset": controller.offset,
-                  "offset_scale": controller.offset_scale}
+        arrays = {
+            "weights": w,
+            "P": controller.P,
+            "offset": controller.offset,
+            "offset_scale": controller.offset_scale,
+        }
         for k, arr in arrays.items():
             if arr is not None and not np.all(np.isfinite(np.asarray(arr, dtype=float))):
                 raise ValueError(f"cannot export {controller.name!r}: its {k} contain NaN or inf")
         b["controller"] = {"kind": "policy", "name": controller.name}
-        b["policy"] = {"layers": [dict(layer) for layer in LAYERS], "weights": w.tolist(),
-                       "input": "x = [p = J^-T M nu (6), eta (6), I = sum dt e (6)], times input_scale",
-                       "input_scale": (DEFAULT_INPUT_SCALE if controller.input_scaling
-                                       else np.ones(N_IN)).tolist(),
-                       "sigma_min": SIGMA_MIN,
-                       "action": "[Lambda1 (kd), Lambda2 (ki), Lambda3 (kp), eps] = mu + sigma xi"}
-        b["gain_map"] = {"P": np.asarray(controller.P).tolist(), "alpha_mode": controller.alpha_mode,
-                         "eps_clip": [EPS_MIN, EPS_MAX],
-                         "positive_actions": bool(controller.positive_actions or controller.certified),
-                         "deterministic": controller.deterministic,
-                         # action = floor + softplus(offset + scale * (mu [+ sigma xi])) when positive
-                         "action_floor": (CERT_FLOOR if controller.certified else np.zeros(19)).tolist(),
-                         "action_offset": (np.zeros(19) if controller.offset is None
-                                           else np.asarray(controller.offset, float)).tolist(),
-                         "action_scale": (np.ones(19) if controller.offset_scale is None
-                                          else np.asarray(controller.offset_scale, float)).tolist()}
+        b["policy"] = {
+            "layers": [dict(layer) for layer in LAYERS],
+            "weights": w.tolist(),
+            "input": "x = [p = J^-T M nu (6), eta (6), I = sum dt e (6)], times input_scale",
+            "input_scale": (DEFAULT_INPUT_SCALE if controller.input_scaling else np.ones(N_IN)).tolist(),
+            "sigma_min": SIGMA_MIN,
+            "action": "[Lambda1 (kd), Lambda2 (ki), Lambda3 (kp), eps] = mu + sigma xi",
+        }
+        b["gain_map"] = {
+            "P": np.asarray(controller.P).tolist(),
+            "alpha_mode": controller.alpha_mode,
+            "eps_clip": [EPS_MIN, EPS_MAX],
+            "positive_actions": bool(controller.positive_actions or controller.certified),
+            "deterministic": controller.deterministic,
+            # action = floor + softplus(offset + scale * (mu [+ sigma xi])) when positive
+            "action_floor": (CERT_FLOOR if controller.certified else np.zeros(19)).tolist(),
+            "action_offset": (
+                np.zeros(19) if controller.offset is None else np.asarray(controller.offset, float)
+            ).tolist(),
+            "action_scale": (
+                np.ones(19) if controller.offset_scale is None else np.asarray(controller.offset_scale, float)
+            ).tolist(),
+        }
     elif isinstance(controller, LyapunovPID):
-        if not (np.all(np.isfinite(np.asarray(controller.M, dtype=float)))
-                and np.isfinite(float(controller.eps))):
+        if not (
+            np.all(np.isfinite(np.asarray(controller.M, dtype=float))) and np.isfinite(float(controller.eps))
+        ):
             raise ValueError(f"cannot export {controller.name!r}: its M or eps contain NaN or inf")
-        b["controller"] = {"kind": "fixed", "name": controller.name,
-                           "M": np.asarray(controller.M).tolist(), "eps": controller.eps}
-        b["gain_map"] = {"alpha_mode": controller.alpha_mode, "eps_clip": [EPS_MIN, EPS_MAX],
-                         "positive_actions": False, "deterministic": True}
+        b["controller"] = {
+            "kind": "fixed",
+            "name": controller.name,
+            "M": np.asarray(controller.M).tolist(),
+            "eps": controller.eps,
+        }
+        b["gain_map"] = {
+            "alpha_mode": controller.alpha_mode,
+            "eps_clip": [EPS_MIN, EPS_MAX],
+            "positive_actions": False,
+            "deterministic": True,
+        }
     else:
         raise ValueError(f"cannot export a {type(controller).__name__}; expected LBPolicy or LyapunovPID")
     b["sha256"] = bundle_hash(b)
     return b
 
 
-def export_bundle(source: str | Path, out: str | Path, variant: str = "lb",
-                  deterministic: bool = False, overwrite: bool = False) -> Path:
+def export_bundle(
+    source: str | Path,
+    out: str | Path,
+    variant: str = "lb",
+    deterministic: bool = False,
+    overwrite: bool = False,
+) -> Path:
     """Write the bundle of the policy in ``source`` (a run directory or policy.npz) to ``out``."""
     out = Path(out)
     if out.exists() and not overwrite:
@@ -117,8 +158,12 @@ def bundle_of_policy(source: str | Path, variant: str = "lb", deterministic: boo
     z = load_npz(path, "uuvpid policy file")
     try:
         model = str(z["model"]) if "model" in z else "rexrov2"
-        prov = {"policy_file": str(path), "config_hash": str(z["config_hash"]),
-                "variant": str(z["variant"]), "selected": str(z["selected"])}
+        prov = {
+            "policy_file": str(path),
+            "config_hash": str(z["config_hash"]),
+            "variant": str(z["variant"]),
+            "selected": str(z["selected"]),
+        }
     except KeyError as exc:
         raise ValueError(f"{path}: not a uuvpid policy file (missing field {exc})") from None
     return bundle_from_controller(pol, model=model, provenance=prov)
@@ -145,34 +190,58 @@ def export_onnx(policy: LBPolicy, out: str | Path) -> Path:
     from ..control.policy import unflatten
 
     if not isinstance(policy, LBPolicy):
-        raise ValueError("ONNX export needs a policy network (an LBPolicy), not "
-                         f"{getattr(policy, 'name', type(policy).__name__)!r}")
+        raise ValueError(
+            "ONNX export needs a policy network (an LBPolicy), not "
+            f"{getattr(policy, 'name', type(policy).__name__)!r}"
+        )
     w = np.asarray(policy.weights, dtype=float)
     if w.ndim != 1 or not np.all(np.isfinite(w)):
         raise ValueError("ONNX export needs one finite weight vector of shape (2918,)")
     W1, b1, W2, b2, Wm, bm, Ws, bs = unflatten(np.asarray(policy.weights))
     scale = DEFAULT_INPUT_SCALE if policy.input_scaling else np.ones(N_IN)
     W1 = W1 * scale[None, :]
-    inits = [numpy_helper.from_array(a.T.astype(np.float64), n) for a, n in
-             ((W1, "W1"), (W2, "W2"), (Wm, "Wm"), (Ws, "Ws"))]
-    inits += [numpy_helper.from_array(a.astype(np.float64), n) for a, n in
-              ((b1, "b1"), (b2, "b2"), (bm, "bm"), (bs, "bs"), (np.array(SIGMA_MIN), "smin"),
-               (np.array(1.0), "one"))]
-    nodes = [helper.make_node("Gemm", ["x", "W1", "b1"], ["z1"]), helper.make_node("Sigmoid", ["z1"], ["h1"]),
-             helper.make_node("Gemm", ["h1", "W2", "b2"], ["z2"]), helper.make_node("Sigmoid", ["z2"], ["h2"]),
-             helper.make_node("Gemm", ["h2", "Wm", "bm"], ["mu"]),
-             helper.make_node("Gemm", ["h2", "Ws", "bs"], ["zs"]),
-             # softplus(z) = relu(z) + log(1 + exp(-|z|)): stable, and every op has a float64 kernel
-             helper.make_node("Relu", ["zs"], ["zr"]), helper.make_node("Abs", ["zs"], ["za"]),
-             helper.make_node("Neg", ["za"], ["zn"]), helper.make_node("Exp", ["zn"], ["ze"]),
-             helper.make_node("Add", ["ze", "one"], ["z1p"]), helper.make_node("Log", ["z1p"], ["zl"]),
-             helper.make_node("Add", ["zr", "zl"], ["sp"]),
-             helper.make_node("Add", ["sp", "smin"], ["sigma"])]
-    graph = helper.make_graph(nodes, "uuvpid_policy",
-                              [helper.make_tensor_value_info("x", TensorProto.DOUBLE, [None, N_IN])],
-                              [helper.make_tensor_value_info("mu", TensorProto.DOUBLE, [None, N_OUT]),
-                               helper.make_tensor_value_info("sigma", TensorProto.DOUBLE, [None, N_OUT])],
-                              inits)
+    inits = [
+        numpy_helper.from_array(a.T.astype(np.float64), n)
+        for a, n in ((W1, "W1"), (W2, "W2"), (Wm, "Wm"), (Ws, "Ws"))
+    ]
+    inits += [
+        numpy_helper.from_array(a.astype(np.float64), n)
+        for a, n in (
+            (b1, "b1"),
+            (b2, "b2"),
+            (bm, "bm"),
+            (bs, "bs"),
+            (np.array(SIGMA_MIN), "smin"),
+            (np.array(1.0), "one"),
+        )
+    ]
+    nodes = [
+        helper.make_node("Gemm", ["x", "W1", "b1"], ["z1"]),
+        helper.make_node("Sigmoid", ["z1"], ["h1"]),
+        helper.make_node("Gemm", ["h1", "W2", "b2"], ["z2"]),
+        helper.make_node("Sigmoid", ["z2"], ["h2"]),
+        helper.make_node("Gemm", ["h2", "Wm", "bm"], ["mu"]),
+        helper.make_node("Gemm", ["h2", "Ws", "bs"], ["zs"]),
+        # softplus(z) = relu(z) + log(1 + exp(-|z|)): stable, and every op has a float64 kernel
+        helper.make_node("Relu", ["zs"], ["zr"]),
+        helper.make_node("Abs", ["zs"], ["za"]),
+        helper.make_node("Neg", ["za"], ["zn"]),
+        helper.make_node("Exp", ["zn"], ["ze"]),
+        helper.make_node("Add", ["ze", "one"], ["z1p"]),
+        helper.make_node("Log", ["z1p"], ["zl"]),
+        helper.make_node("Add", ["zr", "zl"], ["sp"]),
+        helper.make_node("Add", ["sp", "smin"], ["sigma"]),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "uuvpid_policy",
+        [helper.make_tensor_value_info("x", TensorProto.DOUBLE, [None, N_IN])],
+        [
+            helper.make_tensor_value_info("mu", TensorProto.DOUBLE, [None, N_OUT]),
+            helper.make_tensor_value_info("sigma", TensorProto.DOUBLE, [None, N_OUT]),
+        ],
+        inits,
+    )
     model = helper.make_model(graph, producer_name="uuvpid", opset_imports=[helper.make_opsetid("", 17)])
     onnx.checker.check_model(model)
     out = Path(out)

@@ -10,8 +10,9 @@ second, plain-numpy implementation of the control law of `uuvpid.control.control
 
 Bundle (JSON, ``format = "uuvpid-controller"``, ``version = 1``): the policy (layer spec and flat
 weights, or none for the naive PID), P, the gain-map settings, the controller's vehicle model
-(mass matrix, restoring data, thruster allocation), the control period, and a SHA-256 of the
-content.
+(mass matrix, restoring data, thruster allocation, forward limits ``max_thrust`` and reverse
+limits ``max_thrust_reverse``, the latter optional: the forward ones if absent), the control
+period, and a SHA-256 of the content.
 """
 
 from __future__ import annotations
@@ -40,10 +41,21 @@ def _wrap(a):
 
 
 def _rot(phi, th, psi):
-    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th), math.cos(psi), math.sin(psi)
-    return np.array([[cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st],
-                     [sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf],
-                     [-st, ct * sf, ct * cf]])
+    cf, sf, ct, st, cp, sp = (
+        math.cos(phi),
+        math.sin(phi),
+        math.cos(th),
+        math.sin(th),
+        math.cos(psi),
+        math.sin(psi),
+    )
+    return np.array(
+        [
+            [cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st],
+            [sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf],
+            [-st, ct * sf, ct * cf],
+        ]
+    )
 
 
 def _jac(eta):
@@ -51,8 +63,13 @@ def _jac(eta):
     c = math.cos(th)
     c = c if abs(c) >= 1e-9 else math.copysign(1e-9, c)
     t = math.sin(th) / c
-    T = np.array([[1, math.sin(phi) * t, math.cos(phi) * t], [0, math.cos(phi), -math.sin(phi)],
-                  [0, math.sin(phi) / c, math.cos(phi) / c]])
+    T = np.array(
+        [
+            [1, math.sin(phi) * t, math.cos(phi) * t],
+            [0, math.cos(phi), -math.sin(phi)],
+            [0, math.sin(phi) / c, math.cos(phi) / c],
+        ]
+    )
     J = np.zeros((6, 6))
     J[:3, :3], J[3:, 3:] = _rot(*eta[3:]), T
     return J
@@ -70,7 +87,14 @@ def _jac_inv(eta):
 def _jac_inv_derivatives(eta):
     """dJ^-1/dphi, dtheta, dpsi (3, 6, 6) by the product rule on R = Rz Ry Rx."""
     phi, th, psi = eta[3:]
-    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th), math.cos(psi), math.sin(psi)
+    cf, sf, ct, st, cp, sp = (
+        math.cos(phi),
+        math.sin(phi),
+        math.cos(th),
+        math.sin(th),
+        math.cos(psi),
+        math.sin(psi),
+    )
     Rx = np.array([[1, 0, 0], [0, cf, -sf], [0, sf, cf]])
     Ry = np.array([[ct, 0, st], [0, 1, 0], [-st, 0, ct]])
     Rz = np.array([[cp, -sp, 0], [sp, cp, 0], [0, 0, 1]])
@@ -78,8 +102,11 @@ def _jac_inv_derivatives(eta):
     dRy = np.array([[-st, 0, ct], [0, 0, 0], [-ct, 0, -st]])
     dRz = np.array([[-sp, -cp, 0], [cp, -sp, 0], [0, 0, 0]])
     dR = [Rz @ Ry @ dRx, Rz @ dRy @ Rx, dRz @ Ry @ Rx]
-    dTi = [np.array([[0, 0, 0], [0, -sf, ct * cf], [0, -cf, -ct * sf]]),
-           np.array([[0, 0, -ct], [0, 0, -st * sf], [0, 0, -st * cf]]), np.zeros((3, 3))]
+    dTi = [
+        np.array([[0, 0, 0], [0, -sf, ct * cf], [0, -cf, -ct * sf]]),
+        np.array([[0, 0, -ct], [0, 0, -st * sf], [0, 0, -st * cf]]),
+        np.zeros((3, 3)),
+    ]
     out = np.zeros((3, 6, 6))
     for a in range(3):
         out[a, :3, :3], out[a, 3:, 3:] = dR[a].T, dTi[a]
@@ -99,12 +126,15 @@ class Controller:
 
     def __init__(self, bundle: dict):
         if not isinstance(bundle, dict):
-            raise ValueError(f"not a {BUNDLE_FORMAT} bundle (expected a JSON object, got "
-                             f"{type(bundle).__name__})")
+            raise ValueError(
+                f"not a {BUNDLE_FORMAT} bundle (expected a JSON object, got {type(bundle).__name__})"
+            )
         if bundle.get("format") != BUNDLE_FORMAT:
             raise ValueError(f"not a {BUNDLE_FORMAT} bundle (format = {bundle.get('format')!r})")
         if bundle.get("version") != BUNDLE_VERSION:
-            raise ValueError(f"bundle version {bundle.get('version')!r} is not supported (expected {BUNDLE_VERSION})")
+            raise ValueError(
+                f"bundle version {bundle.get('version')!r} is not supported (expected {BUNDLE_VERSION})"
+            )
         if "sha256" not in bundle:  # mandatory: a bundle without it cannot be checked
             raise ValueError("bundle has no sha256: it cannot be checked (re-export it with uuvpid export)")
         if bundle["sha256"] != bundle_hash(bundle):
@@ -123,6 +153,12 @@ class Controller:
         self.r_g, self.r_b = np.array(m["cog"], dtype=float), np.array(m["cob"], dtype=float)
         self.B_pinv = np.array(m["allocation_pinv"], dtype=float)
         self.f_max = np.array(m["max_thrust"], dtype=float)
+        # asymmetric thrusters (docs/vehicle_model.md §9); a bundle without the key is symmetric
+        self.f_max_reverse = np.array(m.get("max_thrust_reverse", m["max_thrust"]), dtype=float)
+        if self.f_max_reverse.shape != self.f_max.shape:
+            raise ValueError(
+                f"model.max_thrust_reverse: expected {self.f_max.size} limits, got {self.f_max_reverse.size}"
+            )
         self.dt = float(bundle["control_period"])
         g = bundle["gain_map"]
         self.alpha_mode = g["alpha_mode"]
@@ -142,8 +178,8 @@ class Controller:
             self.layers, i = [], 0
             for spec in pol["layers"]:
                 n_in, n_out = spec["in"], spec["out"]
-                W = w[i:i + n_in * n_out].reshape(n_out, n_in)
-                b = w[i + n_in * n_out:i + n_in * n_out + n_out]
+                W = w[i : i + n_in * n_out].reshape(n_out, n_in)
+                b = w[i + n_in * n_out : i + n_in * n_out + n_out]
                 i += n_in * n_out + n_out
                 self.layers.append((spec["name"], W, b))
             if i != w.size:
@@ -154,7 +190,7 @@ class Controller:
             self.P_inv = np.linalg.inv(self.P)
 
     @classmethod
-    def from_bundle(cls, path: str | Path) -> "Controller":
+    def from_bundle(cls, path: str | Path) -> Controller:
         """Load a controller bundle (JSON) written by `uuvpid export`."""
         p = Path(path)
         if p.is_dir():
@@ -224,8 +260,16 @@ class Controller:
         sf, cf, st, ct = math.sin(eta[3]), math.cos(eta[3]), math.sin(eta[4]), math.cos(eta[4])
         W, B, rg, rb = self.W, self.B, self.r_g, self.r_b
         gx, gy, gz = rg * W - rb * B
-        return np.array([(W - B) * st, -(W - B) * ct * sf, -(W - B) * ct * cf,
-                         -gy * ct * cf + gz * ct * sf, gz * st + gx * ct * cf, -gx * ct * sf - gy * st])
+        return np.array(
+            [
+                (W - B) * st,
+                -(W - B) * ct * sf,
+                -(W - B) * ct * cf,
+                -gy * ct * cf + gz * ct * sf,
+                gz * st + gx * ct * cf,
+                -gx * ct * sf - gy * st,
+            ]
+        )
 
     # -- one control step -----------------------------------------------------------------
 
@@ -243,13 +287,17 @@ class Controller:
         Returns
         -------
         forces : ndarray, shape (n,)
-            Thruster force commands [N], saturated per thruster.
+            Thruster force commands [N], saturated per thruster to [-max_thrust_reverse, max_thrust].
         info : dict
             ``tau`` (6,) body wrench command, ``action`` (19,) or None, and the gains.
         """
         eta = np.asarray(eta, dtype=float)
         nu = np.asarray(nu, dtype=float)
-        if eta.shape != (6,) or nu.shape != (6,) or not (np.all(np.isfinite(eta)) and np.all(np.isfinite(nu))):
+        if (
+            eta.shape != (6,)
+            or nu.shape != (6,)
+            or not (np.all(np.isfinite(eta)) and np.all(np.isfinite(nu)))
+        ):
             raise ValueError("eta and nu must be finite arrays of shape (6,)")
         e = -np.concatenate([eta[:3], _wrap(eta[3:])])
         self.integral = self.integral + self.dt * e
@@ -271,5 +319,5 @@ class Controller:
         J = _jac(eta)
         u = g["kp"] @ e + g["ki"] @ self.integral - g["kd"] @ (J @ nu)
         tau = self.restoring(eta) + J.T @ u
-        forces = np.clip(self.B_pinv @ tau, -self.f_max, self.f_max)
+        forces = np.clip(self.B_pinv @ tau, -self.f_max_reverse, self.f_max)
         return forces, {"tau": tau, "action": action, **g}

@@ -35,31 +35,29 @@ import io
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from ..artifacts import load_policy, save_policy
-
-from ..fileio import RunDirError, atomic_savez, atomic_write_text, load_npz, prepare_run_dir
-from ..control.closed_loop import rollout
 from ..config import Config, PolicyConfig
+from ..control.closed_loop import rollout
 from ..control.controllers import ConstantGains, LBPolicy
-from ..control.lyapunov import N_ACTION, NAIVE_EPS, make_P as _make_P
-from .optim import make_optimizer
+from ..control.lyapunov import N_ACTION, NAIVE_EPS
+from ..control.lyapunov import make_P as _make_P
 from ..control.policy import N_WEIGHTS
+from ..fileio import RunDirError, atomic_savez, atomic_write_text, load_npz, prepare_run_dir
 from ..physics.scenarios import Episodes, sample_episodes
 from ..physics.vehicle import load_vehicle
+from .optim import make_optimizer
 
-__all__ = ["LOG_COLUMNS", "TrainResult", "load_policy", "make_P", "policy_config", "save_policy",
-           "train"]
+__all__ = ["LOG_COLUMNS", "TrainResult", "load_policy", "make_P", "policy_config", "save_policy", "train"]
 
-LOG_COLUMNS = ("epoch", "best_cost", "elite_mean_cost", "population_mean_cost", "validation_cost",
-               "wall_s")
+LOG_COLUMNS = ("epoch", "best_cost", "elite_mean_cost", "population_mean_cost", "validation_cost", "wall_s")
 
 
 def policy_config(config: Config, variant: str = "lb") -> PolicyConfig:
@@ -141,29 +139,54 @@ def parameterization(config: Config, base=None) -> Parameterization:
     """The search space of a variant's resolved config; ``base`` is a residual's constant."""
     pc = config.policy
     P = make_P(pc)
-    common: dict[str, Any] = dict(P=P, alpha_mode=pc.alpha_mode, positive_actions=pc.positive_actions,
-                  certified=pc.certified)
+    common: dict[str, Any] = dict(
+        P=P, alpha_mode=pc.alpha_mode, positive_actions=pc.positive_actions, certified=pc.certified
+    )
     if pc.parameterization == "constant":
-        x0 = (naive_start(pc) if pc.start_omega == 0 else
-              pd_start(pc, load_vehicle(config.vehicle.model).M, pc.start_omega))
-        return Parameterization(N_ACTION, x0, lambda X, name: ConstantGains(
-            params=constant_params(X, pc), name=name, **common))
+        x0 = (
+            naive_start(pc)
+            if pc.start_omega == 0
+            else pd_start(pc, load_vehicle(config.vehicle.model).M, pc.start_omega)
+        )
+        return Parameterization(
+            N_ACTION, x0, lambda X, name: ConstantGains(params=constant_params(X, pc), name=name, **common)
+        )
     if pc.parameterization == "residual":
         if not isinstance(base, ConstantGains):
             raise ValueError("a residual policy needs the constant solution it corrects (base=...)")
         if (base.certified, base.positive_actions, base.alpha_mode) != (
-                pc.certified, pc.positive_actions, pc.alpha_mode) or not np.array_equal(base.P, P):
-            raise ValueError(f"residual base {base.name!r}: its map (certified, positive actions, "
-                             "alpha mode or P) differs from the residual's")
+            pc.certified,
+            pc.positive_actions,
+            pc.alpha_mode,
+        ) or not np.array_equal(base.P, P):
+            raise ValueError(
+                f"residual base {base.name!r}: its map (certified, positive actions, "
+                "alpha mode or P) differs from the residual's"
+            )
         off = np.asarray(base.params, dtype=float)
         # the network's output is a correction relative to the base's size: in the linear range of
         # the softplus, Lambda = Lambda0 + scale * mu, so mu ~ 0.1 means ~10 % of Lambda0
         scale = np.maximum(1.0, np.logaddexp(0.0, off))
-        return Parameterization(N_WEIGHTS, np.zeros(N_WEIGHTS), lambda X, name: LBPolicy(
-            weights=X, input_scaling=pc.input_scaling, deterministic=True, offset=off,
-            offset_scale=scale, name=name, **common))
-    return Parameterization(N_WEIGHTS, None, lambda X, name: LBPolicy(
-        weights=X, input_scaling=pc.input_scaling, deterministic=False, name=name, **common))
+        return Parameterization(
+            N_WEIGHTS,
+            np.zeros(N_WEIGHTS),
+            lambda X, name: LBPolicy(
+                weights=X,
+                input_scaling=pc.input_scaling,
+                deterministic=True,
+                offset=off,
+                offset_scale=scale,
+                name=name,
+                **common,
+            ),
+        )
+    return Parameterization(
+        N_WEIGHTS,
+        None,
+        lambda X, name: LBPolicy(
+            weights=X, input_scaling=pc.input_scaling, deterministic=False, name=name, **common
+        ),
+    )
 
 
 def _optimizer_config(config: Config):
@@ -186,8 +209,7 @@ def _resume_key(config: Config) -> str:
 
 def _episode_rng(ep_ss: np.random.SeedSequence, epoch: int) -> np.random.Generator:
     """The training episodes of one epoch: a child stream per epoch, so a resume needs no state."""
-    return np.random.default_rng(np.random.SeedSequence(ep_ss.entropy,
-                                                        spawn_key=ep_ss.spawn_key + (epoch,)))
+    return np.random.default_rng(np.random.SeedSequence(ep_ss.entropy, spawn_key=ep_ss.spawn_key + (epoch,)))
 
 
 _EPISODE_FIELDS = tuple(f.name for f in fields(Episodes))
@@ -198,9 +220,13 @@ def _stack_episodes(ep: Episodes, reps: int) -> Episodes:
     return Episodes(**{k: np.concatenate([getattr(ep, k)] * reps) for k in _EPISODE_FIELDS})
 
 
-def draw_episodes(config: Config, n: int, rng: np.random.Generator, n_thrusters: int,
-                  per_candidate: int | None = None) -> Episodes:
+def draw_episodes(
+    config: Config, n: int, rng: np.random.Generator, n_thrusters, per_candidate: int | None = None
+) -> Episodes:
     """``n`` training-distribution episodes from the scenario mix.
+
+    ``n_thrusters``: the plant `Vehicle` (its thruster limits scale the actuator noise), or a
+    count (`uuvpid.physics.scenarios.sample_episodes`).
 
     Episode j is from scenario ``mix[(j % per_candidate) % len(mix)]``: with ``per_candidate = K``
     (rows j K .. j K + K - 1 belong to one candidate) every candidate gets the same mix of
@@ -208,14 +234,18 @@ def draw_episodes(config: Config, n: int, rng: np.random.Generator, n_thrusters:
     """
     mix = config.train.scenario_mix
     if len(mix) == 1:
-        return sample_episodes(config.scenario(mix[0]), n, config.train.steps, n_thrusters, rng,
-                               config.sim.dt)
+        return sample_episodes(
+            config.scenario(mix[0]), n, config.train.steps, n_thrusters, rng, config.sim.dt
+        )
     which = [(j % per_candidate if per_candidate else j) % len(mix) for j in range(n)]
     parts = []
     for s, g in enumerate(rng.spawn(len(mix))):
         count = which.count(s)
-        parts.append(sample_episodes(config.scenario(mix[s]), count, config.train.steps, n_thrusters,
-                                     g, config.sim.dt) if count else None)
+        parts.append(
+            sample_episodes(config.scenario(mix[s]), count, config.train.steps, n_thrusters, g, config.sim.dt)
+            if count
+            else None
+        )
     seen = [0] * len(mix)
     order = []
     for s in which:
@@ -241,12 +271,16 @@ def _load_checkpoint(path: Path, config: Config, opt):
         key = str(d.pop("resume_key"))
         wall = float(d.pop("wall_s"))
         rows = json.loads(str(d.pop("log_json")))
-        best = (float(d.pop("val_best_cost")), np.asarray(d.pop("val_best_x"), dtype=float),
-                int(d.pop("val_best_epoch")))
+        best = (
+            float(d.pop("val_best_cost")),
+            np.asarray(d.pop("val_best_x"), dtype=float),
+            int(d.pop("val_best_epoch")),
+        )
         if not math.isfinite(wall) or wall < 0:
             raise ValueError(f"wall_s = {wall}")
-        if not isinstance(rows, list) or not all(isinstance(r, dict) and set(LOG_COLUMNS) <= set(r)
-                                                 for r in rows):
+        if not isinstance(rows, list) or not all(
+            isinstance(r, dict) and set(LOG_COLUMNS) <= set(r) for r in rows
+        ):
             raise ValueError("log_json is not a list of log rows")
         if [r["epoch"] for r in rows] != list(range(1, len(rows) + 1)):
             raise ValueError("the log's epochs are not 1, 2, ...")
@@ -255,8 +289,10 @@ def _load_checkpoint(path: Path, config: Config, opt):
     except (KeyError, ValueError, TypeError, IndexError, RecursionError) as exc:
         raise RunDirError(f"{path}: not a uuvpid training checkpoint ({exc})") from None
     if key != _resume_key(config):
-        raise RunDirError(f"{path}: the checkpoint was made with a different configuration "
-                          "(only train.epochs may change on --resume)")
+        raise RunDirError(
+            f"{path}: the checkpoint was made with a different configuration "
+            "(only train.epochs may change on --resume)"
+        )
     try:
         opt.load_state_dict(d)
     except (KeyError, ValueError, TypeError, IndexError, AttributeError) as exc:
@@ -264,9 +300,17 @@ def _load_checkpoint(path: Path, config: Config, opt):
     return wall, rows, (best[0], best[1] if best[1].size else None, best[2])
 
 
-def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None, *,
-          resume: bool = False, overwrite: bool = False, progress: bool = False,
-          stop_after: int | None = None, base=None) -> TrainResult:
+def train(
+    config: Config,
+    variant: str = "lb",
+    out_dir: str | Path | None = None,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = False,
+    stop_after: int | None = None,
+    base=None,
+) -> TrainResult:
     """Train one variant.
 
     Parameters
@@ -289,8 +333,9 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
     """
     if not isinstance(config, Config):
         raise ValueError(f"config: expected a uuvpid.config.Config, got {type(config).__name__}")
-    if stop_after is not None and (isinstance(stop_after, bool) or not isinstance(stop_after, int)
-                                   or stop_after < 0):
+    if stop_after is not None and (
+        isinstance(stop_after, bool) or not isinstance(stop_after, int) or stop_after < 0
+    ):
         raise ValueError(f"stop_after: expected an integer >= 0, got {stop_after!r}")
     if resume and out_dir is None:
         raise RunDirError("resume needs the run directory (out_dir)")
@@ -300,8 +345,10 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
     plant = load_vehicle(config.vehicle.plant)
     model = load_vehicle(config.vehicle.model)
     if pc.parameterization == "residual" and base is None:
-        raise ValueError(f"variant {variant!r} corrects a constant solution: give it with --base "
-                         f"RUN_DIR (Python: base=...), a trained {pc.residual_base!r} or its run directory")
+        raise ValueError(
+            f"variant {variant!r} corrects a constant solution: give it with --base "
+            f"RUN_DIR (Python: base=...), a trained {pc.residual_base!r} or its run directory"
+        )
     if base is not None and not isinstance(base, ConstantGains):
         base = load_policy(base, variant=pc.residual_base or "constant_certified")
         if not isinstance(base, ConstantGains):
@@ -313,9 +360,13 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         prepare_run_dir(out, overwrite=overwrite, resume=resume)
-    opt = make_optimizer(config.optimizer.name, space.dim, _optimizer_config(config),
-                         np.random.default_rng(opt_ss),
-                         None if config.optimizer.name == "cem" else space.x0)
+    opt = make_optimizer(
+        config.optimizer.name,
+        space.dim,
+        _optimizer_config(config),
+        np.random.default_rng(opt_ss),
+        None if config.optimizer.name == "cem" else space.x0,
+    )
     N = opt.popsize
     # the log's "elite mean": CEM's elites, or CMA-ES's parents (the better half)
     n_elites = config.cem.n_elites if config.optimizer.name == "cem" else max(1, N // 2)
@@ -325,8 +376,10 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
             raise RunDirError("resume needs the run directory (out_dir)")
         wall0, rows, best = _load_checkpoint(out / "checkpoint.npz", config, opt)
         if len(rows) > tr.epochs:
-            raise RunDirError(f"{out}: the checkpoint already has {len(rows)} epochs, more than "
-                              f"train.epochs = {tr.epochs}; resume with --epochs >= {len(rows)}")
+            raise RunDirError(
+                f"{out}: the checkpoint already has {len(rows)} epochs, more than "
+                f"train.epochs = {tr.epochs}; resume with --epochs >= {len(rows)}"
+            )
         if opt.dim != space.dim:
             raise RunDirError(f"{out}: checkpoint has dimension {opt.dim}, expected {space.dim}")
     else:
@@ -337,15 +390,21 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
         _write_log(out / "train_log.csv", rows)
 
     nv = tr.validation_episodes
-    vep = draw_episodes(config, nv, np.random.default_rng(val_ss), plant.n_thrusters)
+    vep = draw_episodes(config, nv, np.random.default_rng(val_ss), plant)
 
     def validate(X: np.ndarray) -> np.ndarray:
         """Mean validation cost of each parameter vector (rows of X); failures are inf."""
         X = np.atleast_2d(X)
         n = X.shape[0]
-        r = rollout(plant, space.build(X, variant).kernel(n * nv, np.repeat(np.arange(n), nv)),
-                    _stack_episodes(vep, n), model=model, log=0, dt=config.sim.dt,
-                    substeps=config.sim.substeps)
+        r = rollout(
+            plant,
+            space.build(X, variant).kernel(n * nv, np.repeat(np.arange(n), nv)),
+            _stack_episodes(vep, n),
+            model=model,
+            log=0,
+            dt=config.sim.dt,
+            substeps=config.sim.substeps,
+        )
         return np.nan_to_num(r.cost.reshape(n, nv).mean(axis=1), nan=np.inf)
 
     def score(epoch: int, bestv):
@@ -358,8 +417,14 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
     member = np.repeat(np.arange(N, dtype=np.int64), K)
     epochs = tr.epochs if stop_after is None else min(stop_after, tr.epochs)
     t0 = time.perf_counter() - wall0
-    bar = tqdm(total=tr.epochs, initial=len(rows), desc=f"train {variant}",
-               disable=not progress, unit="epoch", leave=False)
+    bar = tqdm(
+        total=tr.epochs,
+        initial=len(rows),
+        desc=f"train {variant}",
+        disable=not progress,
+        unit="epoch",
+        leave=False,
+    )
     for epoch in range(len(rows) + 1, epochs + 1):
         if opt.stop():
             break
@@ -368,26 +433,41 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
         if tr.common_random_numbers:  # one draw of K episodes, shared by every candidate
             # N copies of the K episodes one after another: candidate n (member = row // K) runs
             # rows n K .. n K + K - 1, i.e. exactly the K episodes, in the same order as every other
-            ep = _stack_episodes(draw_episodes(config, K, rng, plant.n_thrusters), N)
+            ep = _stack_episodes(draw_episodes(config, K, rng, plant), N)
         else:
-            ep = draw_episodes(config, N * K, rng, plant.n_thrusters, per_candidate=K)
-        res = rollout(plant, space.build(X, variant).kernel(N * K, member), ep, model=model, log=0,
-                      dt=config.sim.dt, substeps=config.sim.substeps)
+            ep = draw_episodes(config, N * K, rng, plant, per_candidate=K)
+        res = rollout(
+            plant,
+            space.build(X, variant).kernel(N * K, member),
+            ep,
+            model=model,
+            log=0,
+            dt=config.sim.dt,
+            substeps=config.sim.substeps,
+        )
         c = np.where(np.isfinite(res.cost), res.cost, np.inf)
         cost = c if K == 1 else c.reshape(N, K).mean(axis=1)
         if not np.any(np.isfinite(cost)):  # nothing to rank: the set-up, not the search, is broken
-            raise ValueError(f"training {variant}: every candidate of epoch {epoch} failed (cost inf "
-                             "or NaN): the closed loop diverges for all of them; check [sim], the "
-                             "scenarios and the vehicles")
+            raise ValueError(
+                f"training {variant}: every candidate of epoch {epoch} failed (cost inf "
+                "or NaN): the closed loop diverges for all of them; check [sim], the "
+                "scenarios and the vehicles"
+            )
         opt.tell(X, cost)
         elite = np.sort(cost)[:n_elites]
         vcost = None  # an empty cell: not scored at this epoch
         if every and (epoch % every == 0 or epoch == tr.epochs):  # an interruption scores nothing extra
             best, vcost = score(epoch, best)
-        rows.append({"epoch": epoch, "best_cost": float(cost.min()),
-                     "elite_mean_cost": float(elite.mean()),
-                     "population_mean_cost": float(np.mean(cost)), "validation_cost": vcost,
-                     "wall_s": round(time.perf_counter() - t0, 4)})
+        rows.append(
+            {
+                "epoch": epoch,
+                "best_cost": float(cost.min()),
+                "elite_mean_cost": float(elite.mean()),
+                "population_mean_cost": float(np.mean(cost)),
+                "validation_cost": vcost,
+                "wall_s": round(time.perf_counter() - t0, 4),
+            }
+        )
         if out is not None:
             _write_log(out / "train_log.csv", rows)
             _save_checkpoint(out / "checkpoint.npz", opt, key, rows[-1]["wall_s"], rows, best)
@@ -407,12 +487,15 @@ def train(config: Config, variant: str = "lb", out_dir: str | Path | None = None
         pick = int(np.argmin(vcost))
         x, vbest, selected = cands[pick], float(vcost[pick]), ("mean", "best")[pick]
         if not math.isfinite(vbest):
-            raise ValueError(f"training {variant}: both the final mean and the best candidate "
-                             "failed on the validation episodes (cost inf or NaN)")
+            raise ValueError(
+                f"training {variant}: both the final mean and the best candidate "
+                "failed on the validation episodes (cost inf or NaN)"
+            )
     policy = space.build(x, variant)
     wall = time.perf_counter() - t0
     if out is not None:
         _write_log(out / "train_log.csv", rows)
         save_policy(out / "policy.npz", policy, config, variant, selected, vbest)
-    return TrainResult(policy=policy, log=rows, selected=selected, validation_cost=vbest,
-                       wall_s=wall, out_dir=out)
+    return TrainResult(
+        policy=policy, log=rows, selected=selected, validation_cost=vbest, wall_s=wall, out_dir=out
+    )

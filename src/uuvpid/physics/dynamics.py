@@ -21,8 +21,8 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike
-from .._jit import njit
 
+from .._jit import njit
 from .kinematics import _jacobian, _rotation, _rotation_trig, _safe_cos, as_batch
 from .vehicle import VehicleLike, load_vehicle
 
@@ -253,8 +253,9 @@ def restoring_forces(vehicle: VehicleLike, eta: ArrayLike) -> np.ndarray:
     return out.reshape(lead + (6,))
 
 
-def state_derivative(vehicle: VehicleLike, eta: ArrayLike, nu: ArrayLike, tau: ArrayLike,
-                     current: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
+def state_derivative(
+    vehicle: VehicleLike, eta: ArrayLike, nu: ArrayLike, tau: ArrayLike, current: ArrayLike | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """State derivative of the plant.
 
     Parameters
@@ -278,8 +279,11 @@ def state_derivative(vehicle: VehicleLike, eta: ArrayLike, nu: ArrayLike, tau: A
     shape = lead
     v, _ = as_batch(np.broadcast_to(nu, shape + (6,)), 6, "nu")
     t, _ = as_batch(np.broadcast_to(tau, shape + (6,)), 6, "tau")
-    c = np.zeros((e.shape[0], 3)) if current is None else as_batch(
-        np.broadcast_to(current, shape + (3,)), 3, "current")[0]
+    c = (
+        np.zeros((e.shape[0], 3))
+        if current is None
+        else as_batch(np.broadcast_to(current, shape + (3,)), 3, "current")[0]
+    )
     eta_dot, nu_dot = np.empty_like(e), np.empty_like(e)
     _state_derivative_many(vk, e, v, t, c, eta_dot, nu_dot)
     return eta_dot.reshape(shape + (6,)), nu_dot.reshape(shape + (6,))

@@ -40,5 +40,16 @@ from .simulator import _thruster_period as thruster_period
 from .thrusters import _command as thruster_command
 from .thrusters import _wrench as thruster_wrench
 
-__all__ = ["damping", "jacobian", "jacobian_inv", "jacobian_inv_derivatives", "new_workspace", "nu_dot",
-           "restoring", "thruster_command", "thruster_period", "thruster_wrench", "wrap_angle"]
+__all__ = [
+    "damping",
+    "jacobian",
+    "jacobian_inv",
+    "jacobian_inv_derivatives",
+    "new_workspace",
+    "nu_dot",
+    "restoring",
+    "thruster_command",
+    "thruster_period",
+    "thruster_wrench",
+    "wrap_angle",
+]

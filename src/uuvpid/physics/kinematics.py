@@ -17,11 +17,20 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike
+
 from .._jit import njit
 from .angles import TWO_PI, wrap
 
-__all__ = ["POSE_COS_MIN", "check_pose", "euler_rate_matrix", "euler_rate_matrix_inv", "jacobian",
-           "jacobian_inv", "rotation", "wrap"]
+__all__ = [
+    "POSE_COS_MIN",
+    "check_pose",
+    "euler_rate_matrix",
+    "euler_rate_matrix_inv",
+    "jacobian",
+    "jacobian_inv",
+    "rotation",
+    "wrap",
+]
 
 _TWO_PI = TWO_PI
 _COS_MIN = 1e-9  # guards 1/cos(theta) at theta = +-90 deg, where T is singular
@@ -36,8 +45,9 @@ def _wrap(a):
 @njit
 def _rotation(phi, theta, psi, R):
     """R(phi, theta, psi) body -> NED into R (3, 3)."""
-    _rotation_trig(math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
-                   math.cos(psi), math.sin(psi), R)
+    _rotation_trig(
+        math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi), R
+    )
 
 
 @njit
@@ -192,7 +202,7 @@ def _jacobian_many(eta, out, inverse):
 
 def _brief(x: object, n: int = 60) -> str:
     r = repr(x)
-    return r if len(r) <= n else r[:n - 3] + "..."
+    return r if len(r) <= n else r[: n - 3] + "..."
 
 
 def broadcast(x: ArrayLike, shape: tuple[int, ...], name: str) -> np.ndarray:
@@ -200,8 +210,9 @@ def broadcast(x: ArrayLike, shape: tuple[int, ...], name: str) -> np.ndarray:
     try:
         return np.broadcast_to(np.asarray(x, dtype=float), shape)
     except (TypeError, ValueError, OverflowError):
-        raise ValueError(f"{name}: expected numbers broadcastable to shape {shape}, got "
-                         f"{_brief(x)}") from None
+        raise ValueError(
+            f"{name}: expected numbers broadcastable to shape {shape}, got {_brief(x)}"
+        ) from None
 
 
 def as_batch(x: ArrayLike, last: int, name: str) -> tuple[np.ndarray, tuple[int, ...]]:
@@ -236,8 +247,7 @@ def check_pose(eta: ArrayLike, name: str = "eta0") -> tuple[np.ndarray, tuple[in
     except (TypeError, OverflowError):
         raise ValueError(f"{name}: expected numbers of shape (..., 6), got {_brief(eta)}") from None
     if np.any(np.abs(np.cos(e[:, 4])) < POSE_COS_MIN):
-        raise ValueError(f"{name}: pitch within 0.06 deg of +-90 deg, where the Euler angles are "
-                         "singular")
+        raise ValueError(f"{name}: pitch within 0.06 deg of +-90 deg, where the Euler angles are singular")
     return e, lead
 
 

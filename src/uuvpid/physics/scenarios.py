@@ -11,6 +11,13 @@ down), each a first-order Gauss-Markov process dX = -mu (X - mean) dt + sigma dW
 exactly at the control period and clipped to [lo, hi]:
 
     X_{k+1} = mean + (X_k - mean) a + sigma sqrt((1 - a^2) / (2 mu)) xi,   a = exp(-mu dt).
+
+Units, and what scales with the vehicle (docs/training_and_evaluation.md §5): sensor noise is in
+metres and radians and the current speed in m/s, whatever the vehicle; actuator noise is relative
+to each thruster's forward limit (``actuator_sigma_fraction``; 0.05 of the RexROV2's 1540 N is the
+paper's 77 N), with an optional absolute part in newtons (``actuator_sigma``). The built-in
+scenarios carry the paper's RexROV2-sized initial-state ranges and current; a preset for another
+vehicle overrides them in its ``[scenarios.NAME]`` tables (``bluerov2`` does).
 """
 
 from __future__ import annotations
@@ -23,9 +30,17 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..constants import CONTROL_DT, N_ACTION
+from .vehicle import Vehicle
 
-__all__ = ["Episodes", "GaussMarkov", "SCENARIOS", "Scenario", "gauss_markov", "get_scenario",
-           "sample_episodes"]
+__all__ = [
+    "Episodes",
+    "GaussMarkov",
+    "SCENARIOS",
+    "Scenario",
+    "gauss_markov",
+    "get_scenario",
+    "sample_episodes",
+]
 
 
 @dataclass(frozen=True)
@@ -53,10 +68,15 @@ class GaussMarkov:
             raise ValueError(f"lo must be <= hi, got lo={self.lo}, hi={self.hi}")
         if self.init_range is not None:
             r = self.init_range
-            if (not isinstance(r, (list, tuple)) or len(r) != 2
-                    or not all(_is_real(x) and math.isfinite(x) for x in r) or r[0] > r[1]):
-                raise ValueError(f"init_range: expected [low, high], two finite numbers with "
-                                 f"low <= high, got {r!r}")
+            if (
+                not isinstance(r, (list, tuple))
+                or len(r) != 2
+                or not all(_is_real(x) and math.isfinite(x) for x in r)
+                or r[0] > r[1]
+            ):
+                raise ValueError(
+                    f"init_range: expected [low, high], two finite numbers with low <= high, got {r!r}"
+                )
             object.__setattr__(self, "init_range", (float(r[0]), float(r[1])))
 
 
@@ -110,13 +130,18 @@ class Scenario:
 
     Initial state: x, y, z ~ U(-init_position, init_position), phi, theta ~ U(-init_roll_pitch,
     init_roll_pitch), psi ~ U(-init_yaw, init_yaw), nu = 0.
+
+    Actuator noise: thruster i's force command gets N(0, s_i^2) with
+    s_i = hypot(actuator_sigma, actuator_sigma_fraction * max_thrust_i), two independent noises,
+    one absolute [N] and one relative to the thruster (`actuator_sigmas`).
     """
 
     name: str = "nominal"
     sensor_sigma_position: float = 0.0  # m, on measured x, y, z
     sensor_sigma_orientation: float = 0.0  # rad, on measured phi, theta, psi
     sensor_sigma_velocity: float = 0.0  # m/s, rad/s, on measured nu
-    actuator_sigma: float = 0.0  # N, on each thruster force command
+    actuator_sigma: float = 0.0  # N, an absolute part of the noise on each thruster force command
+    actuator_sigma_fraction: float = 0.0  # of each thruster's max_thrust (forward), the relative part
     current_speed: GaussMarkov = field(default_factory=GaussMarkov)  # m/s
     current_horizontal_angle: GaussMarkov = field(default_factory=GaussMarkov)  # rad
     current_vertical_angle: GaussMarkov = field(default_factory=GaussMarkov)  # rad
@@ -138,8 +163,43 @@ class Scenario:
             else:
                 object.__setattr__(self, f.name, float(v))
         if self.init_roll_pitch > MAX_INIT_ROLL_PITCH:
-            raise ValueError(f"scenario {self.name!r}: init_roll_pitch must be <= {MAX_INIT_ROLL_PITCH} "
-                             f"rad (pitch +-90 deg is singular), got {self.init_roll_pitch}")
+            raise ValueError(
+                f"scenario {self.name!r}: init_roll_pitch must be <= {MAX_INIT_ROLL_PITCH} "
+                f"rad (pitch +-90 deg is singular), got {self.init_roll_pitch}"
+            )
+
+    @property
+    def has_actuator_noise(self) -> bool:
+        """True if the thruster force commands get noise."""
+        return self.actuator_sigma > 0 or self.actuator_sigma_fraction > 0
+
+    def actuator_sigmas(self, thrusters: int | Vehicle) -> np.ndarray:
+        """Standard deviation of the force noise of each thruster, (n,) [N].
+
+        ``thrusters`` is the vehicle, or (legacy) a thruster count n: the relative part then uses
+        the forward limit of the default vehicle ``rexrov2`` (1540 N) for every thruster, which is
+        what a count meant before the noise was relative. Pass the vehicle.
+        """
+        fmax = _forward_limits(thrusters)
+        return np.hypot(self.actuator_sigma, self.actuator_sigma_fraction * fmax)
+
+    def for_vehicle(self, vehicle: Vehicle) -> Scenario:
+        """This scenario with its actuator noise in newtons for ``vehicle`` (``actuator_sigma``,
+        fraction 0), for code that passes only a thruster count to `sample_episodes`.
+
+        Raises ValueError if the relative noise differs between the vehicle's thrusters (then
+        only `sample_episodes` with the vehicle can draw it).
+        """
+        if self.actuator_sigma_fraction == 0:
+            return self
+        s = self.actuator_sigmas(vehicle)
+        if s.size and not np.all(s == s[0]):
+            raise ValueError(
+                f"scenario {self.name!r}: actuator_sigma_fraction gives different noise "
+                f"levels for the thrusters of {vehicle.name!r}; pass the vehicle to "
+                "sample_episodes instead"
+            )
+        return replace(self, actuator_sigma=float(s[0]) if s.size else 0.0, actuator_sigma_fraction=0.0)
 
     @property
     def has_current(self) -> bool:
@@ -169,8 +229,11 @@ class Scenario:
                 except (TypeError, ValueError) as exc:
                     msg = str(exc)
                     field = msg.split(":", 1)[0]
-                    raise ValueError(f"scenario: {k}.{msg}" if field in {f.name for f in fields(GaussMarkov)}
-                                     else f"scenario: {k}: {msg}") from None
+                    raise ValueError(
+                        f"scenario: {k}.{msg}"
+                        if field in {f.name for f in fields(GaussMarkov)}
+                        else f"scenario: {k}: {msg}"
+                    ) from None
             else:
                 kw[k] = v
         try:
@@ -182,20 +245,25 @@ class Scenario:
         """Plain-dict form (for TOML/JSON output)."""
         d = asdict(self)
         for k in ("current_speed", "current_horizontal_angle", "current_vertical_angle"):
-            d[k] = {kk: (list(vv) if isinstance(vv, tuple) else vv) for kk, vv in d[k].items()
-                    if vv is not None and not (isinstance(vv, float) and math.isinf(vv))}
+            d[k] = {
+                kk: (list(vv) if isinstance(vv, tuple) else vv)
+                for kk, vv in d[k].items()
+                if vv is not None and not (isinstance(vv, float) and math.isinf(vv))
+            }
         return d
 
 
 SCENARIOS: dict[str, Scenario] = {
     "nominal": Scenario(name="nominal"),
-    "sensor_noise": Scenario(name="sensor_noise", sensor_sigma_position=0.05,
-                             sensor_sigma_orientation=0.05),
+    "sensor_noise": Scenario(name="sensor_noise", sensor_sigma_position=0.05, sensor_sigma_orientation=0.05),
+    # actuator noise 5 % of each thruster's limit: the paper's 77 N on the RexROV2's 1540 N
     "actuator_noise_current": Scenario(
-        name="actuator_noise_current", actuator_sigma=77.0,
+        name="actuator_noise_current",
+        actuator_sigma_fraction=0.05,
         current_speed=GaussMarkov(mean=0.3, mu=0.05, sigma=0.02, lo=0.0, hi=1.0),
         current_horizontal_angle=GaussMarkov(init_range=(-math.pi, math.pi)),
-        current_vertical_angle=GaussMarkov()),
+        current_vertical_angle=GaussMarkov(),
+    ),
 }
 
 
@@ -208,8 +276,9 @@ def get_scenario(name_or_scenario: str | Scenario) -> Scenario:
     try:
         return SCENARIOS[name_or_scenario]
     except KeyError:
-        raise ValueError(f"unknown scenario {name_or_scenario!r}; choose from "
-                         f"{', '.join(SCENARIOS)}") from None
+        raise ValueError(
+            f"unknown scenario {name_or_scenario!r}; choose from {', '.join(SCENARIOS)}"
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -225,7 +294,7 @@ class Episodes:
     sensor_nu : ndarray, shape (B, T + 1, 6)
         Additive noise on the measured nu.
     actuator : ndarray, shape (B, T, n)
-        Additive noise on each thruster force command [N].
+        Additive noise on each thruster force command [N] (`Scenario.actuator_sigmas`).
     current : ndarray, shape (B, T, 3)
         NED current velocity held over each control period [m/s].
     action_noise : ndarray, shape (B, T, n_action)
@@ -251,12 +320,33 @@ class Episodes:
         return self.current.shape[1]
 
 
-def sample_episodes(scenario: str | Scenario, n: int, steps: int, n_thrusters: int,
-                    rng: np.random.Generator, dt: float = CONTROL_DT, n_action: int = N_ACTION,
-                    eta0: ArrayLike | None = None) -> Episodes:
+def _forward_limits(thrusters: int | Vehicle) -> np.ndarray:
+    """Forward force limits (n,) [N] of a vehicle; for a bare count, the default vehicle's."""
+    if isinstance(thrusters, Vehicle):
+        return thrusters.max_thrust
+    if not _is_count(thrusters) or thrusters < 0:
+        raise ValueError(f"n_thrusters: expected a Vehicle or an integer >= 0, got {thrusters!r}")
+    from .vehicle import load_vehicle
+
+    # legacy callers pass a count: keep the noise they always drew (the RexROV2's 1540 N limit)
+    return np.full(int(thrusters), float(np.max(load_vehicle("rexrov2").max_thrust)))
+
+
+def sample_episodes(
+    scenario: str | Scenario,
+    n: int,
+    steps: int,
+    n_thrusters: int | Vehicle,
+    rng: np.random.Generator,
+    dt: float = CONTROL_DT,
+    n_action: int = N_ACTION,
+    eta0: ArrayLike | None = None,
+) -> Episodes:
     """Draw the randomness of ``n`` episodes of ``steps`` control steps, one child generator each.
 
-    ``eta0`` (n, 6) overrides the random initial poses.
+    ``n_thrusters`` is the plant (its thruster count and limits, which scale the actuator noise:
+    `Scenario.actuator_sigmas`), or a bare count (see there). ``eta0`` (n, 6) overrides the random
+    initial poses.
     """
     sc = get_scenario(scenario)
     if not _is_count(n) or n < 1:
@@ -266,6 +356,8 @@ def sample_episodes(scenario: str | Scenario, n: int, steps: int, n_thrusters: i
     if not _is_real(dt) or not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt: expected a finite number > 0, got {dt!r}")
     n, steps = int(n), int(steps)
+    act_sigma = sc.actuator_sigmas(n_thrusters) if sc.has_actuator_noise else None
+    n_thrusters = n_thrusters.n_thrusters if isinstance(n_thrusters, Vehicle) else int(n_thrusters)
     if eta0 is not None:
         from .kinematics import check_pose
 
@@ -293,8 +385,8 @@ def sample_episodes(scenario: str | Scenario, n: int, steps: int, n_thrusters: i
             sensor[i] = g.standard_normal((T + 1, 6)) * sig
         if sc.sensor_sigma_velocity > 0:
             sensor_nu[i] = g.standard_normal((T + 1, 6)) * sc.sensor_sigma_velocity
-        if sc.actuator_sigma > 0:
-            act[i] = g.standard_normal((T, n_thrusters)) * sc.actuator_sigma
+        if act_sigma is not None:  # standard normals times (n,) sigmas: as the scalar 77 N did
+            act[i] = g.standard_normal((T, n_thrusters)) * act_sigma
         for j, p in enumerate(procs):
             x0[i, j] = g.uniform(*p.init_range) if p.init_range is not None else p.mean
             if p.sigma > 0:
@@ -303,5 +395,12 @@ def sample_episodes(scenario: str | Scenario, n: int, steps: int, n_thrusters: i
         e0 = np.broadcast_to(np.asarray(eta0, dtype=float), (n, 6)).copy()
     V, b, gam = (gauss_markov(p, x0[:, j], xi[:, j], dt) for j, p in enumerate(procs))
     current = np.stack([V * np.cos(b) * np.cos(gam), V * np.sin(b) * np.cos(gam), V * np.sin(gam)], -1)
-    return Episodes(eta0=e0, nu0=np.zeros((n, 6)), sensor=sensor, sensor_nu=sensor_nu, actuator=act,
-                    current=np.ascontiguousarray(current), action_noise=a_noise)
+    return Episodes(
+        eta0=e0,
+        nu0=np.zeros((n, 6)),
+        sensor=sensor,
+        sensor_nu=sensor_nu,
+        actuator=act,
+        current=np.ascontiguousarray(current),
+        action_noise=a_noise,
+    )

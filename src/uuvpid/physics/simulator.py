@@ -10,28 +10,33 @@ below 1e-5 over 20 s (tests/test_physics.py measures it).
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import math
-import numbers
-
 import numpy as np
-from numpy.typing import ArrayLike
-from .._jit import njit
 from numba import prange
+from numpy.typing import ArrayLike
 
+from .._jit import njit
+from ..constants import CONTROL_DT, DEFAULT_SUBSTEPS
 from .dynamics import _rhs
 from .kinematics import as_batch, broadcast, check_pose
 from .scenarios import Episodes, Scenario
 from .thrusters import _command, _lag, _wrench
 from .vehicle import VehicleLike, load_vehicle
-from ..constants import CONTROL_DT, DEFAULT_SUBSTEPS
 
-__all__ = ["CONTROL_DT", "DEFAULT_SUBSTEPS", "BatchSimulator", "SimulatorState", "Trajectory",
-           "simulate_open_loop"]
+__all__ = [
+    "CONTROL_DT",
+    "DEFAULT_SUBSTEPS",
+    "BatchSimulator",
+    "SimulatorState",
+    "Trajectory",
+    "simulate_open_loop",
+]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -137,11 +142,12 @@ class Trajectory:
         """
         from ..fileio import atomic_savez, npz_path
 
-        return atomic_savez(npz_path(path), compressed=True, t=self.t, eta=self.eta, nu=self.nu,
-                            **self.extras)
+        return atomic_savez(
+            npz_path(path), compressed=True, t=self.t, eta=self.eta, nu=self.nu, **self.extras
+        )
 
     @classmethod
-    def load_npz(cls, path: str | Path) -> "Trajectory":
+    def load_npz(cls, path: str | Path) -> Trajectory:
         """Read a file written by `save_npz` (a damaged file is one ValueError naming it)."""
         from ..fileio import load_npz
 
@@ -163,8 +169,9 @@ def _count(x: object) -> bool:
     return isinstance(x, numbers.Integral) and not isinstance(x, bool)
 
 
-def simulate_open_loop(vehicle: VehicleLike, eta0: ArrayLike, nu0: ArrayLike, wrench: ArrayLike,
-                       duration: float, dt: float) -> Trajectory:
+def simulate_open_loop(
+    vehicle: VehicleLike, eta0: ArrayLike, nu0: ArrayLike, wrench: ArrayLike, duration: float, dt: float
+) -> Trajectory:
     """Integrate the plant under a constant body wrench (no thrusters, no current) with RK4 at ``dt``.
 
     Parameters
@@ -248,9 +255,15 @@ class BatchSimulator:
     omega: np.ndarray  # (B, n)
     k: int
 
-    def __init__(self, vehicle: VehicleLike = "rexrov2", batch_size: int = 1,
-                 scenario: str | Scenario = "nominal", *, dt: float = CONTROL_DT,
-                 substeps: int = DEFAULT_SUBSTEPS) -> None:
+    def __init__(
+        self,
+        vehicle: VehicleLike = "rexrov2",
+        batch_size: int = 1,
+        scenario: str | Scenario = "nominal",
+        *,
+        dt: float = CONTROL_DT,
+        substeps: int = DEFAULT_SUBSTEPS,
+    ) -> None:
         from .scenarios import get_scenario
 
         if not _count(batch_size) or batch_size < 1:
@@ -261,8 +274,10 @@ class BatchSimulator:
             raise ValueError(f"dt: expected a finite number > 0, got {dt!r}")
         self.vehicle = load_vehicle(vehicle)
         if self.vehicle.n_thrusters == 0:
-            raise ValueError(f"vehicle {self.vehicle.name!r} has no thrusters: BatchSimulator sends "
-                             "wrenches through them (use simulate_open_loop for a direct wrench)")
+            raise ValueError(
+                f"vehicle {self.vehicle.name!r} has no thrusters: BatchSimulator sends "
+                "wrenches through them (use simulate_open_loop for a direct wrench)"
+            )
         self.batch_size, self.dt, self.substeps = int(batch_size), float(dt), int(substeps)
         self.scenario = get_scenario(scenario)
         self.episodes: Episodes | None = None
@@ -272,9 +287,14 @@ class BatchSimulator:
             raise RuntimeError("call reset() first")
         return self.episodes
 
-    def reset(self, rng: np.random.Generator | int | None = None, steps: int = 2000,
-              eta0: ArrayLike | None = None, nu0: ArrayLike | None = None,
-              episodes: Episodes | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def reset(
+        self,
+        rng: np.random.Generator | int | None = None,
+        steps: int = 2000,
+        eta0: ArrayLike | None = None,
+        nu0: ArrayLike | None = None,
+        episodes: Episodes | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Start new episodes: draw ``steps`` control steps of randomness (or use ``episodes``).
 
         Returns the measured (eta, nu), each (B, 6).
@@ -298,8 +318,7 @@ class BatchSimulator:
                 rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
             except ValueError as exc:  # a negative seed
                 raise ValueError(f"rng: {exc}") from None
-            episodes = sample_episodes(self.scenario, B, int(steps),
-                                       self.vehicle.n_thrusters, rng, self.dt, eta0=e0)
+            episodes = sample_episodes(self.scenario, B, int(steps), self.vehicle, rng, self.dt, eta0=e0)
         elif not isinstance(episodes, Episodes):
             raise ValueError(f"episodes: expected an Episodes, got {type(episodes).__name__}")
         elif e0 is not None:
@@ -307,8 +326,10 @@ class BatchSimulator:
         if episodes.batch != B:
             raise ValueError(f"episodes: batch {episodes.batch} != batch_size {B}")
         if episodes.actuator.shape[-1] != self.vehicle.n_thrusters:
-            raise ValueError(f"episodes: actuator noise for {episodes.actuator.shape[-1]} thrusters, "
-                             f"the vehicle has {self.vehicle.n_thrusters}")
+            raise ValueError(
+                f"episodes: actuator noise for {episodes.actuator.shape[-1]} thrusters, "
+                f"the vehicle has {self.vehicle.n_thrusters}"
+            )
         check_pose(episodes.eta0, "episodes.eta0")
         as_batch(episodes.nu0, 6, "episodes.nu0")
         self.episodes = episodes
@@ -321,8 +342,7 @@ class BatchSimulator:
     def get_state(self) -> SimulatorState:
         """A copy of the current state (what `set_state` takes back)."""
         self._episodes()
-        return SimulatorState(eta=self.eta.copy(), nu=self.nu.copy(), omega=self.omega.copy(),
-                              k=self.k)
+        return SimulatorState(eta=self.eta.copy(), nu=self.nu.copy(), omega=self.omega.copy(), k=self.k)
 
     def set_state(self, state: SimulatorState) -> None:
         """Put the vehicles in ``state`` (copied) within the current episodes."""
@@ -361,20 +381,31 @@ class BatchSimulator:
         if self.k >= ep.steps:
             raise RuntimeError(f"episode horizon of {ep.steps} steps reached; reset()")
         tau, _ = as_batch(np.broadcast_to(wrench_cmd, (self.batch_size, 6)), 6, "wrench_cmd")
-        _step_batch(self.vehicle.kernel(), self.eta, self.nu, self.omega, tau.copy(),
-                    np.ascontiguousarray(ep.actuator[:, self.k]),
-                    np.ascontiguousarray(ep.current[:, self.k]), self.dt, self.substeps)
+        _step_batch(
+            self.vehicle.kernel(),
+            self.eta,
+            self.nu,
+            self.omega,
+            tau.copy(),
+            np.ascontiguousarray(ep.actuator[:, self.k]),
+            np.ascontiguousarray(ep.current[:, self.k]),
+            self.dt,
+            self.substeps,
+        )
         self.k += 1
         return self.measure()
 
-    def run(self, controller: Callable[[np.ndarray, np.ndarray], ArrayLike],
-            steps: int | None = None) -> Trajectory:
+    def run(
+        self, controller: Callable[[np.ndarray, np.ndarray], ArrayLike], steps: int | None = None
+    ) -> Trajectory:
         """Run ``controller`` for ``steps`` control steps from the current state; true states sampled."""
         ep = self._episodes()
         steps = ep.steps - self.k if steps is None else steps
         if not _count(steps) or not 0 <= steps <= ep.steps - self.k:
-            raise ValueError(f"steps: expected an integer from 0 to {ep.steps - self.k} "
-                             f"(the rest of the episode), got {steps!r}")
+            raise ValueError(
+                f"steps: expected an integer from 0 to {ep.steps - self.k} "
+                f"(the rest of the episode), got {steps!r}"
+            )
         eta = np.empty((self.batch_size, steps + 1, 6))
         nu = np.empty_like(eta)
         eta[:, 0], nu[:, 0] = self.eta, self.nu

@@ -1,10 +1,14 @@
 """The thruster chain: allocation, saturation, rotor-speed lag, quadratic thrust (docs/vehicle_model.md §9).
 
     f_cmd = B_thr^+ tau_cmd (+ actuator noise)        pseudo-inverse allocation (thruster manager)
-    f_cmd <- clip(f_cmd, -f_max, f_max)                per thruster, not rescaled as a vector
-    w_cmd = sign(f_cmd) sqrt(|f_cmd| / k)              rotor-speed set-point [rad/s]
+    f_cmd <- clip(f_cmd, -f_max,rev, f_max,fwd)        per thruster, not rescaled as a vector
+    w_cmd = sign(f_cmd) sqrt(|f_cmd| / k(f_cmd))       rotor-speed set-point [rad/s]
     w(t)  = w_cmd + (w(0) - w_cmd) exp(-t / T)        first-order lag, solved exactly
-    f     = k |w| w,   tau_thr = B_thr f               quadratic thrust, body wrench
+    f     = k(w) |w| w,   tau_thr = B_thr f            quadratic thrust, body wrench
+
+k(x) is the forward rotor constant for x >= 0 and the reverse one for x < 0: a thruster may push
+harder along its axis than against it (docs/vehicle_model.md §9). With equal forward and reverse
+values every expression is the symmetric one, bit for bit.
 
 The set-point is held over the control period, so w(t) is known in closed form at every
 Runge-Kutta stage time: the integrator sees the exact thrust curve.
@@ -16,8 +20,8 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike
-from .._jit import njit
 
+from .._jit import njit
 from .kinematics import _brief, as_batch
 from .vehicle import VehicleLike, load_vehicle
 
@@ -30,29 +34,34 @@ __all__ = ["allocate", "rotor_speed", "thrust"]
 
 @njit
 def _force_command(vk, tau_cmd, f_noise, i):
-    """Saturated force command of thruster i [N]: clip(B^+_i tau_cmd (6,) + f_noise, +-f_max,i)."""
+    """Saturated force command of thruster i [N]: B^+_i tau_cmd (6,) + f_noise clipped to
+    [-f_max,rev,i, f_max,i]."""
     f = f_noise
     for j in range(6):
         f += vk.allocation_pinv[i, j] * tau_cmd[j]
     fmax = vk.max_thrust[i]
+    fmin = -vk.max_thrust_reverse[i]
     if f > fmax:
         f = fmax
-    elif f < -fmax:
-        f = -fmax
+    elif f < fmin:
+        f = fmin
     return f
 
 
 @njit
 def _rotor_speed(vk, i, f):
-    """Rotor speed [rad/s] of thruster i with the steady thrust f [N]: sign(f) sqrt(|f| / k_i)."""
-    w = math.sqrt(abs(f) / vk.rotor_constant[i])
-    return w if f >= 0.0 else -w
+    """Rotor speed [rad/s] of thruster i with the steady thrust f [N]: sign(f) sqrt(|f| / k_i),
+    k_i the forward rotor constant for f >= 0, the reverse one for f < 0."""
+    if f >= 0.0:  # abs(): -0.0 gives +0.0, as the symmetric form always did
+        return math.sqrt(abs(f) / vk.rotor_constant[i])
+    return -math.sqrt(abs(f) / vk.rotor_constant_reverse[i])
 
 
 @njit
 def _thrust(vk, i, w):
-    """Thrust [N] of thruster i at rotor speed w [rad/s]: k_i |w| w."""
-    return vk.rotor_constant[i] * abs(w) * w
+    """Thrust [N] of thruster i at rotor speed w [rad/s]: k_i |w| w (forward k for w >= 0)."""
+    k = vk.rotor_constant[i] if w >= 0.0 else vk.rotor_constant_reverse[i]
+    return k * abs(w) * w
 
 
 @njit
@@ -119,7 +128,8 @@ def _per_thruster(x: ArrayLike, n: int, name: str) -> tuple[np.ndarray, tuple[in
 
 
 def allocate(vehicle: VehicleLike, tau_cmd: ArrayLike) -> np.ndarray:
-    """Saturated thruster force commands f (..., n) [N] for body wrenches tau_cmd (..., 6) [N, N m]."""
+    """Saturated thruster force commands f (..., n) [N] for body wrenches tau_cmd (..., 6) [N, N m],
+    each in [-max_thrust_reverse, max_thrust]."""
     v = load_vehicle(vehicle)
     t, lead = as_batch(tau_cmd, 6, "tau_cmd")
     out = np.empty((t.shape[0], v.n_thrusters))
@@ -137,7 +147,8 @@ def rotor_speed(vehicle: VehicleLike, force: ArrayLike) -> np.ndarray:
 
 
 def thrust(vehicle: VehicleLike, omega: ArrayLike) -> np.ndarray:
-    """Thrust f = k |w| w (..., n) [N] of rotor speeds omega (..., n) [rad/s]."""
+    """Thrust f = k |w| w (..., n) [N] of rotor speeds omega (..., n) [rad/s] (k: forward for
+    w >= 0, reverse for w < 0)."""
     v = load_vehicle(vehicle)
     w, lead = _per_thruster(omega, v.n_thrusters, "omega")
     out = np.empty_like(w)

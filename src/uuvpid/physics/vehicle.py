@@ -16,11 +16,20 @@ added_mass          (6,) or (6, 6)  M_A (diagonal or full), symmetric PSD
 linear_damping      (6,) or (6, 6)  D_l, elementwise >= 0 on the diagonal
 quadratic_damping   (6,)            D_q (diag), >= 0: D(nu_r) = D_l + diag(D_q |nu_r|)
 [[thrusters]]       optional array  position (3,), axis (3,), max_thrust [N],
-                                    time_constant [s], rotor_constant [N/(rad/s)^2]
+                                    time_constant [s], rotor_constant [N/(rad/s)^2]; optional
+                                    max_thrust_reverse [N] and rotor_constant_reverse
+                                    [N/(rad/s)^2] (default: the forward values)
 =================== =============== ==========================================================
 
+A thruster's ``axis`` is its strong (forward-thrust) direction: a force command f >= 0 pushes
+along it, up to ``max_thrust``; f < 0 pushes against it, down to ``-max_thrust_reverse``. Thrust
+is ``rotor_constant |w| w`` for w >= 0 and ``rotor_constant_reverse |w| w`` for w < 0
+(docs/vehicle_model.md §9).
+
 Built-in vehicles live in ``uuvpid/data/vehicles``: ``rexrov2`` (the default, as UUV Simulator's
-Gazebo plugin simulates it) and ``rexrov2-simple`` (the diagonal model of ``rexrov2_control``).
+Gazebo plugin simulates it), ``rexrov2-simple`` (the diagonal model of ``rexrov2_control``),
+``bluerov2-heavy`` (von Benzon et al. 2022, T200 thrusters at 16 V) and ``bluerov2-heavy-wu``
+(Wu 2018, its model-mismatch partner); see docs/vehicle_model.md §14.
 """
 
 from __future__ import annotations
@@ -37,10 +46,22 @@ from numpy.typing import ArrayLike
 
 __all__ = ["Thruster", "Vehicle", "VehicleKernel", "VehicleLike", "builtin_vehicles", "load_vehicle"]
 
-_REQUIRED = ("name", "mass", "gravity", "density", "volume", "inertia", "cog", "cob",
-             "added_mass", "linear_damping", "quadratic_damping")
+_REQUIRED = (
+    "name",
+    "mass",
+    "gravity",
+    "density",
+    "volume",
+    "inertia",
+    "cog",
+    "cob",
+    "added_mass",
+    "linear_damping",
+    "quadratic_damping",
+)
 _OPTIONAL = ("thrusters",)
 _THRUSTER_KEYS = ("position", "axis", "max_thrust", "time_constant", "rotor_constant")
+_THRUSTER_OPTIONAL = ("max_thrust_reverse", "rotor_constant_reverse")
 
 
 def skew(a: ArrayLike) -> np.ndarray:
@@ -51,13 +72,33 @@ def skew(a: ArrayLike) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Thruster:
-    """One thruster: force ``k |w| w`` along ``axis`` applied at ``position`` (body FRD)."""
+    """One thruster: force ``k |w| w`` along ``axis`` applied at ``position`` (body FRD).
+
+    ``axis`` is the strong direction; k and the force limit may differ in reverse (w < 0, f < 0),
+    as for propellers that push harder forwards (docs/vehicle_model.md §9). The reverse values
+    default to the forward ones (a symmetric thruster).
+    """
 
     position: np.ndarray  # (3,) m
     axis: np.ndarray  # (3,) unit vector
-    max_thrust: float  # N, per-thruster saturation of the commanded force
+    max_thrust: float  # N, per-thruster saturation of a forward (f >= 0) force command
     time_constant: float  # s, first-order lag of the rotor speed
-    rotor_constant: float  # N/(rad/s)^2
+    rotor_constant: float  # N/(rad/s)^2, for w >= 0
+    max_thrust_reverse: float | None = None  # N (> 0), saturation of a reverse command: f >= -this
+    rotor_constant_reverse: float | None = None  # N/(rad/s)^2, for w < 0
+
+    def __post_init__(self) -> None:
+        if self.max_thrust_reverse is None:
+            object.__setattr__(self, "max_thrust_reverse", self.max_thrust)
+        if self.rotor_constant_reverse is None:
+            object.__setattr__(self, "rotor_constant_reverse", self.rotor_constant)
+
+    @property
+    def symmetric(self) -> bool:
+        """True if the reverse limit and rotor constant equal the forward ones."""
+        return (
+            self.max_thrust_reverse == self.max_thrust and self.rotor_constant_reverse == self.rotor_constant
+        )
 
 
 class VehicleKernel(NamedTuple):
@@ -76,9 +117,11 @@ class VehicleKernel(NamedTuple):
     r_b: np.ndarray  # (3,)
     allocation: np.ndarray  # (6, n) thruster allocation matrix B_thr
     allocation_pinv: np.ndarray  # (n, 6)
-    max_thrust: np.ndarray  # (n,)
+    max_thrust: np.ndarray  # (n,) forward force limit [N]
     time_constant: np.ndarray  # (n,)
-    rotor_constant: np.ndarray  # (n,)
+    rotor_constant: np.ndarray  # (n,) forward (w >= 0)
+    max_thrust_reverse: np.ndarray  # (n,) reverse force limit [N] (> 0): f >= -max_thrust_reverse
+    rotor_constant_reverse: np.ndarray  # (n,) reverse (w < 0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,28 +193,74 @@ class Vehicle:
         if "_kernel" not in self.__dict__:
             f = np.ascontiguousarray
             th = self.thrusters
-            object.__setattr__(self, "_kernel", VehicleKernel(
-                M=f(self.M), M_inv=f(self.M_inv), M_rb=f(self.M_rb), M_a=f(self.M_a),
-                D_lin=f(self.D_lin), D_lin_full=bool(np.any(self.D_lin != np.diag(np.diag(self.D_lin)))),
-                D_quad=f(self.D_quad), W=float(self.weight),
-                B=float(self.buoyancy), r_g=f(self.cog), r_b=f(self.cob),
-                allocation=f(self.allocation), allocation_pinv=f(self.allocation_pinv),
-                max_thrust=np.array([t.max_thrust for t in th], dtype=float),
-                time_constant=np.array([t.time_constant for t in th], dtype=float),
-                rotor_constant=np.array([t.rotor_constant for t in th], dtype=float)))
+            object.__setattr__(
+                self,
+                "_kernel",
+                VehicleKernel(
+                    M=f(self.M),
+                    M_inv=f(self.M_inv),
+                    M_rb=f(self.M_rb),
+                    M_a=f(self.M_a),
+                    D_lin=f(self.D_lin),
+                    D_lin_full=bool(np.any(self.D_lin != np.diag(np.diag(self.D_lin)))),
+                    D_quad=f(self.D_quad),
+                    W=float(self.weight),
+                    B=float(self.buoyancy),
+                    r_g=f(self.cog),
+                    r_b=f(self.cob),
+                    allocation=f(self.allocation),
+                    allocation_pinv=f(self.allocation_pinv),
+                    max_thrust=np.array([t.max_thrust for t in th], dtype=float),
+                    time_constant=np.array([t.time_constant for t in th], dtype=float),
+                    rotor_constant=np.array([t.rotor_constant for t in th], dtype=float),
+                    max_thrust_reverse=np.array([t.max_thrust_reverse for t in th], dtype=float),
+                    rotor_constant_reverse=np.array([t.rotor_constant_reverse for t in th], dtype=float),
+                ),
+            )
         return self.__dict__["_kernel"]
 
     def to_dict(self) -> dict[str, Any]:
         """The vehicle in the TOML file layout (plain Python types)."""
-        d = {"name": self.name, "mass": self.mass, "gravity": self.gravity,
-             "density": self.density, "volume": self.volume, "inertia": self.inertia.tolist(),
-             "cog": self.cog.tolist(), "cob": self.cob.tolist(), "added_mass": self.M_a.tolist(),
-             "linear_damping": self.D_lin.tolist(), "quadratic_damping": self.D_quad.tolist()}
+        d = {
+            "name": self.name,
+            "mass": self.mass,
+            "gravity": self.gravity,
+            "density": self.density,
+            "volume": self.volume,
+            "inertia": self.inertia.tolist(),
+            "cog": self.cog.tolist(),
+            "cob": self.cob.tolist(),
+            "added_mass": self.M_a.tolist(),
+            "linear_damping": self.D_lin.tolist(),
+            "quadratic_damping": self.D_quad.tolist(),
+        }
         if self.thrusters:
-            d["thrusters"] = [{"position": t.position.tolist(), "axis": t.axis.tolist(),
-                               "max_thrust": t.max_thrust, "time_constant": t.time_constant,
-                               "rotor_constant": t.rotor_constant} for t in self.thrusters]
+            d["thrusters"] = []
+            for t in self.thrusters:
+                td = {
+                    "position": t.position.tolist(),
+                    "axis": t.axis.tolist(),
+                    "max_thrust": t.max_thrust,
+                    "time_constant": t.time_constant,
+                    "rotor_constant": t.rotor_constant,
+                }
+                if not t.symmetric:  # a symmetric thruster is written as before the keys existed
+                    td.update(
+                        max_thrust_reverse=t.max_thrust_reverse,
+                        rotor_constant_reverse=t.rotor_constant_reverse,
+                    )
+                d["thrusters"].append(td)
         return d
+
+    @property
+    def max_thrust(self) -> np.ndarray:
+        """Forward force limits of the thrusters, (n,) [N]."""
+        return np.array([t.max_thrust for t in self.thrusters], dtype=float)
+
+    @property
+    def max_thrust_reverse(self) -> np.ndarray:
+        """Reverse force limits of the thrusters (positive numbers), (n,) [N]."""
+        return np.array([t.max_thrust_reverse for t in self.thrusters], dtype=float)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -263,8 +352,10 @@ def vehicle_from_dict(d: dict[str, Any], source: str = "vehicle") -> Vehicle:
     # (negative off-diagonal terms are fine as long as they keep it so)
     lmin = np.linalg.eigvalsh(0.5 * (Dl + Dl.T)).min()
     if lmin < -1e-9 * max(1.0, np.abs(Dl).max()):
-        raise ValueError(f"{where}linear_damping: its symmetric part must be positive semi-definite "
-                         f"(dissipative); smallest eigenvalue {lmin:.6g}")
+        raise ValueError(
+            f"{where}linear_damping: its symmetric part must be positive semi-definite "
+            f"(dissipative); smallest eigenvalue {lmin:.6g}"
+        )
     Dq = _array(d, "quadratic_damping", ((6,),), where)
     if np.any(Dq < 0):
         raise ValueError(f"{where}quadratic_damping: coefficients must be >= 0 (dissipative)")
@@ -276,27 +367,54 @@ def vehicle_from_dict(d: dict[str, Any], source: str = "vehicle") -> Vehicle:
         tw = f"{where}thrusters[{i}]."
         if not isinstance(t, dict):
             raise ValueError(f"{tw[:-1]}: expected a table")
-        _check_keys(t, _THRUSTER_KEYS, (), tw)
+        _check_keys(t, _THRUSTER_KEYS, _THRUSTER_OPTIONAL, tw)
         axis = _array(t, "axis", ((3,),), tw)
         norm = np.linalg.norm(axis)
         if abs(norm - 1.0) > 1e-6:
             raise ValueError(f"{tw}axis: must be a unit vector, |axis| = {norm:.6g}")
-        thrusters.append(Thruster(position=_array(t, "position", ((3,),), tw), axis=axis / norm,
-                                  max_thrust=_scalar(t, "max_thrust", tw),
-                                  time_constant=_scalar(t, "time_constant", tw),
-                                  rotor_constant=_scalar(t, "rotor_constant", tw)))
-    v = Vehicle(name=d["name"], mass=mass, gravity=gravity, density=density, volume=volume,
-                inertia=inertia, cog=cog, cob=cob, M_a=Ma, D_lin=Dl, D_quad=Dq,
-                thrusters=tuple(thrusters))
+        thrusters.append(
+            Thruster(
+                position=_array(t, "position", ((3,),), tw),
+                axis=axis / norm,
+                max_thrust=_scalar(t, "max_thrust", tw),
+                time_constant=_scalar(t, "time_constant", tw),
+                rotor_constant=_scalar(t, "rotor_constant", tw),
+                # absent: the forward value (a symmetric thruster, as before)
+                max_thrust_reverse=(
+                    _scalar(t, "max_thrust_reverse", tw) if "max_thrust_reverse" in t else None
+                ),
+                rotor_constant_reverse=(
+                    _scalar(t, "rotor_constant_reverse", tw) if "rotor_constant_reverse" in t else None
+                ),
+            )
+        )
+    v = Vehicle(
+        name=d["name"],
+        mass=mass,
+        gravity=gravity,
+        density=density,
+        volume=volume,
+        inertia=inertia,
+        cog=cog,
+        cob=cob,
+        M_a=Ma,
+        D_lin=Dl,
+        D_quad=Dq,
+        thrusters=tuple(thrusters),
+    )
     if not np.all(np.isfinite(v.M)):
         raise ValueError(f"{where}mass matrix M_RB + M_A: not finite (mass, inertia or cog too large)")
     _spd(v.M, f"{where}mass matrix M_RB + M_A")
     if not np.isfinite(np.linalg.cond(v.M)) or np.linalg.cond(v.M) > 1e14:
-        raise ValueError(f"{where}mass matrix M_RB + M_A: numerically singular "
-                         f"(condition number {np.linalg.cond(v.M):.3g})")
+        raise ValueError(
+            f"{where}mass matrix M_RB + M_A: numerically singular "
+            f"(condition number {np.linalg.cond(v.M):.3g})"
+        )
     if thrusters and np.linalg.matrix_rank(v.allocation) < 6:
-        raise ValueError(f"{where}thrusters: the allocation matrix has rank "
-                         f"{np.linalg.matrix_rank(v.allocation)} < 6 (not fully actuated)")
+        raise ValueError(
+            f"{where}thrusters: the allocation matrix has rank "
+            f"{np.linalg.matrix_rank(v.allocation)} < 6 (not fully actuated)"
+        )
     return v
 
 
@@ -311,7 +429,8 @@ VehicleLike: TypeAlias = Vehicle | str | Path
 
 
 def load_vehicle(name_or_path: VehicleLike = "rexrov2") -> Vehicle:
-    """Load a built-in vehicle by name (``"rexrov2"``, ``"rexrov2-simple"``) or a TOML file by path.
+    """Load a built-in vehicle by name (`builtin_vehicles`: ``"rexrov2"``, ``"bluerov2-heavy"``, ...)
+    or a TOML file by path.
 
     Raises
     ------
@@ -329,8 +448,9 @@ def load_vehicle(name_or_path: VehicleLike = "rexrov2") -> Vehicle:
         if path.is_dir():
             raise ValueError(f"vehicle {s!r} is a directory, not a vehicle TOML file")
         if not path.is_file():
-            raise ValueError(f"unknown vehicle {s!r}: not a built-in ({', '.join(builtin_vehicles())}) "
-                             "and no such file")
+            raise ValueError(
+                f"unknown vehicle {s!r}: not a built-in ({', '.join(builtin_vehicles())}) and no such file"
+            )
         source = str(path)
         try:
             text = path.read_bytes().decode("utf-8")

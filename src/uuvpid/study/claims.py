@@ -25,8 +25,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Claim", "DOFS", "FULL_PCT", "GAP_PP", "MATCH_FACTOR", "NOT_REPRODUCED", "NOT_TESTABLE",
-           "REGULATED_TOL", "REPRODUCED", "SIMILAR_PP", "evaluate_claims", "is_disturbed", "match_horizon"]
+__all__ = [
+    "Claim",
+    "DOFS",
+    "FULL_PCT",
+    "GAP_PP",
+    "MATCH_FACTOR",
+    "NOT_REPRODUCED",
+    "NOT_TESTABLE",
+    "REGULATED_TOL",
+    "REPRODUCED",
+    "SIMILAR_PP",
+    "evaluate_claims",
+    "is_disturbed",
+    "match_horizon",
+]
 
 REPRODUCED = "reproduced"
 NOT_REPRODUCED = "not reproduced"
@@ -88,8 +101,13 @@ def is_disturbed(scenario: str, config=None) -> bool:
     """Whether a scenario has any disturbance (from the config when known, else by name)."""
     if config is not None and scenario in config.scenarios:
         sc = config.scenarios[scenario]
-        return bool(sc.sensor_sigma_position or sc.sensor_sigma_orientation
-                    or sc.sensor_sigma_velocity or sc.actuator_sigma or sc.has_current)
+        return bool(
+            sc.sensor_sigma_position
+            or sc.sensor_sigma_orientation
+            or sc.sensor_sigma_velocity
+            or sc.has_actuator_noise
+            or sc.has_current
+        )
     return scenario != "nominal"
 
 
@@ -158,8 +176,10 @@ def evaluate_claims(metrics: dict, timeseries: dict | None = None, config=None) 
     why_missing = ""
     if not both:
         have = sorted({c for per in metrics.values() for c in per})
-        why_missing = (f"needs both the naive PID (`naive`) and the LB PID (`lb`) in the same "
-                       f"scenario; this run evaluated {', '.join(f'`{c}`' for c in have) or 'nothing'}.")
+        why_missing = (
+            f"needs both the naive PID (`naive`) and the LB PID (`lb`) in the same "
+            f"scenario; this run evaluated {', '.join(f'`{c}`' for c in have) or 'nothing'}."
+        )
 
     def m(s: str, c: str, k: str) -> float:
         return float(metrics[s][c].get(k, float("nan")))
@@ -167,12 +187,14 @@ def evaluate_claims(metrics: dict, timeseries: dict | None = None, config=None) 
     def pair(k: str, scen: list[str]) -> dict:
         return {s: {"naive": m(s, "naive", k), "lb": m(s, "lb", k)} for s in scen}
 
-    return [_claim_a(both, m, pair, why_missing),
-            _claim_b(both, m, timeseries, config, why_missing),
-            _claim_c(both, m, pair, why_missing),
-            _claim_d(both, pair, why_missing),
-            _claim_e(both, m, why_missing),
-            _claim_f(metrics, both, why_missing)]
+    return [
+        _claim_a(both, m, pair, why_missing),
+        _claim_b(both, m, timeseries, config, why_missing),
+        _claim_c(both, m, pair, why_missing),
+        _claim_d(both, pair, why_missing),
+        _claim_e(both, m, why_missing),
+        _claim_f(metrics, both, why_missing),
+    ]
 
 
 def _claim_a(both, m, pair, why_missing) -> Claim:
@@ -180,37 +202,57 @@ def _claim_a(both, m, pair, why_missing) -> Claim:
     if why_missing:
         return Claim("a", st, NOT_TESTABLE, note=why_missing)
     wins = [s for s in both if m(s, "naive", "mse") < m(s, "lb", "mse")]
-    ev = {"scenarios": both, "mse": pair("mse", both), "final_mse": pair("final_mse", both),
-          "ratio": {s: m(s, "lb", "mse") / m(s, "naive", "mse") for s in both}, "naive_wins": wins}
+    ev = {
+        "scenarios": both,
+        "mse": pair("mse", both),
+        "final_mse": pair("final_mse", both),
+        "ratio": {s: m(s, "lb", "mse") / m(s, "naive", "mse") for s in both},
+        "naive_wins": wins,
+    }
     return Claim("a", st, _verdict(len(wins) > len(both) / 2), ev)
 
 
 def _claim_b(both, m, ts, config, why_missing) -> Claim:
-    st = ("The LB PID's performance relative to the naive PID improves with more uncertainty "
-          "(MSE ratio LB/naive lower in the disturbed scenarios than without disturbance).")
+    st = (
+        "The LB PID's performance relative to the naive PID improves with more uncertainty "
+        "(MSE ratio LB/naive lower in the disturbed scenarios than without disturbance)."
+    )
     if why_missing:
         return Claim("b", st, NOT_TESTABLE, note=why_missing)
     ref = [s for s in both if not is_disturbed(s, config)]
     dist = [s for s in both if is_disturbed(s, config)]
     if not ref or not dist:
-        return Claim("b", st, NOT_TESTABLE, note=(
-            "needs an undisturbed scenario (nominal) and at least one disturbed one with "
-            f"both controllers; this run has {', '.join(both)}."))
+        return Claim(
+            "b",
+            st,
+            NOT_TESTABLE,
+            note=(
+                "needs an undisturbed scenario (nominal) and at least one disturbed one with "
+                f"both controllers; this run has {', '.join(both)}."
+            ),
+        )
     r0 = ref[0]  # with several undisturbed scenarios, the first is the reference
     ratio = {s: m(s, "lb", "mse") / m(s, "naive", "mse") for s in both}
     better = [s for s in dist if ratio[s] < ratio[r0]]
     hz = {s: match_horizon(ts, s) for s in [r0, *dist]}
     full = all(v is not None for v in hz.values())
     e2_ref = _e2_mean(ts, r0, "naive")
-    ev = {"reference": r0, "disturbed": dist, "ratio": ratio, "better": better,
-          "match_horizon": hz if full else None,
-          "steps": len(e2_ref) - 1 if full and e2_ref is not None else None}
+    ev = {
+        "reference": r0,
+        "disturbed": dist,
+        "ratio": ratio,
+        "better": better,
+        "match_horizon": hz if full else None,
+        "steps": len(e2_ref) - 1 if full and e2_ref is not None else None,
+    }
     return Claim("b", st, _verdict(len(better) == len(dist)), ev)
 
 
 def _claim_c(both, m, pair, why_missing) -> Claim:
-    st = (f"Both controllers reach a similar state stability (here: within {SIMILAR_PP:g} "
-          "percentage points in every scenario).")
+    st = (
+        f"Both controllers reach a similar state stability (here: within {SIMILAR_PP:g} "
+        "percentage points in every scenario)."
+    )
     if why_missing:
         return Claim("c", st, NOT_TESTABLE, note=why_missing)
     k = "state_stability_pct"
@@ -221,48 +263,76 @@ def _claim_c(both, m, pair, why_missing) -> Claim:
 
 
 def _claim_d(both, pair, why_missing) -> Claim:
-    st = ("The naive PID always satisfies the parameter constraints and the LB PID does not "
-          "(naive at 100 % on both checks, LB below 100 %).")
+    st = (
+        "The naive PID always satisfies the parameter constraints and the LB PID does not "
+        "(naive at 100 % on both checks, LB below 100 %)."
+    )
     if why_missing:
         return Claim("d", st, NOT_TESTABLE, note=why_missing)
     pk = pair("param_stability_paper_pct", both)
     rk = pair("param_stability_rigorous_pct", both)
     naive_bad = [s for s in both if not (pk[s]["naive"] >= FULL_PCT and rk[s]["naive"] >= FULL_PCT)]
     lb_full = [s for s in both if min(pk[s]["lb"], rk[s]["lb"]) >= FULL_PCT]
-    ev = {"scenarios": both, "paper_pct": pk, "rigorous_pct": rk, "naive_below_full": naive_bad,
-          "lb_full": lb_full}
+    ev = {
+        "scenarios": both,
+        "paper_pct": pk,
+        "rigorous_pct": rk,
+        "naive_below_full": naive_bad,
+        "lb_full": lb_full,
+    }
     return Claim("d", st, _verdict(not naive_bad and not lb_full), ev)
 
 
 def _claim_e(both, m, why_missing) -> Claim:
-    st = ("State stability and parameter stability disagree for the LB PID (its state stability is "
-          f"well above its parameter stability: here by more than {GAP_PP:g} percentage points, "
-          "paper's check, in every scenario).")
+    st = (
+        "State stability and parameter stability disagree for the LB PID (its state stability is "
+        f"well above its parameter stability: here by more than {GAP_PP:g} percentage points, "
+        "paper's check, in every scenario)."
+    )
     if why_missing:
         return Claim("e", st, NOT_TESTABLE, note=why_missing)
     state = {s: m(s, "lb", "state_stability_pct") for s in both}
     paper = {s: m(s, "lb", "param_stability_paper_pct") for s in both}
     gap = {s: state[s] - paper[s] for s in both}
     wide = [s for s in both if gap[s] > GAP_PP]
-    ev = {"scenarios": both, "state_pct": state, "paper_pct": paper,
-          "rigorous_pct": {s: m(s, "lb", "param_stability_rigorous_pct") for s in both},
-          "gap": gap, "wide": wide}
+    ev = {
+        "scenarios": both,
+        "state_pct": state,
+        "paper_pct": paper,
+        "rigorous_pct": {s: m(s, "lb", "param_stability_rigorous_pct") for s in both},
+        "gap": gap,
+        "wide": wide,
+    }
     return Claim("e", st, _verdict(len(wide) == len(both)), ev)
 
 
 def _claim_f(metrics, both, why_missing) -> Claim:
-    st = ("Neither controller regulates depth (z) and yaw (psi), and the LB PID regulates more degrees "
-          f"of freedom than the naive PID (here: a DOF is regulated when its mean |error| over the "
-          f"last 10 % of the steps is below {REGULATED_TOL:g} m or rad, averaged over the episodes).")
+    st = (
+        "Neither controller regulates depth (z) and yaw (psi), and the LB PID regulates more degrees "
+        f"of freedom than the naive PID (here: a DOF is regulated when its mean |error| over the "
+        f"last 10 % of the steps is below {REGULATED_TOL:g} m or rad, averaged over the episodes)."
+    )
     have = [s for s in both if all("final_abs_error_per_dof" in metrics[s][c] for c in ("naive", "lb"))]
     if why_missing or not have:
-        return Claim("f", st, NOT_TESTABLE, note=why_missing or
-                     "needs the per-DOF final errors (final_abs_error_per_dof) of both controllers")
-    err = {s: {c: [float(e) for e in metrics[s][c]["final_abs_error_per_dof"]] for c in ("naive", "lb")}
-           for s in have}
+        return Claim(
+            "f",
+            st,
+            NOT_TESTABLE,
+            note=why_missing
+            or "needs the per-DOF final errors (final_abs_error_per_dof) of both controllers",
+        )
+    err = {
+        s: {c: [float(e) for e in metrics[s][c]["final_abs_error_per_dof"]] for c in ("naive", "lb")}
+        for s in have
+    }
     reg = {s: {c: [d for d, e in zip(DOFS, err[s][c]) if e < REGULATED_TOL] for c in err[s]} for s in have}
     z_psi_bad = all("z" not in reg[s][c] and "psi" not in reg[s][c] for s in have for c in reg[s])
     more = all(len(reg[s]["lb"]) > len(reg[s]["naive"]) for s in have)
-    ev = {"scenarios": have, "final_abs_error": err, "regulated": reg, "z_psi_unregulated": z_psi_bad,
-          "lb_regulates_more": more}
+    ev = {
+        "scenarios": have,
+        "final_abs_error": err,
+        "regulated": reg,
+        "z_psi_unregulated": z_psi_bad,
+        "lb_regulates_more": more,
+    }
     return Claim("f", st, _verdict(z_psi_bad and more), ev)

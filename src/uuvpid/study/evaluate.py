@@ -13,7 +13,8 @@ final_mse, ..., episodes, steps}}}``) and ``timeseries.npz`` with, for each ``{s
 ``eta`` (E, T+1, 6), ``V``, ``V_dot``, ``V_next`` (E, T), ``paper_ok``, ``rigorous_ok``, ``state_ok``
 (E, T) bool, ``margins`` (E, T, 5), ``lmin_PQ`` (E, T, 2), ``alpha`` (E, T), all float32 except the
 flags. Besides the keys of docs/training_and_evaluation.md, ``metrics.json`` carries diagnostics:
-``P_posdef_pct`` and ``Q_posdef_pct`` (% of steps with sym(P) of V, and the local V_dot form Q, positive definite) and
+``P_posdef_pct`` and ``Q_posdef_pct`` (% of steps with sym(P) of V, and the local V_dot form Q,
+positive definite) and
 ``fd_sign_agreement_pct`` (analytic V_dot vs the frozen-gain finite difference).
 
 Divergence is a result: an episode whose state leaves the bounds of `uuvpid.control.closed_loop` stops
@@ -56,8 +57,15 @@ from ..physics.scenarios import Episodes, sample_episodes
 from ..physics.vehicle import load_vehicle
 from .metrics import NON_CONTROLLER_KEYS, add_paired_statistics, episode_metrics, squared_error, summarize
 
-__all__ = ["CompiledController", "EvalResult", "StepController", "evaluate", "make_controller",
-           "pick_tuned", "step_rollout"]
+__all__ = [
+    "CompiledController",
+    "EvalResult",
+    "StepController",
+    "evaluate",
+    "make_controller",
+    "pick_tuned",
+    "step_rollout",
+]
 
 TRAINED = tuple(VARIANTS)
 
@@ -123,12 +131,16 @@ def make_controller(name: str, policies: dict, deterministic: bool = False):
 def _default_pid(config: Config) -> ActionPID:
     """The gain map a step controller's actions go through: the config's policy settings."""
     pc = config.policy
-    return ActionPID(make_P(pc.P_kind, pc.P_seed, pc.P_max_cond), alpha_mode=pc.alpha_mode,
-                     positive_actions=pc.positive_actions)
+    return ActionPID(
+        make_P(pc.P_kind, pc.P_seed, pc.P_max_cond),
+        alpha_mode=pc.alpha_mode,
+        positive_actions=pc.positive_actions,
+    )
 
 
-def step_rollout(plant, controller, episodes: Episodes, *, pid: ActionPID, model=None,
-                 dt: float, substeps: int) -> RolloutLog:
+def step_rollout(
+    plant, controller, episodes: Episodes, *, pid: ActionPID, model=None, dt: float, substeps: int
+) -> RolloutLog:
     """Run a `StepController` on B episodes of T steps through `LoopStepper`, logging as `rollout`.
 
     Parameters
@@ -157,20 +169,29 @@ def step_rollout(plant, controller, episodes: Episodes, *, pid: ActionPID, model
     B, T = episodes.batch, episodes.steps
     loop = LoopStepper(plant, pid, B, model=model, dt=dt, substeps=substeps)
     obs = loop.reset(episodes)
-    log = {"eta": np.empty((B, T + 1, 6)), "nu": np.empty((B, T + 1, 6)),
-           "tau_cmd": np.empty((B, T, 6)), "action": np.empty((B, T, N_ACTION)),
-           "alpha": np.empty((B, T)), "V": np.empty((B, T)), "V_dot": np.empty((B, T)),
-           "V_next": np.empty((B, T)), "margins": np.empty((B, T, 5)),
-           "lmin_PQ": np.empty((B, T, 2)), "paper_ok": np.empty((B, T), np.bool_)}
+    log = {
+        "eta": np.empty((B, T + 1, 6)),
+        "nu": np.empty((B, T + 1, 6)),
+        "tau_cmd": np.empty((B, T, 6)),
+        "action": np.empty((B, T, N_ACTION)),
+        "alpha": np.empty((B, T)),
+        "V": np.empty((B, T)),
+        "V_dot": np.empty((B, T)),
+        "V_next": np.empty((B, T)),
+        "margins": np.empty((B, T, 5)),
+        "lmin_PQ": np.empty((B, T, 2)),
+        "paper_ok": np.empty((B, T), np.bool_),
+    }
     log["eta"][:, 0], log["nu"][:, 0] = loop.eta, loop.nu
     for k in range(T):
         a = np.asarray(controller.act(obs), dtype=float)
         if a.shape != (B, N_ACTION):
-            raise ValueError(f"controller {getattr(controller, 'name', type(controller).__name__)!r}: "
-                             f"act() returned shape {a.shape}, expected ({B}, {N_ACTION})")
+            raise ValueError(
+                f"controller {getattr(controller, 'name', type(controller).__name__)!r}: "
+                f"act() returned shape {a.shape}, expected ({B}, {N_ACTION})"
+            )
         info = loop.step(a, metrics=True)
-        for key in ("tau_cmd", "action", "alpha", "V", "V_dot", "V_next", "margins", "lmin_PQ",
-                    "paper_ok"):
+        for key in ("tau_cmd", "action", "alpha", "V", "V_dot", "V_next", "margins", "lmin_PQ", "paper_ok"):
             log[key][:, k] = info[key]
         log["eta"][:, k + 1], log["nu"][:, k + 1] = loop.eta, loop.nu
         if k + 1 < T:
@@ -179,11 +200,10 @@ def step_rollout(plant, controller, episodes: Episodes, *, pid: ActionPID, model
     bad = d >= 0
     if bad.any():  # as `rollout`: NaN (flags False) from the diverged state d on
         for b in np.flatnonzero(bad):
-            for key in ("eta", "nu", "tau_cmd", "action", "alpha", "V", "V_dot", "margins",
-                        "lmin_PQ"):
-                log[key][b, d[b]:] = np.nan
-            log["V_next"][b, max(d[b] - 1, 0):] = np.nan
-            log["paper_ok"][b, d[b]:] = False
+            for key in ("eta", "nu", "tau_cmd", "action", "alpha", "V", "V_dot", "margins", "lmin_PQ"):
+                log[key][b, d[b] :] = np.nan
+            log["V_next"][b, max(d[b] - 1, 0) :] = np.nan
+            log["paper_ok"][b, d[b] :] = False
     with np.errstate(invalid="ignore"):
         cost = np.sum(squared_error(log["eta"][:, 1:]), axis=1)
     cost[bad] = np.inf
@@ -199,10 +219,17 @@ class EvalResult:
     wall_s: float
 
 
-def evaluate(config: Config, policies: dict | None = None,
-             out_dir: str | Path | None = None, *, controllers=None, scenarios=None,
-             progress: bool = False, floor: bool | None = None,
-             raise_if_all_diverged: bool = True) -> EvalResult:
+def evaluate(
+    config: Config,
+    policies: dict | None = None,
+    out_dir: str | Path | None = None,
+    *,
+    controllers=None,
+    scenarios=None,
+    progress: bool = False,
+    floor: bool | None = None,
+    raise_if_all_diverged: bool = True,
+) -> EvalResult:
     """Evaluate the configured controllers on the configured scenarios.
 
     Parameters
@@ -234,14 +261,25 @@ def evaluate(config: Config, policies: dict | None = None,
     scenarios = tuple(scenarios or config.evaluate.scenarios)
     for s in scenarios:
         config.scenario(s)  # validates the name
-    ctrls = {c: (make_controller(c, policies, config.policy.deterministic) if obj is None
-                 else resolve_controller(obj, variant=c, argument=f"controller {c!r}"))
-             for c, obj in controllers.items()}
-    pids = {c: getattr(obj, "pid", None) or _default_pid(config)  # the gain maps of step controllers
-            for c, obj in ctrls.items() if _is_step(obj)}
+    ctrls = {
+        c: (
+            make_controller(c, policies, config.policy.deterministic)
+            if obj is None
+            else resolve_controller(obj, variant=c, argument=f"controller {c!r}")
+        )
+        for c, obj in controllers.items()
+    }
+    pids = {
+        c: getattr(obj, "pid", None) or _default_pid(config)  # the gain maps of step controllers
+        for c, obj in ctrls.items()
+        if _is_step(obj)
+    }
     # which certified variant 'tuned' stands for (its controller object is renamed 'tuned')
-    tuned_variant = (str(resolve_controller(policies["tuned"], variant="tuned").name)
-                     if "tuned" in ctrls and "tuned" in policies else None)
+    tuned_variant = (
+        str(resolve_controller(policies["tuned"], variant="tuned").name)
+        if "tuned" in ctrls and "tuned" in policies
+        else None
+    )
     plant = load_vehicle(config.vehicle.plant)
     model = load_vehicle(config.vehicle.model)
     E, T = config.evaluate.episodes, config.evaluate.steps
@@ -254,19 +292,37 @@ def evaluate(config: Config, policies: dict | None = None,
     n_runs = n_diverged = 0
     bar = tqdm(total=len(scenarios) * len(ctrls), desc="evaluate", disable=not progress, leave=False)
     for sname in scenarios:
-        ep = sample_episodes(config.scenario(sname), E, T, plant.n_thrusters,
-                             np.random.default_rng(np.random.SeedSequence([config.seed, 1]).spawn(1)[0]),
-                             config.sim.dt)
+        ep = sample_episodes(
+            config.scenario(sname),
+            E,
+            T,
+            plant,  # its limits scale the noise
+            np.random.default_rng(np.random.SeedSequence([config.seed, 1]).spawn(1)[0]),
+            config.sim.dt,
+        )
         metrics[sname] = {}
         for cname, ctrl in ctrls.items():
             if cname in pids:
-                r = step_rollout(plant, ctrl, ep, pid=pids[cname], model=model, dt=config.sim.dt,
-                                 substeps=config.sim.substeps)
+                r = step_rollout(
+                    plant,
+                    ctrl,
+                    ep,
+                    pid=pids[cname],
+                    model=model,
+                    dt=config.sim.dt,
+                    substeps=config.sim.substeps,
+                )
             else:
-                r = rollout(plant, ctrl.kernel(E), ep, model=model, log=2, dt=config.sim.dt,
-                            substeps=config.sim.substeps)
-            per = episode_metrics(r.eta, r.V, r.V_dot, r.paper_ok, r.margins,
-                                  diverged_step=r.diverged_step)
+                r = rollout(
+                    plant,
+                    ctrl.kernel(E),
+                    ep,
+                    model=model,
+                    log=2,
+                    dt=config.sim.dt,
+                    substeps=config.sim.substeps,
+                )
+            per = episode_metrics(r.eta, r.V, r.V_dot, r.paper_ok, r.margins, diverged_step=r.diverged_step)
             n_runs += E
             n_diverged += int(np.sum(r.diverged))
             metrics[sname][cname] = summarize(per, T)
@@ -275,10 +331,17 @@ def evaluate(config: Config, policies: dict | None = None,
                 metrics[sname][cname]["variant"] = tuned_variant
             f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
             series[f"{sname}__{cname}"] = {
-                "eta": f32(r.eta), "V": f32(r.V), "V_dot": f32(r.V_dot), "V_next": f32(r.V_next),
-                "lmin_PQ": f32(r.lmin_PQ), "alpha": f32(r.alpha),
-                "margins": f32(r.margins), "paper_ok": r.paper_ok, "rigorous_ok": r.rigorous_ok,
-                "state_ok": r.state_stable}
+                "eta": f32(r.eta),
+                "V": f32(r.V),
+                "V_dot": f32(r.V_dot),
+                "V_next": f32(r.V_next),
+                "lmin_PQ": f32(r.lmin_PQ),
+                "alpha": f32(r.alpha),
+                "margins": f32(r.margins),
+                "paper_ok": r.paper_ok,
+                "rigorous_ok": r.rigorous_ok,
+                "state_ok": r.state_stable,
+            }
             bar.update(1)
         if config.evaluate.floor if floor is None else floor:
             from .floor import thrust_floor
@@ -287,24 +350,31 @@ def evaluate(config: Config, policies: dict | None = None,
             # (nominal and sensor noise) share their floor, solved once
             key = (ep.eta0.tobytes(), ep.nu0.tobytes(), ep.current.tobytes())
             if key not in floors:
-                floors[key] = thrust_floor(plant, ep, steps=T, dt=config.sim.dt,
-                                           horizon=config.evaluate.floor_horizon)
+                floors[key] = thrust_floor(
+                    plant, ep, steps=T, dt=config.sim.dt, horizon=config.evaluate.floor_horizon
+                )
             fl = floors[key]
             ok = np.isfinite(fl.mse)  # NaN: the QP solver gave up on that episode
             nan_or = lambda x: float(x) if np.isfinite(x) else None  # noqa: E731
             metrics[sname]["floor"] = {
                 "mse": nan_or(np.mean(fl.mse[ok])) if ok.any() else None,
                 "mse_std": nan_or(np.std(fl.mse[ok])) if ok.any() else None,
-                "mse_per_episode": [nan_or(x) for x in fl.mse], "horizon": int(fl.horizon),
+                "mse_per_episode": [nan_or(x) for x in fl.mse],
+                "horizon": int(fl.horizon),
                 "saturated_pct": nan_or(np.mean(fl.saturated_pct[ok])) if ok.any() else None,
-                "unsolved": int(np.sum(~ok)), "episodes": int(E), "steps": int(T),
-                "note": "idealised thrust-limited bound (open loop, linearised at rest), not a controller"}
+                "unsolved": int(np.sum(~ok)),
+                "episodes": int(E),
+                "steps": int(T),
+                "note": "idealised thrust-limited bound (open loop, linearised at rest), not a controller",
+            }
         add_paired_statistics(metrics[sname])
     bar.close()
     if raise_if_all_diverged and n_runs and n_diverged == n_runs:
-        raise ValueError(f"every episode diverged ({n_runs} episodes of {len(ctrls)} controller(s) on "
-                         f"{len(scenarios)} scenario(s), plant {config.vehicle.plant}): the state left "
-                         "the bounds of uuvpid.control.closed_loop; nothing to evaluate")
+        raise ValueError(
+            f"every episode diverged ({n_runs} episodes of {len(ctrls)} controller(s) on "
+            f"{len(scenarios)} scenario(s), plant {config.vehicle.plant}): the state left "
+            "the bounds of uuvpid.control.closed_loop; nothing to evaluate"
+        )
     wall = time.perf_counter() - t0
     if out_dir is not None:
         write_results(out_dir, metrics, series)
@@ -323,19 +393,25 @@ def _diagnostics(r) -> dict:
     if not np.all(np.isfinite(V)):
         return {}
     fd = (V_next - V) / r.dt
-    return {"P_posdef_pct": float(100 * np.mean(lmin[..., 0] > 0)),
-            "Q_posdef_pct": float(100 * np.mean(lmin[..., 1] > 0)),
-            "fd_sign_agreement_pct": float(100 * np.mean(np.sign(V_dot) == np.sign(fd)))}
+    return {
+        "P_posdef_pct": float(100 * np.mean(lmin[..., 0] > 0)),
+        "Q_posdef_pct": float(100 * np.mean(lmin[..., 1] > 0)),
+        "fd_sign_agreement_pct": float(100 * np.mean(np.sign(V_dot) == np.sign(fd))),
+    }
 
 
 def write_results(out_dir: str | Path, metrics: dict, series: dict) -> None:
     """Write ``metrics.json`` and ``timeseries.npz`` (the layout `uuvpid plot` reads)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "metrics.json",
-                      json.dumps(_strict_json(metrics), indent=2, allow_nan=False) + "\n")
-    atomic_savez(out / "timeseries.npz", compressed=True,
-                 **{f"{k}__{f}": v for k, d in series.items() for f, v in d.items()})
+    atomic_write_text(
+        out / "metrics.json", json.dumps(_strict_json(metrics), indent=2, allow_nan=False) + "\n"
+    )
+    atomic_savez(
+        out / "timeseries.npz",
+        compressed=True,
+        **{f"{k}__{f}": v for k, d in series.items() for f, v in d.items()},
+    )
 
 
 def _strict_json(x):
@@ -355,9 +431,13 @@ def _strict_json(x):
 
 def merge_results(a: EvalResult, metrics: dict, series: dict) -> EvalResult:
     """Add another controller's metrics and time series (same scenarios) to an evaluation."""
-    m = {s: {**a.metrics.get(s, {}), **{c: v for c, v in metrics.get(s, {}).items()
-                                        if c not in NON_CONTROLLER_KEYS}}
-         for s in {**a.metrics, **metrics}}
+    m = {
+        s: {
+            **a.metrics.get(s, {}),
+            **{c: v for c, v in metrics.get(s, {}).items() if c not in NON_CONTROLLER_KEYS},
+        }
+        for s in {**a.metrics, **metrics}
+    }
     return EvalResult(metrics=m, timeseries={**a.timeseries, **series}, wall_s=a.wall_s)
 
 

@@ -19,14 +19,15 @@ period and discretised exactly (`discretize`, matrix exponential of the augmente
 
     x_{k+1} = Ad x_k + Bd f_k + Cd c_k.
 
-Problem: minimise sum_{k=1..H} 1/6 ||eta_k||^2 over f_0 .. f_{H-1}, |f_k,i| <= max_thrust_i. The
-episode's floor MSE is that sum divided by the episode length T.
+Problem: minimise sum_{k=1..H} 1/6 ||eta_k||^2 over f_0 .. f_{H-1}, -max_thrust_reverse_i <= f_k,i
+<= max_thrust_i (asymmetric thrusters, docs/vehicle_model.md §9). The episode's floor MSE is that
+sum divided by the episode length T.
 
 Approximations (all idealisations; the floor is a yardstick, not a strict bound on the real plant)
 --------------
 - linearised at rest (eta = 0, nu = 0: J = I; the current's Jacobian is dropped, its force at rest
   is kept in c_k); no Coriolis terms and no quadratic damping in the dynamics matrix;
-- no rotor lag: thrust equals the command, clipped per thruster at its max_thrust;
+- no rotor lag: thrust equals the command, clipped per thruster to its limits;
 - zero-order hold at the control period dt (0.05 s) for thrust and current;
 - horizon H = min(400, T) control steps, the error after the horizon counted as zero;
 - omniscient: the true initial state and the episode's whole current are known in advance;
@@ -36,7 +37,8 @@ Approximations (all idealisations; the floor is a yardstick, not a strict bound 
 How it is solved, and why so
 ----------------------------
 As the sparse optimal-control QP: variables z = [x_1 .. x_H, u_0 .. u_{H-1}] with u = f / max_thrust
-in [-1, 1], cost 1/2 z^T P z (P = 1/3 on the eta entries: 1/2 P = 1/6 per step), the dynamics
+in [-max_thrust_reverse / max_thrust, 1],
+cost 1/2 z^T P z (P = 1/3 on the eta entries: 1/2 P = 1/6 per step), the dynamics
 x_{k+1} = Ad x_k + Bs u_k + Cd c_k as equality constraints and the box as inequalities; solved by
 the interior-point solver Clarabel (`clarabel`, a well-kept conic solver) to a relative duality gap
 of 1e-9. Its dual objective is a certified lower bound: ``mse_lower <= exact floor <= mse``.
@@ -61,68 +63,14 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
+from ..physics.capacity import linearize_at_rest, restoring_stiffness
 from ..physics.dynamics import state_derivative
 from ..physics.vehicle import load_vehicle
 
 __all__ = ["FloorResult", "discretize", "linearize_at_rest", "restoring_stiffness", "thrust_floor"]
 
-_SAT_RTOL = 1e-9  # |f| >= (1 - this) max_thrust counts as "at a limit"
+_SAT_RTOL = 1e-9  # f >= (1 - this) max_thrust or f <= -(1 - this) max_thrust_reverse: "at a limit"
 _GAP_REL = 1e-9  # Clarabel's relative duality-gap tolerance
-
-
-def restoring_stiffness(vehicle) -> np.ndarray:
-    """Stiffness G = dg/deta of the restoring forces at eta = 0 (Fossen 2011, eq. 4.6), (6, 6).
-
-    Only roll and pitch give restoring forces; g does not depend on x, y, z or psi. Rows: force
-    [N] and moment [N m]; columns: per m (zero) and per rad.
-    """
-    v = load_vehicle(vehicle)
-    W, B = v.weight, v.buoyancy
-    gx, gy, gz = v.cog * W - v.cob * B  # r_g W - r_b B [N m]
-    # g = [(W-B) s_th, -(W-B) c_th s_ph, -(W-B) c_th c_ph, -gy c_th c_ph + gz c_th s_ph,
-    #      gz s_th + gx c_th c_ph, -gx c_th s_ph - gy s_th]; at 0: d s_th = d th, d(c_th s_ph) = d ph,
-    # and c_th c_ph is stationary.
-    G = np.zeros((6, 6))
-    G[0, 4] = W - B
-    G[1, 3] = -(W - B)
-    G[3, 3] = gz
-    G[4, 4] = gz
-    G[5, 3] = -gx
-    G[5, 4] = -gy
-    return G
-
-
-def linearize_at_rest(vehicle) -> tuple[np.ndarray, np.ndarray]:
-    """Continuous-time linearisation of the plant at rest, with zero current.
-
-    x = [eta, nu] (NED pose m, rad; body velocity m/s, rad/s), input f = thruster forces [N]:
-
-        x_dot = A x + B f (+ the affine term at rest, see the module docstring)
-        A = [[0, I], [-M^-1 G, -M^-1 D_lin]],   B = [0; M^-1 B_thr]
-
-    At nu = 0 the Coriolis terms (quadratic in nu) and the quadratic damping (|nu| nu) have zero
-    Jacobian, and d(J(eta) nu)/d eta = 0, d(J(eta) nu)/d nu = J(0) = I.
-
-    Parameters
-    ----------
-    vehicle : Vehicle or str
-        A `Vehicle` or a built-in name / TOML path (`uuvpid.physics.vehicle.load_vehicle`).
-
-    Returns
-    -------
-    A : ndarray, shape (12, 12)
-        [1/s, 1/s^2 and 1/s blocks].
-    B : ndarray, shape (12, n)
-        n = number of thrusters [(m/s^2)/N, (rad/s^2)/N].
-    """
-    v = load_vehicle(vehicle)
-    A = np.zeros((12, 12))
-    A[:6, 6:] = np.eye(6)
-    A[6:, :6] = -v.M_inv @ restoring_stiffness(v)
-    A[6:, 6:] = -v.M_inv @ v.D_lin
-    B = np.zeros((12, v.n_thrusters))
-    B[6:] = v.M_inv @ v.allocation
-    return A, B
 
 
 def discretize(A, B, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -207,17 +155,25 @@ def _qp(Ad: np.ndarray, Bs: np.ndarray, H: int):
     return P, sp.vstack([Aeq, Abox], format="csc"), nx * H, 2 * n * H
 
 
-def _solve_qp(P, A, n_eq: int, n_box: int, beq: np.ndarray):
-    """Solve one episode's QP; returns (z, primal cost, dual cost) with costs = 1/2 z^T P z."""
+def _solve_qp(P, A, n_eq: int, n_box: int, beq: np.ndarray, box: np.ndarray | None = None):
+    """Solve one episode's QP; returns (z, primal cost, dual cost) with costs = 1/2 z^T P z.
+
+    ``box`` (n_box,): the right-hand sides of the box rows [u <= 1; -u <= r] (default all ones)."""
     import clarabel
 
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     settings.tol_gap_rel = _GAP_REL
     settings.tol_gap_abs = 1e-14
-    solver = clarabel.DefaultSolver(P, np.zeros(P.shape[0]), A, np.concatenate([beq, np.ones(n_box)]),
-                                    [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(n_box)],
-                                    settings)
+    box = np.ones(n_box) if box is None else box
+    solver = clarabel.DefaultSolver(
+        P,
+        np.zeros(P.shape[0]),
+        A,
+        np.concatenate([beq, box]),
+        [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(n_box)],
+        settings,
+    )
     sol = solver.solve()
     if str(sol.status) not in ("Solved", "AlmostSolved"):
         return None, math.nan, math.nan  # e.g. a vehicle whose forces at rest dwarf its thrust
@@ -230,8 +186,9 @@ def _check_int(value, name: str, low: int = 1) -> int:
     return int(value)
 
 
-def thrust_floor(vehicle, episodes, steps: int | None = None, dt: float = 0.05,
-                 horizon: int = 400) -> FloorResult:
+def thrust_floor(
+    vehicle, episodes, steps: int | None = None, dt: float = 0.05, horizon: int = 400
+) -> FloorResult:
     """The thrust-limited floor of every episode: best open-loop thrust on the linearised plant.
 
     See the module docstring for the model, its approximations and how the problem is solved.
@@ -288,32 +245,38 @@ def thrust_floor(vehicle, episodes, steps: int | None = None, dt: float = 0.05,
     if T > T_ep:
         raise ValueError(f"steps: {T} exceeds the episodes' length {T_ep}")
     H = min(_check_int(horizon, "horizon"), T)
-    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating)) or not (
-            math.isfinite(dt) and dt > 0):
+    if (
+        isinstance(dt, bool)
+        or not isinstance(dt, (int, float, np.floating))
+        or not (math.isfinite(dt) and dt > 0)
+    ):
         raise ValueError(f"dt: expected a finite number > 0, got {dt!r}")
 
     n = v.n_thrusters
-    fmax = np.array([t.max_thrust for t in v.thrusters])
+    fmax = v.max_thrust
+    rev = v.max_thrust_reverse / fmax  # the lower box bound of u = f / fmax is -rev (1 if symmetric)
     A, B = linearize_at_rest(v)
     Bc = np.zeros((12, 6))
     Bc[6:] = np.eye(6)  # c enters nu_dot directly
     Ad, Bdc = discretize(A, np.hstack([B, Bc]), float(dt))
     Bd, Cd = Bdc[:, :n], Bdc[:, n:]
     # affine term c_k at rest with each step's current
-    c = state_derivative(v, np.zeros((E * H, 6)), np.zeros(6), np.zeros(6),
-                         current=current[:, :H].reshape(E * H, 3))[1].reshape(E, H, 6)
+    c = state_derivative(
+        v, np.zeros((E * H, 6)), np.zeros(6), np.zeros(6), current=current[:, :H].reshape(E * H, 3)
+    )[1].reshape(E, H, 6)
     x0 = np.hstack([eta0, nu0])
     P, Aqp, n_eq, n_box = _qp(Ad, Bd * fmax, H)  # shared by the episodes; only b changes
+    box = np.concatenate([np.ones(n * H), np.tile(rev, H)])  # u_k <= 1, -u_k <= rev (k-major)
     thrust = np.empty((E, H, n))
     lower = np.empty(E)
     for e in range(E):
         beq = c[e] @ Cd.T  # (H, 12): x_{k+1} - Ad x_k - Bs u_k = Cd c_k, with Ad x_0 in the first
         beq[0] += Ad @ x0[e]
-        z, _, dual = _solve_qp(P, Aqp, n_eq, n_box, beq.ravel())
+        z, _, dual = _solve_qp(P, Aqp, n_eq, n_box, beq.ravel(), box)
         if z is None:  # the solver gave up: no floor for this episode (NaN), the others go on
             thrust[e], lower[e] = np.nan, np.nan
             continue
-        thrust[e] = np.clip(z[12 * H:].reshape(H, n), -1.0, 1.0) * fmax
+        thrust[e] = np.clip(z[12 * H :].reshape(H, n), -rev, 1.0) * fmax
         lower[e] = max(dual, 0.0)  # sum e2 at the dual point: a certified lower bound
     # the reported trajectory: the discrete model under the returned thrust, all episodes at once
     x = x0.copy()
@@ -321,6 +284,14 @@ def thrust_floor(vehicle, episodes, steps: int | None = None, dt: float = 0.05,
     for k in range(H):
         x = x @ Ad.T + thrust[:, k] @ Bd.T + c[:, k] @ Cd.T
         e2[:, k] = np.mean(x[:, :6] ** 2, axis=1)
-    sat = 100.0 * np.mean(np.abs(thrust) >= (1.0 - _SAT_RTOL) * fmax, axis=(1, 2))
-    return FloorResult(mse=e2.sum(axis=1) / T, e2=e2, thrust=thrust, horizon=int(H), steps=int(T),
-                       saturated_pct=sat, mse_lower=np.minimum(lower / T, e2.sum(axis=1) / T))
+    at_limit = (thrust >= (1.0 - _SAT_RTOL) * fmax) | (thrust <= -(1.0 - _SAT_RTOL) * v.max_thrust_reverse)
+    sat = 100.0 * np.mean(at_limit, axis=(1, 2))
+    return FloorResult(
+        mse=e2.sum(axis=1) / T,
+        e2=e2,
+        thrust=thrust,
+        horizon=int(H),
+        steps=int(T),
+        saturated_pct=sat,
+        mse_lower=np.minimum(lower / T, e2.sum(axis=1) / T),
+    )

@@ -33,11 +33,25 @@ import numpy as np
 from ..constants import RIGOROUS_TOL
 from ..physics.angles import wrap
 
-__all__ = ["METRIC_KEYS", "NON_CONTROLLER_KEYS", "RIGOROUS_TOL", "add_paired_statistics",
-           "controllers_of", "episode_metrics", "running_pct", "squared_error", "summarize"]
+__all__ = [
+    "METRIC_KEYS",
+    "NON_CONTROLLER_KEYS",
+    "RIGOROUS_TOL",
+    "add_paired_statistics",
+    "controllers_of",
+    "episode_metrics",
+    "running_pct",
+    "squared_error",
+    "summarize",
+]
 
-METRIC_KEYS = ("mse", "final_mse", "state_stability_pct", "param_stability_paper_pct",
-               "param_stability_rigorous_pct")
+METRIC_KEYS = (
+    "mse",
+    "final_mse",
+    "state_stability_pct",
+    "param_stability_paper_pct",
+    "param_stability_rigorous_pct",
+)
 # entries of a scenario in metrics.json that are not controllers
 NON_CONTROLLER_KEYS = frozenset({"floor"})
 
@@ -60,8 +74,9 @@ def running_pct(flags: np.ndarray) -> np.ndarray:
     return 100.0 * np.cumsum(f, axis=-1) / np.arange(1, f.shape[-1] + 1)
 
 
-def episode_metrics(eta, V=None, V_dot=None, paper_ok=None, margins=None,
-                    final_frac: float = 0.1, diverged_step=None) -> dict[str, np.ndarray]:
+def episode_metrics(
+    eta, V=None, V_dot=None, paper_ok=None, margins=None, final_frac: float = 0.1, diverged_step=None
+) -> dict[str, np.ndarray]:
     """Metrics of each episode.
 
     Parameters
@@ -104,14 +119,18 @@ def _episode_metrics(eta, V, V_dot, paper_ok, margins, final_frac) -> dict[str, 
     n_final = max(1, int(round(final_frac * T)))
     nan = np.full(E, np.nan)
     out = {"mse": e2.mean(axis=1), "final_mse": e2[:, -n_final:].mean(axis=1)}
-    out["state_stability_pct"] = (100.0 * np.mean((np.asarray(V) > 0) & (np.asarray(V_dot) < 0), axis=1)
-                                  if V is not None and V_dot is not None else nan)
-    out["param_stability_paper_pct"] = (100.0 * np.mean(paper_ok, axis=1) if paper_ok is not None else nan)
+    out["state_stability_pct"] = (
+        100.0 * np.mean((np.asarray(V) > 0) & (np.asarray(V_dot) < 0), axis=1)
+        if V is not None and V_dot is not None
+        else nan
+    )
+    out["param_stability_paper_pct"] = 100.0 * np.mean(paper_ok, axis=1) if paper_ok is not None else nan
     out["param_stability_rigorous_pct"] = (
         100.0 * np.mean(np.all(np.asarray(margins) > RIGOROUS_TOL, axis=-1), axis=1)
-        if margins is not None else nan)
-    out["min_margin"] = (np.min(np.asarray(margins, dtype=float), axis=(1, 2))
-                         if margins is not None else nan)
+        if margins is not None
+        else nan
+    )
+    out["min_margin"] = np.min(np.asarray(margins, dtype=float), axis=(1, 2)) if margins is not None else nan
     e = np.abs(np.concatenate([eta[:, 1:, :3], wrap(eta[:, 1:, 3:])], axis=-1))
     out["final_abs_error_per_dof"] = e[:, -n_final:].mean(axis=1)  # (E, 6)
     return {k: np.array(v, dtype=float) for k, v in out.items()}  # writable copies
@@ -137,15 +156,23 @@ def add_paired_statistics(per_scenario: dict, reference: str = "naive") -> dict:
             r = a[both] / b[both] if not both.all() else a / b
             ok = np.isfinite(r) & (r > 0)
             m[f"paired_vs_{reference}"] = {
-                "gmean_ratio": (float(np.exp(np.mean(np.log(r[ok])))) if r.size and ok.all()
-                                else float("nan")),
+                "gmean_ratio": (
+                    float(np.exp(np.mean(np.log(r[ok])))) if r.size and ok.all() else float("nan")
+                ),
                 "median_ratio": float(np.median(r)) if r.size else float("nan"),
-                "better_episodes": int(np.sum(r < 1)), "episodes": int(r.size)}
+                "better_episodes": int(np.sum(r < 1)),
+                "episodes": int(r.size),
+            }
             if not both.all():
                 m[f"paired_vs_{reference}"]["skipped_diverged"] = int(np.sum(~both))
         fmse, cmse = (floor or {}).get("mse"), m.get("mse")
-        if (c not in NON_CONTROLLER_KEYS and isinstance(fmse, float) and fmse > 0
-                and isinstance(cmse, (int, float)) and np.isfinite(cmse)):
+        if (
+            c not in NON_CONTROLLER_KEYS
+            and isinstance(fmse, float)
+            and fmse > 0
+            and isinstance(cmse, (int, float))
+            and np.isfinite(cmse)
+        ):
             m["mse_over_floor"] = float(cmse / fmse)
     return per_scenario
 
@@ -164,8 +191,7 @@ def summarize(per_episode: dict[str, np.ndarray], steps: int) -> dict[str, float
     means are NaN when every episode diverged; ``episodes`` counts all of them.
     """
     mse = np.asarray(per_episode["mse"], dtype=float)
-    div = (np.asarray(per_episode["diverged"], dtype=bool) if "diverged" in per_episode
-           else ~np.isfinite(mse))
+    div = np.asarray(per_episode["diverged"], dtype=bool) if "diverged" in per_episode else ~np.isfinite(mse)
     keep = ~div
     n_keep = int(np.sum(keep))
 
@@ -182,8 +208,9 @@ def summarize(per_episode: dict[str, np.ndarray], steps: int) -> dict[str, float
         out["min_margin"] = float(np.min(kept(per_episode["min_margin"]))) if n_keep else float("nan")
     if "final_abs_error_per_dof" in per_episode:
         fe = kept(per_episode["final_abs_error_per_dof"])
-        out["final_abs_error_per_dof"] = ([float(x) for x in np.mean(fe, axis=0)] if n_keep
-                                          else [float("nan")] * fe.shape[-1])
+        out["final_abs_error_per_dof"] = (
+            [float(x) for x in np.mean(fe, axis=0)] if n_keep else [float("nan")] * fe.shape[-1]
+        )
     out["mse_per_episode"] = [None if d else float(x) for x, d in zip(mse, div)]
     out["episodes"] = int(len(mse))
     if n_keep < len(mse):

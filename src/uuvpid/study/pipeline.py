@@ -49,8 +49,15 @@ def _quiet(_msg: str) -> None:
     pass
 
 
-def reproduce(config: Config, out: str | Path, *, overwrite: bool = False, progress: bool = False,
-              extra: Sequence[ExtraController] = (), say: Callable[[str], None] = _quiet) -> dict:
+def reproduce(
+    config: Config,
+    out: str | Path,
+    *,
+    overwrite: bool = False,
+    progress: bool = False,
+    extra: Sequence[ExtraController] = (),
+    say: Callable[[str], None] = _quiet,
+) -> dict:
     """Run the study of ``config`` into the run directory ``out``.
 
     Parameters
@@ -83,8 +90,9 @@ def reproduce(config: Config, out: str | Path, *, overwrite: bool = False, progr
     extra = tuple(extra)
     for x in extra:  # checked before hours of training, not after
         if not isinstance(x, ExtraController) or not isinstance(x.name, str):
-            raise ValueError(f"extra: expected objects with a name and train(config, out_dir), got "
-                             f"{type(x).__name__}")
+            raise ValueError(
+                f"extra: expected objects with a name and train(config, out_dir), got {type(x).__name__}"
+            )
     names = [x.name for x in extra]
     clash = sorted({n for n in names if names.count(n) > 1 or n in config.evaluate.controllers})
     if clash:
@@ -98,16 +106,22 @@ def reproduce(config: Config, out: str | Path, *, overwrite: bool = False, progr
     val_cost: dict = {}
     for v in config.trained_variants():
         vc = config.for_variant(v)
-        say(f"[train] {v}: {vc.train.epochs} epochs x {vc.optimizer.name} population x "
-            f"{vc.train.episodes_per_candidate} episode(s) x {vc.train.steps} steps")
+        say(
+            f"[train] {v}: {vc.train.epochs} epochs x {vc.optimizer.name} population x "
+            f"{vc.train.episodes_per_candidate} episode(s) x {vc.train.steps} steps"
+        )
         base = pols.get(vc.policy.residual_base) if vc.policy.residual_base else None
         if vc.policy.residual_base and base is None:
             base = vc.policy.residual_base  # a policy path given in the config
         r = train(config, v, out / "train" / v, overwrite=overwrite, progress=progress, base=base)
         pols[v], train_wall[v], val_cost[v] = r.policy, round(r.wall_s, 2), r.validation_cost
         say(f"        kept the {r.selected} (validation cost {r.validation_cost:.4g}), {r.wall_s:.1f} s")
-    info: dict = {"config": config.name, "config_hash": config.hash(), "seed": config.seed,
-                  "train_wall_s": train_wall}
+    info: dict = {
+        "config": config.name,
+        "config_hash": config.hash(),
+        "seed": config.seed,
+        "train_wall_s": train_wall,
+    }
     if "tuned" in config.evaluate.controllers:
         best = pick_tuned(pols, val_cost)
         if best is None:
@@ -116,15 +130,26 @@ def reproduce(config: Config, out: str | Path, *, overwrite: bool = False, progr
         tdir = out / "train" / "tuned"
         tdir.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(tdir / "policy.npz", (out / "train" / best / "policy.npz").read_bytes())
-        atomic_write_text(tdir / "tuned.json", json.dumps(
-            {"variant": best, "validation_cost": {v: val_cost[v] for v in val_cost if v in
-                                                  ("constant_certified", "residual_certified")}},
-            indent=2) + "\n")
+        atomic_write_text(
+            tdir / "tuned.json",
+            json.dumps(
+                {
+                    "variant": best,
+                    "validation_cost": {
+                        v: val_cost[v] for v in val_cost if v in ("constant_certified", "residual_certified")
+                    },
+                },
+                indent=2,
+            )
+            + "\n",
+        )
         info["tuned_variant"] = best
         say(f"[tuned] {best} (the certified variant with the lower validation cost)")
     ev = config.evaluate
-    say(f"[evaluate] {len(ev.controllers)} controllers x {len(ev.scenarios)} scenarios x "
-        f"{ev.episodes} episodes x {ev.steps} steps" + (" + the thrust-limited floor" if ev.floor else ""))
+    say(
+        f"[evaluate] {len(ev.controllers)} controllers x {len(ev.scenarios)} scenarios x "
+        f"{ev.episodes} episodes x {ev.steps} steps" + (" + the thrust-limited floor" if ev.floor else "")
+    )
     res = evaluate(config, pols, out, progress=progress)
     info["eval_wall_s"] = round(res.wall_s, 2)
     facts = {}
@@ -135,8 +160,9 @@ def reproduce(config: Config, out: str | Path, *, overwrite: bool = False, progr
         ctrl, f = x.train(config, out / "baseline")
         # the study's episodes, without the floor (already there) and without refusing an agent
         # whose every episode diverged: that is its result
-        b = evaluate(config, controllers={x.name: ctrl}, progress=progress, floor=False,
-                     raise_if_all_diverged=False)
+        b = evaluate(
+            config, controllers={x.name: ctrl}, progress=progress, floor=False, raise_if_all_diverged=False
+        )
         res = merge_results(res, b.metrics, b.timeseries)
         facts[x.name] = {**f, "eval_wall_s": round(b.wall_s, 2)}
     if extra:

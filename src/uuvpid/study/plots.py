@@ -29,18 +29,32 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Mapping, Sequence
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ..control import registry as _registry
 from .metrics import controllers_of
 
-__all__ = ["CONTROLLER_COLORS", "FIGURE_DPI", "controller_color", "controller_label",
-           "check_run", "figure_names", "plot_closed_loop", "plot_errors", "plot_mse", "plot_run",
-           "plot_stability", "plot_training_curves", "read_metrics", "read_timeseries", "read_train_logs",
-           "scenario_title"]
+__all__ = [
+    "CONTROLLER_COLORS",
+    "FIGURE_DPI",
+    "controller_color",
+    "controller_label",
+    "check_run",
+    "figure_names",
+    "plot_closed_loop",
+    "plot_errors",
+    "plot_mse",
+    "plot_run",
+    "plot_stability",
+    "plot_training_curves",
+    "read_metrics",
+    "read_timeseries",
+    "read_train_logs",
+    "scenario_title",
+]
 
 FIGURE_DPI = 110
 
@@ -127,8 +141,11 @@ def read_train_logs(train_dir: str | Path) -> dict[str, dict[str, np.ndarray]]:
         if not rows:
             continue
         try:  # an empty cell (e.g. an epoch whose validation cost was not scored) reads as NaN
-            cols = {k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows])
-                    for k in rows[0] if k}
+            cols = {
+                k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows])
+                for k in rows[0]
+                if k
+            }
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{log}: damaged training log ({exc})") from None
         if "epoch" in cols and "best_cost" in cols:
@@ -136,8 +153,13 @@ def read_train_logs(train_dir: str | Path) -> dict[str, dict[str, np.ndarray]]:
     return out
 
 
-def plot_training_curves(logs: Mapping[str, Mapping[str, Sequence[float] | np.ndarray]], ax=None, *,
-                         title: str | None = None, episode_steps: int | None = None):
+def plot_training_curves(
+    logs: Mapping[str, Mapping[str, Sequence[float] | np.ndarray]],
+    ax=None,
+    *,
+    title: str | None = None,
+    episode_steps: int | None = None,
+):
     """Training curves of every variant: best, elite-mean and population-mean cost vs epoch, and the
     validation cost where it was scored (large markers).
 
@@ -160,8 +182,11 @@ def plot_training_curves(logs: Mapping[str, Mapping[str, Sequence[float] | np.nd
     from matplotlib.lines import Line2D
 
     fig, ax = _one_axes(ax, (8.0, 4.6))
-    stats: tuple[tuple[str, Any, str], ...] = (("best_cost", "-", "best candidate"), ("elite_mean_cost", "--", "elite mean"),
-             ("population_mean_cost", ":", "population mean"))
+    stats: tuple[tuple[str, Any, str], ...] = (
+        ("best_cost", "-", "best candidate"),
+        ("elite_mean_cost", "--", "elite mean"),
+        ("population_mean_cost", ":", "population mean"),
+    )
     names = _order(list(logs))
     for v in names:
         d = logs[v]
@@ -170,14 +195,29 @@ def plot_training_curves(logs: Mapping[str, Mapping[str, Sequence[float] | np.nd
             if key in d:
                 y = np.asarray(d[key], dtype=float)
                 y = np.where(np.isfinite(y) & (y > 0), y, np.nan)
-                ax.plot(ep, y, color=controller_color(v), linestyle=ls, linewidth=1.8,
-                        marker="o" if len(ep) <= 30 else None, markersize=3)
+                ax.plot(
+                    ep,
+                    y,
+                    color=controller_color(v),
+                    linestyle=ls,
+                    linewidth=1.8,
+                    marker="o" if len(ep) <= 30 else None,
+                    markersize=3,
+                )
         if "validation_cost" in d:
             y = np.asarray(d["validation_cost"], dtype=float)
             ok = np.isfinite(y) & (y > 0)
             if ok.any():
-                ax.plot(ep[ok], y[ok], color=controller_color(v), linestyle="none", marker="D",
-                        markersize=5, markeredgecolor="white", markeredgewidth=0.6)
+                ax.plot(
+                    ep[ok],
+                    y[ok],
+                    color=controller_color(v),
+                    linestyle="none",
+                    marker="D",
+                    markersize=5,
+                    markeredgecolor="white",
+                    markeredgewidth=0.6,
+                )
     ax.set_yscale("log")
     ax.set_xlabel("epoch (generation of the optimiser)")
     per = f"{episode_steps}-step" if episode_steps else "training"
@@ -186,14 +226,16 @@ def plot_training_curves(logs: Mapping[str, Mapping[str, Sequence[float] | np.nd
     ax.grid(True, which="major", alpha=0.35)
     ax.grid(True, which="minor", alpha=0.12)
     if len(names):
-        h1 = [Line2D([], [], color=controller_color(v), linewidth=2.2, label=controller_label(v))
-              for v in names]
-        h2 = [Line2D([], [], color="0.3", linestyle=ls, linewidth=1.8, label=lab)
-              for _, ls, lab in stats]
-        if any(np.isfinite(np.asarray(logs[v].get("validation_cost", [np.nan]), float)).any()
-               for v in names):
-            h2.append(Line2D([], [], color="0.3", linestyle="none", marker="D", markersize=5,
-                             label="validation cost"))
+        h1 = [
+            Line2D([], [], color=controller_color(v), linewidth=2.2, label=controller_label(v)) for v in names
+        ]
+        h2 = [Line2D([], [], color="0.3", linestyle=ls, linewidth=1.8, label=lab) for _, ls, lab in stats]
+        if any(np.isfinite(np.asarray(logs[v].get("validation_cost", [np.nan]), float)).any() for v in names):
+            h2.append(
+                Line2D(
+                    [], [], color="0.3", linestyle="none", marker="D", markersize=5, label="validation cost"
+                )
+            )
         leg = ax.legend(handles=h1, title="variant", loc="upper right", fontsize=8, title_fontsize=8)
         ax.add_artist(leg)
         ax.legend(handles=h2, title="statistic", loc="upper center", fontsize=8, title_fontsize=8)
@@ -208,8 +250,14 @@ def _eta_of(v) -> np.ndarray:
     return np.asarray(v["eta"] if isinstance(v, Mapping) else v, dtype=float)
 
 
-def plot_mse(series: Mapping[str, Mapping[str, np.ndarray]], scenario: str, ax=None, *, dt: float = 0.05,
-             band: tuple[float, float] = (25.0, 75.0)):
+def plot_mse(
+    series: Mapping[str, Mapping[str, np.ndarray]],
+    scenario: str,
+    ax=None,
+    *,
+    dt: float = 0.05,
+    band: tuple[float, float] = (25.0, 75.0),
+):
     """Squared setpoint error vs control step, every controller (paper figs 2-4).
 
     Parameters
@@ -252,9 +300,11 @@ def plot_mse(series: Mapping[str, Mapping[str, np.ndarray]], scenario: str, ax=N
     ax.set_xlabel("control step")
     ax.set_ylabel(r"squared error $\frac{1}{6}\sum_i e_i^2$  [m², rad²]")
     ep = f"{n_ep} episodes" if n_ep else "no data"
-    ax.set_title(f"Setpoint error, {scenario_title(scenario)}\n"
-                 f"mean over {ep} (dotted: median), band {band[0]:g}-{band[1]:g} percentile",
-                 fontsize=10)
+    ax.set_title(
+        f"Setpoint error, {scenario_title(scenario)}\n"
+        f"mean over {ep} (dotted: median), band {band[0]:g}-{band[1]:g} percentile",
+        fontsize=10,
+    )
     ax.grid(True, which="major", alpha=0.35)
     ax.grid(True, which="minor", alpha=0.12)
     _seconds_axis(ax, dt)
@@ -267,8 +317,9 @@ def plot_mse(series: Mapping[str, Mapping[str, np.ndarray]], scenario: str, ax=N
 # Per-DOF errors of one episode
 
 
-def plot_errors(eta: np.ndarray, scenario: str, controller: str, axes=None, *, dt: float = 0.05,
-                episode: int = 0):
+def plot_errors(
+    eta: np.ndarray, scenario: str, controller: str, axes=None, *, dt: float = 0.05, episode: int = 0
+):
     """Position and orientation errors of one episode (paper figs 5-10).
 
     Parameters
@@ -316,8 +367,11 @@ def plot_errors(eta: np.ndarray, scenario: str, controller: str, axes=None, *, d
         a.grid(True, alpha=0.35)
         a.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=9)
     _seconds_axis(axes[0], dt)
-    axes[0].set_title(f"{controller_label(controller)}: errors $e = \\eta_d - \\eta$ of episode {episode}\n"
-                      f"{scenario_title(scenario)}", fontsize=10)
+    axes[0].set_title(
+        f"{controller_label(controller)}: errors $e = \\eta_d - \\eta$ of episode {episode}\n"
+        f"{scenario_title(scenario)}",
+        fontsize=10,
+    )
     return fig
 
 
@@ -335,8 +389,9 @@ def _flags(d: Mapping[str, np.ndarray], key: str) -> np.ndarray | None:
     return None
 
 
-def plot_stability(flags: Mapping[str, Mapping[str, np.ndarray]], scenario: str, axes=None, *,
-                   dt: float = 0.05):
+def plot_stability(
+    flags: Mapping[str, Mapping[str, np.ndarray]], scenario: str, axes=None, *, dt: float = 0.05
+):
     """Running state- and parameter-stability percentages vs step (paper figs 11-16).
 
     Parameters
@@ -364,11 +419,19 @@ def plot_stability(flags: Mapping[str, Mapping[str, np.ndarray]], scenario: str,
     else:
         axes = list(axes)
         fig = axes[0].figure
-    panels = (("state_ok", "state stability [%]", "state stability: V > 0 and dV/dt < 0"),
-              ("paper_ok", "parameter stability [%]",
-               "parameter stability, paper's check: all 19 sampled parameters > 0"),
-              ("rigorous_ok", "parameter stability [%]",
-               "parameter stability, rigorous check: constraints 1-5 hold (eigenvalue margins > 0)"))
+    panels = (
+        ("state_ok", "state stability [%]", "state stability: V > 0 and dV/dt < 0"),
+        (
+            "paper_ok",
+            "parameter stability [%]",
+            "parameter stability, paper's check: all 19 sampled parameters > 0",
+        ),
+        (
+            "rigorous_ok",
+            "parameter stability [%]",
+            "parameter stability, rigorous check: constraints 1-5 hold (eigenvalue margins > 0)",
+        ),
+    )
     names = _order(list(flags))
     for a, (key, ylab, sub) in zip(axes, panels):
         for c in names:
@@ -387,14 +450,21 @@ def plot_stability(flags: Mapping[str, Mapping[str, np.ndarray]], scenario: str,
         a.set_title(sub, fontsize=9, loc="left")
         a.grid(True, alpha=0.35)
         if a.get_legend_handles_labels()[0]:
-            a.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8,
-                     title="final value", title_fontsize=8)
+            a.legend(
+                loc="center left",
+                bbox_to_anchor=(1.01, 0.5),
+                fontsize=8,
+                title="final value",
+                title_fontsize=8,
+            )
     T = max((len(line.get_xdata()) for a in axes for line in a.get_lines()), default=0)
     axes[-1].set_xlabel(f"control step  (time = step x {dt:g} s; {T} steps = {T * dt:g} s)")
     state_ok = {c: _flags(flags[c], "state_ok") for c in names}
     n_ep = next((np.atleast_2d(f).shape[0] for f in state_ok.values() if f is not None), None)
-    fig.suptitle(f"Running stability, {scenario_title(scenario)}"
-                 + (f", mean over {n_ep} episodes" if n_ep else ""), fontsize=11)
+    fig.suptitle(
+        f"Running stability, {scenario_title(scenario)}" + (f", mean over {n_ep} episodes" if n_ep else ""),
+        fontsize=11,
+    )
     return fig
 
 
@@ -409,8 +479,9 @@ def _logged_field(result, key: str):
     return getattr(result, key, None)
 
 
-def plot_closed_loop(result, *, episode: int = 0, title: str | None = None, axes=None, path=None,
-                     dpi: int = FIGURE_DPI):
+def plot_closed_loop(
+    result, *, episode: int = 0, title: str | None = None, axes=None, path=None, dpi: int = FIGURE_DPI
+):
     """Pose error, V and dV/dt, and alpha of one closed-loop episode, against time.
 
     Parameters
@@ -440,8 +511,9 @@ def plot_closed_loop(result, *, episode: int = 0, title: str | None = None, axes
     t = np.asarray(_logged_field(result, "t"), dtype=float)
     eta = np.asarray(_logged_field(result, "eta"), dtype=float)
     if eta.ndim not in (2, 3) or eta.shape[-1] != 6 or t.shape != (eta.shape[-2],):
-        raise ValueError(f"result: expected t (T + 1,) and eta ((E,) T + 1, 6), got t {t.shape} and "
-                         f"eta {eta.shape}")
+        raise ValueError(
+            f"result: expected t (T + 1,) and eta ((E,) T + 1, 6), got t {t.shape} and eta {eta.shape}"
+        )
     batched = eta.ndim == 3
     if batched and not 0 <= episode < eta.shape[0]:
         raise ValueError(f"episode: expected 0 to {eta.shape[0] - 1}, got {episode}")
@@ -510,13 +582,15 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "-", name)
 
 
-def figure_names(scenarios: Sequence[str], controllers: Sequence[str], training: bool = True
-                 ) -> dict[str, list[str]]:
+def figure_names(
+    scenarios: Sequence[str], controllers: Sequence[str], training: bool = True
+) -> dict[str, list[str]]:
     """The stable PNG file names `plot_run` writes, grouped: ``{"training": [...], scenario: [...]}``."""
     out: dict[str, list[str]] = {"training": ["training_curve.png"] if training else []}
     for s in scenarios:
         out[s] = [f"mse_{_safe(s)}.png", f"stability_{_safe(s)}.png"] + [
-            f"errors_{_safe(s)}_{_safe(c)}.png" for c in _order(list(controllers))]
+            f"errors_{_safe(s)}_{_safe(c)}.png" for c in _order(list(controllers))
+        ]
     return out
 
 
@@ -544,12 +618,15 @@ def read_metrics(path: str | Path) -> dict:
 
     m = load_json(path, "metrics file")
     if not isinstance(m, dict) or not m:
-        raise ValueError(f"{path}: expected a non-empty table {{scenario: {{controller: metrics}}}}, "
-                         f"got {json.dumps(m)[:40]}")
+        raise ValueError(
+            f"{path}: expected a non-empty table {{scenario: {{controller: metrics}}}}, "
+            f"got {json.dumps(m)[:40]}"
+        )
     for s, per in m.items():
         if not isinstance(per, dict) or not controllers_of(per):
-            raise ValueError(f"{path}: scenario {s!r}: expected a table of controllers, got "
-                             f"{json.dumps(per)[:40]}")
+            raise ValueError(
+                f"{path}: scenario {s!r}: expected a table of controllers, got {json.dumps(per)[:40]}"
+            )
         for c, v in per.items():
             if not isinstance(v, dict):
                 raise ValueError(f"{path}: {s}.{c}: expected a table of metrics, got {json.dumps(v)[:40]}")
@@ -564,8 +641,9 @@ def read_timeseries(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
     for key, a in load_npz(path, "timeseries file").items():
         pair, sep, fld = key.rpartition("__")
         if not sep or not pair or not fld:
-            raise ValueError(f"{path}: not a uuvpid timeseries file (array {key!r} is not "
-                             "scenario__controller__field)")
+            raise ValueError(
+                f"{path}: not a uuvpid timeseries file (array {key!r} is not scenario__controller__field)"
+            )
         out.setdefault(pair, {})[fld] = a
     for pair, d in out.items():
         if "eta" not in d or d["eta"].ndim != 3 or d["eta"].shape[-1] != 6:

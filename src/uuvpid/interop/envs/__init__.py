@@ -19,14 +19,27 @@ from __future__ import annotations
 try:
     import gymnasium
 except ImportError as exc:  # pragma: no cover - depends on the installation
-    raise ImportError("uuvpid.interop.envs needs gymnasium: pip install 'uuvpid[rl]' "
-                      "(or pip install gymnasium)") from exc
+    raise ImportError(
+        "uuvpid.interop.envs needs gymnasium: pip install 'uuvpid[rl]' (or pip install gymnasium)"
+    ) from exc
 
-from .setpoint import (ACTION_MODES, NONFINITE_REWARD, RexROV2SetpointEnv, RexROV2SetpointVectorEnv,
-                       wrench_limits)
+from .setpoint import (
+    ACTION_MODES,
+    NONFINITE_REWARD,
+    RexROV2SetpointEnv,
+    RexROV2SetpointVectorEnv,
+    wrench_limits,
+)
 
-__all__ = ["ACTION_MODES", "ENV_ID", "NONFINITE_REWARD", "RexROV2SetpointEnv",
-           "RexROV2SetpointVectorEnv", "register_envs", "wrench_limits"]
+__all__ = [
+    "ACTION_MODES",
+    "ENV_ID",
+    "NONFINITE_REWARD",
+    "RexROV2SetpointEnv",
+    "RexROV2SetpointVectorEnv",
+    "register_envs",
+    "wrench_limits",
+]
 
 ENV_ID = "uuvpid/RexROV2Setpoint-v0"
 
@@ -34,8 +47,11 @@ ENV_ID = "uuvpid/RexROV2Setpoint-v0"
 def register_envs() -> None:
     """Register ``uuvpid/RexROV2Setpoint-v0`` with gymnasium (no-op if already registered)."""
     if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="uuvpid.interop.envs.setpoint:RexROV2SetpointEnv",
-                           vector_entry_point="uuvpid.interop.envs.setpoint:RexROV2SetpointVectorEnv")
+        gymnasium.register(
+            id=ENV_ID,
+            entry_point="uuvpid.interop.envs.setpoint:RexROV2SetpointEnv",
+            vector_entry_point="uuvpid.interop.envs.setpoint:RexROV2SetpointVectorEnv",
+        )
 
 
 register_envs()

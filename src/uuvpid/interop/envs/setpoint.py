@@ -23,8 +23,8 @@ Step k (0-based) of an episode:
   tau_cmd = a * `wrench_limits` (plant) [N, N m] through the same thruster chain, without any
   feed-forward (the agent has to hold the 263.5 N of net buoyancy itself). ``wrench_limits``
   gives, per axis j, the largest pure axis-j wrench that the pseudo-inverse allocation delivers
-  without saturating a thruster: min_i f_max,i / |B^+_ij| (RexROV2: about 2694, 1600, 3060 N and
-  1864, 2649, 2989 N m);
+  in both directions without saturating a thruster: min_i min(f_max,i, f_max,rev,i) / |B^+_ij|
+  (RexROV2: about 2694, 1600, 3060 N and 1864, 2649, 2989 N m);
 - reward r_k = -(1/6) sum_i e_i^2 on the TRUE state after the step (angles wrapped): the per-step
   term of the CEM cost, so the return is minus the paper's episode cost J;
 - ``terminated`` only when the loop diverges: the true state leaves the divergence bounds of
@@ -51,6 +51,7 @@ s, s + 1, ... in a `SyncVectorEnv`, step for step (tests/test_envs.py checks it,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -61,34 +62,41 @@ from gymnasium.vector.utils import batch_space
 
 from ...control.closed_loop import LoopState, LoopStepper, state_within_bounds
 from ...control.controllers import ActionPID, FixedWrench
-from ...physics.kinematics import wrap
 from ...control.lyapunov import ALPHA_MODES, N_ACTION
-from ...study.metrics import squared_error
 from ...control.policy import DEFAULT_INPUT_SCALE, N_IN
-from ...physics.scenarios import Episodes, get_scenario, sample_episodes
+from ...physics.kinematics import wrap
+from ...physics.scenarios import Episodes, Scenario, get_scenario, sample_episodes
 from ...physics.simulator import CONTROL_DT, DEFAULT_SUBSTEPS, BatchSimulator, SimulatorState
 from ...physics.vehicle import Vehicle, load_vehicle
+from ...study.metrics import squared_error
 
-__all__ = ["ACTION_MODES", "NONFINITE_REWARD", "RexROV2SetpointEnv", "RexROV2SetpointVectorEnv",
-           "wrench_limits"]
+__all__ = [
+    "ACTION_MODES",
+    "NONFINITE_REWARD",
+    "RexROV2SetpointEnv",
+    "RexROV2SetpointVectorEnv",
+    "wrench_limits",
+]
 
 ACTION_MODES = ("gains", "wrench")
 NONFINITE_REWARD = -1.0e4  # reward of the step on which the state became non-finite
 _EPISODE_FIELDS = ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current", "action_noise")
-_METADATA = {"render_modes": ["rgb_array"], "render_fps": int(round(1.0 / CONTROL_DT))}
+_METADATA: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": int(round(1.0 / CONTROL_DT))}
 
 
 def wrench_limits(vehicle: Vehicle | str) -> np.ndarray:
     """Per-axis wrench scale of the normalised wrench action, (6,) [N, N m].
 
-    Entry j is the largest |tau_j| of a pure axis-j wrench that the pseudo-inverse allocation
-    f = B^+ tau delivers with no thruster saturated: min_i f_max,i / |B^+_ij|.
+    Entry j is the largest |tau_j| of a pure axis-j wrench, of either sign, that the
+    pseudo-inverse allocation f = B^+ tau delivers with no thruster saturated:
+    min_i min(f_max,i, f_max,rev,i) / |B^+_ij| (the action box is symmetric, so the weaker
+    direction of an asymmetric thruster bounds it; docs/vehicle_model.md §9).
     """
     v = load_vehicle(vehicle)
     if v.n_thrusters == 0:
         raise ValueError(f"vehicle {v.name!r} has no thrusters")
     Bp = np.abs(v.allocation_pinv)  # (n, 6)
-    fmax = np.array([t.max_thrust for t in v.thrusters])[:, None]
+    fmax = np.minimum(v.max_thrust, v.max_thrust_reverse)[:, None]
     with np.errstate(divide="ignore"):
         lim = np.min(np.where(Bp > 1e-12, fmax / np.where(Bp > 1e-12, Bp, 1.0), np.inf), axis=0)
     if not np.all(np.isfinite(lim)):
@@ -102,7 +110,7 @@ def wrench_limits(vehicle: Vehicle | str) -> np.ndarray:
 
 @dataclass(frozen=True)
 class _Settings:
-    scenario: object
+    scenario: Scenario
     plant: Vehicle
     model: Vehicle
     episode_steps: int
@@ -129,23 +137,39 @@ class _Settings:
         return obs, act
 
 
-def _settings(scenario="nominal", vehicle="rexrov2", model=None, episode_steps=200,
-              action_mode="gains", scaled_observations=False, positive_actions=False,
-              alpha_mode="corrected", P_seed=0, action_bound=10.0, render_mode=None,
-              dt=CONTROL_DT, substeps=DEFAULT_SUBSTEPS, P_kind="uniform") -> _Settings:
+def _settings(
+    scenario="nominal",
+    vehicle="rexrov2",
+    model=None,
+    episode_steps=200,
+    action_mode="gains",
+    scaled_observations=False,
+    positive_actions=False,
+    alpha_mode="corrected",
+    P_seed=0,
+    action_bound=10.0,
+    render_mode=None,
+    dt=CONTROL_DT,
+    substeps=DEFAULT_SUBSTEPS,
+    P_kind="uniform",
+) -> _Settings:
     from ...control.lyapunov import make_P
 
     sc = get_scenario(scenario)  # ValueError "unknown scenario ..." names it
     if action_mode not in ACTION_MODES:
         raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
-    if not isinstance(episode_steps, (int, np.integer)) or isinstance(episode_steps, bool) \
-            or episode_steps < 1:
+    if (
+        not isinstance(episode_steps, (int, np.integer))
+        or isinstance(episode_steps, bool)
+        or episode_steps < 1
+    ):
         raise ValueError(f"episode_steps must be a positive integer, got {episode_steps!r}")
     if alpha_mode not in ALPHA_MODES:
         raise ValueError(f"alpha_mode must be one of {sorted(ALPHA_MODES)}, got {alpha_mode!r}")
     if render_mode is not None and render_mode not in _METADATA["render_modes"]:
-        raise ValueError(f"render_mode must be None or one of {_METADATA['render_modes']}, "
-                         f"got {render_mode!r}")
+        raise ValueError(
+            f"render_mode must be None or one of {_METADATA['render_modes']}, got {render_mode!r}"
+        )
     try:
         bound = float(action_bound)
     except (TypeError, ValueError):
@@ -164,13 +188,25 @@ def _settings(scenario="nominal", vehicle="rexrov2", model=None, episode_steps=2
     plant = load_vehicle(vehicle)
     mdl = plant if model is None else load_vehicle(model)
     if plant.n_thrusters == 0:
-        raise ValueError(f"vehicle {plant.name!r} has no thrusters: the environment drives the "
-                         "vehicle through its thrusters")
-    return _Settings(scenario=sc, plant=plant, model=mdl, episode_steps=int(episode_steps),
-                     action_mode=action_mode, scaled_observations=bool(scaled_observations),
-                     positive_actions=bool(positive_actions), alpha_mode=alpha_mode,
-                     P=make_P(P_kind, int(P_seed)), action_bound=bound,
-                     render_mode=render_mode, dt=float(dt), substeps=int(substeps))
+        raise ValueError(
+            f"vehicle {plant.name!r} has no thrusters: the environment drives the "
+            "vehicle through its thrusters"
+        )
+    return _Settings(
+        scenario=sc,
+        plant=plant,
+        model=mdl,
+        episode_steps=int(episode_steps),
+        action_mode=action_mode,
+        scaled_observations=bool(scaled_observations),
+        positive_actions=bool(positive_actions),
+        alpha_mode=alpha_mode,
+        P=make_P(P_kind, int(P_seed)),
+        action_bound=bound,
+        render_mode=render_mode,
+        dt=float(dt),
+        substeps=int(substeps),
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -193,14 +229,20 @@ class _RowStepper:
 
     def __init__(self, s: _Settings, batch: int):
         self.s, self.batch, self.mode = s, int(batch), s.action_mode
-        self.ctrl = (ActionPID(s.P, s.alpha_mode, s.positive_actions) if s.action_mode == "gains"
-                     else FixedWrench())
+        self.ctrl = (
+            ActionPID(s.P, s.alpha_mode, s.positive_actions) if s.action_mode == "gains" else FixedWrench()
+        )
         self.wrench_scale = wrench_limits(s.plant) if s.action_mode == "wrench" else None
         B, T, n = self.batch, s.episode_steps, s.plant.n_thrusters
-        self.episodes = Episodes(eta0=np.zeros((B, 6)), nu0=np.zeros((B, 6)),
-                                 sensor=np.zeros((B, T + 1, 6)), sensor_nu=np.zeros((B, T + 1, 6)),
-                                 actuator=np.zeros((B, T, n)), current=np.zeros((B, T, 3)),
-                                 action_noise=np.zeros((B, T, N_ACTION)))
+        self.episodes = Episodes(
+            eta0=np.zeros((B, 6)),
+            nu0=np.zeros((B, 6)),
+            sensor=np.zeros((B, T + 1, 6)),
+            sensor_nu=np.zeros((B, T + 1, 6)),
+            actuator=np.zeros((B, T, n)),
+            current=np.zeros((B, T, 3)),
+            action_noise=np.zeros((B, T, N_ACTION)),
+        )
         self.eta, self.nu = np.zeros((B, 6)), np.zeros((B, 6))
         self.omega, self.integral = np.zeros((B, n)), np.zeros((B, 6))
         self.k = np.zeros(B, np.int64)
@@ -212,10 +254,18 @@ class _RowStepper:
         if key not in self._steppers:
             s = self.s
             if kind == "sim":
-                st = BatchSimulator(s.plant, n, s.scenario, dt=s.dt, substeps=s.substeps)
+                st: BatchSimulator | LoopStepper = BatchSimulator(
+                    s.plant, n, s.scenario, dt=s.dt, substeps=s.substeps
+                )
             else:
-                st = LoopStepper(s.plant, self.ctrl if kind == "loop" else FixedWrench(), n,
-                                 model=s.model, dt=s.dt, substeps=s.substeps)
+                st = LoopStepper(
+                    s.plant,
+                    self.ctrl if kind == "loop" else FixedWrench(),
+                    n,
+                    model=s.model,
+                    dt=s.dt,
+                    substeps=s.substeps,
+                )
             self._steppers[key] = st
         return self._steppers[key]
 
@@ -226,9 +276,15 @@ class _RowStepper:
         kt = np.minimum(k, ep.steps - 1)[:, None]
         r = rows[:, None]
         # the action is given from outside: the action-noise draws are not used
-        return Episodes(eta0=eta, nu0=nu, sensor=ep.sensor[r, kk], sensor_nu=ep.sensor_nu[r, kk],
-                        actuator=ep.actuator[r, kt], current=ep.current[r, kt],
-                        action_noise=np.broadcast_to(0.0, (len(rows), 1, N_ACTION)))
+        return Episodes(
+            eta0=eta,
+            nu0=nu,
+            sensor=ep.sensor[r, kk],
+            sensor_nu=ep.sensor_nu[r, kk],
+            actuator=ep.actuator[r, kt],
+            current=ep.current[r, kt],
+            action_noise=np.broadcast_to(0.0, (len(rows), 1, N_ACTION)),
+        )
 
     def reset_rows(self, rows: np.ndarray, episodes: Episodes) -> None:
         """Start the episodes (batch len(rows)) on those rows."""
@@ -245,8 +301,7 @@ class _RowStepper:
         bad = ~(np.all(np.isfinite(self.eta), axis=1) & np.all(np.isfinite(self.nu), axis=1))
         ok = lambda x: np.where(bad[:, None], 0.0, x)  # noqa: E731
         ls = self._stepper(self.batch, "obs")
-        _load(ls, self._window(np.arange(self.batch), ok(self.eta), ok(self.nu)), self.omega,
-              self.integral)
+        _load(ls, self._window(np.arange(self.batch), ok(self.eta), ok(self.nu)), self.omega, self.integral)
         x = ls.observe()
         x[bad] = np.nan
         return x
@@ -314,15 +369,15 @@ def _options_eta0(options, n: int):
         return None
     e0 = np.asarray(options["eta0"], dtype=float)
     if e0.shape not in ((6,), (n, 6)) or not np.all(np.isfinite(e0)):
-        raise ValueError(f"options['eta0']: expected finite values of shape (6,) or ({n}, 6), "
-                         f"got {e0.shape}")
+        raise ValueError(f"options['eta0']: expected finite values of shape (6,) or ({n}, 6), got {e0.shape}")
     return np.broadcast_to(e0, (n, 6))
 
 
 def _draw(s: _Settings, rng: np.random.Generator, eta0=None) -> Episodes:
     """One episode of the scenario from ``rng`` (the draw of a scalar environment's reset)."""
-    return sample_episodes(s.scenario, 1, s.episode_steps, s.plant.n_thrusters, rng, s.dt,
-                           eta0=None if eta0 is None else eta0[None])
+    return sample_episodes(
+        s.scenario, 1, s.episode_steps, s.plant, rng, s.dt, eta0=None if eta0 is None else eta0[None]
+    )
 
 
 def _observations(s: _Settings, loop: _RowStepper) -> np.ndarray:
@@ -377,8 +432,9 @@ class _Renderer:
         ax.set_xlabel("y (east) [m]")
         ax.set_ylabel("x (north) [m]")
         ax.grid(alpha=0.3)
-        self.body = Polygon(np.zeros((3, 2)), closed=True, fc="tab:orange", ec="tab:brown",
-                            alpha=0.55, zorder=2)
+        self.body = Polygon(
+            np.zeros((3, 2)), closed=True, fc="tab:orange", ec="tab:brown", alpha=0.55, zorder=2
+        )
         ax.add_patch(self.body)
         (self.trail,) = ax.plot([], [], "-", color="tab:blue", lw=1.2, zorder=3)
         ax.plot([0], [0], "+", color="tab:green", ms=14, mew=2, zorder=4)
@@ -465,24 +521,53 @@ class _SettingsViews:
     P = property(lambda self: self._s.P, doc="The gain map's fixed P (6, 6).")
     episode_steps = property(lambda self: self._s.episode_steps)
     action_mode = property(lambda self: self._s.action_mode)
-    wrench_scale = property(lambda self: self._loop.wrench_scale,
-                            doc="Wrench mode: tau_cmd = action * wrench_scale (6,) [N, N m].")
+    wrench_scale = property(
+        lambda self: self._loop.wrench_scale,
+        doc="Wrench mode: tau_cmd = action * wrench_scale (6,) [N, N m].",
+    )
 
 
 class RexROV2SetpointEnv(_SettingsViews, gym.Env):
-    __doc__ = ("Set-point regulation of one vehicle through the paper's 20 Hz loop (see the module "
-               "docstring for the observation, action, reward and episode).\n" + _KWARGS_DOC)
+    __doc__ = (
+        "Set-point regulation of one vehicle through the paper's 20 Hz loop (see the module "
+        "docstring for the observation, action, reward and episode).\n" + _KWARGS_DOC
+    )
 
     metadata = dict(_METADATA)
 
-    def __init__(self, scenario="nominal", vehicle="rexrov2", model=None, episode_steps: int = 200,
-                 action_mode: str = "gains", scaled_observations: bool = False,
-                 positive_actions: bool = False, alpha_mode: str = "corrected", P_seed: int = 0,
-                 action_bound: float = 10.0, render_mode: str | None = None,
-                 dt: float = CONTROL_DT, substeps: int = DEFAULT_SUBSTEPS, P_kind: str = "uniform"):
-        self._s = s = _settings(scenario, vehicle, model, episode_steps, action_mode,
-                                scaled_observations, positive_actions, alpha_mode, P_seed,
-                                action_bound, render_mode, dt, substeps, P_kind=P_kind)
+    def __init__(
+        self,
+        scenario="nominal",
+        vehicle="rexrov2",
+        model=None,
+        episode_steps: int = 200,
+        action_mode: str = "gains",
+        scaled_observations: bool = False,
+        positive_actions: bool = False,
+        alpha_mode: str = "corrected",
+        P_seed: int = 0,
+        action_bound: float = 10.0,
+        render_mode: str | None = None,
+        dt: float = CONTROL_DT,
+        substeps: int = DEFAULT_SUBSTEPS,
+        P_kind: str = "uniform",
+    ):
+        self._s = s = _settings(
+            scenario,
+            vehicle,
+            model,
+            episode_steps,
+            action_mode,
+            scaled_observations,
+            positive_actions,
+            alpha_mode,
+            P_seed,
+            action_bound,
+            render_mode,
+            dt,
+            substeps,
+            P_kind=P_kind,
+        )
         self.observation_space, self.action_space = s.spaces()
         self.render_mode = render_mode
         self._loop = _RowStepper(s, 1)
@@ -525,16 +610,19 @@ class RexROV2SetpointEnv(_SettingsViews, gym.Env):
     def render(self):
         """An RGB frame (320, 640, 3) uint8 of the true pose, heading, trail and the six errors."""
         if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; "
-                            "pass render_mode='rgb_array' to the constructor")
+            gym.logger.warn(
+                "render() called without a render_mode; pass render_mode='rgb_array' to the constructor"
+            )
             return None
         if not self._loop.started[0]:
             raise RuntimeError("call reset() before render()")
         if self._renderer is None:
             self._renderer = _Renderer()
         k = self.step_count
-        title = (f"{self.plant.name}  {self.scenario.name}  t = {k * self._s.dt:5.2f} s  "
-                 f"step {k}/{self._s.episode_steps}  reward {self._last_reward:+.4f}")
+        title = (
+            f"{self.plant.name}  {self.scenario.name}  t = {k * self._s.dt:5.2f} s  "
+            f"step {k}/{self._s.episode_steps}  reward {self._last_reward:+.4f}"
+        )
         return self._renderer.draw(self._loop.eta[0], np.array(self._trail), title)
 
     def close(self):
@@ -543,25 +631,53 @@ class RexROV2SetpointEnv(_SettingsViews, gym.Env):
 
 
 class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
-    __doc__ = ("``num_envs`` copies of `RexROV2SetpointEnv` stepped together by the compiled batched "
-               "loop, autoreset NEXT_STEP (see the module docstring).\n" + _KWARGS_DOC.replace(
-                   "    Parameters\n    ----------\n",
-                   "    Parameters\n    ----------\n    num_envs : int\n        Number of "
-                   "sub-environments.\n"))
+    __doc__ = (
+        "``num_envs`` copies of `RexROV2SetpointEnv` stepped together by the compiled batched "
+        "loop, autoreset NEXT_STEP (see the module docstring).\n"
+        + _KWARGS_DOC.replace(
+            "    Parameters\n    ----------\n",
+            "    Parameters\n    ----------\n    num_envs : int\n        Number of sub-environments.\n",
+        )
+    )
 
     metadata = {**_METADATA, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, scenario="nominal", vehicle="rexrov2", model=None,
-                 episode_steps: int = 200, action_mode: str = "gains",
-                 scaled_observations: bool = False, positive_actions: bool = False,
-                 alpha_mode: str = "corrected", P_seed: int = 0, action_bound: float = 10.0,
-                 render_mode: str | None = None, dt: float = CONTROL_DT,
-                 substeps: int = DEFAULT_SUBSTEPS, P_kind: str = "uniform"):
+    def __init__(
+        self,
+        num_envs: int = 1,
+        scenario="nominal",
+        vehicle="rexrov2",
+        model=None,
+        episode_steps: int = 200,
+        action_mode: str = "gains",
+        scaled_observations: bool = False,
+        positive_actions: bool = False,
+        alpha_mode: str = "corrected",
+        P_seed: int = 0,
+        action_bound: float = 10.0,
+        render_mode: str | None = None,
+        dt: float = CONTROL_DT,
+        substeps: int = DEFAULT_SUBSTEPS,
+        P_kind: str = "uniform",
+    ):
         if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        self._s = s = _settings(scenario, vehicle, model, episode_steps, action_mode,
-                                scaled_observations, positive_actions, alpha_mode, P_seed,
-                                action_bound, render_mode, dt, substeps, P_kind=P_kind)
+        self._s = s = _settings(
+            scenario,
+            vehicle,
+            model,
+            episode_steps,
+            action_mode,
+            scaled_observations,
+            positive_actions,
+            alpha_mode,
+            P_seed,
+            action_bound,
+            render_mode,
+            dt,
+            substeps,
+            P_kind=P_kind,
+        )
         self.num_envs = int(num_envs)
         self.single_observation_space, self.single_action_space = s.spaces()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -601,6 +717,7 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
         `SyncVectorEnv`); ``options["eta0"]`` (6,) or (num_envs, 6) fixes the initial poses.
         """
         n = self.num_envs
+        seeds: list[int | None]
         if seed is None:
             seeds = [None] * n
         elif isinstance(seed, (int, np.integer)):
@@ -616,8 +733,9 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
         else:
             mask = np.asarray(mask)
             if mask.shape != (n,) or mask.dtype != np.bool_ or not mask.any():
-                raise ValueError(f"options['reset_mask']: expected a bool array of shape ({n},) "
-                                 "with at least one True")
+                raise ValueError(
+                    f"options['reset_mask']: expected a bool array of shape ({n},) with at least one True"
+                )
             rows = np.flatnonzero(mask)
         e0 = _options_eta0(options, n)
         vals = self._reset_rows(rows, seeds, None if e0 is None else e0[rows])
@@ -638,8 +756,12 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
             r, bad = _rewards(eta)
             rewards[step_rows], terminated[step_rows] = r, bad
             truncated[step_rows] = self._loop.k[step_rows] >= self._s.episode_steps
-            vals = {"eta": eta, "nu": self._loop.nu[step_rows].copy(), "tau_cmd": out["tau_cmd"],
-                    "diverged": bad}
+            vals = {
+                "eta": eta,
+                "nu": self._loop.nu[step_rows].copy(),
+                "tau_cmd": out["tau_cmd"],
+                "diverged": bad,
+            }
             if self._s.action_mode == "gains":
                 vals["alpha"] = out["alpha"]
             parts.append((step_rows, vals))
@@ -650,8 +772,7 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
         if reset_rows.size:
             parts.append((reset_rows, self._reset_rows(reset_rows)))
         self._autoreset = terminated | truncated
-        return (_observations(self._s, self._loop), rewards, terminated, truncated,
-                _vector_info(n, parts))
+        return (_observations(self._s, self._loop), rewards, terminated, truncated, _vector_info(n, parts))
 
     def render(self):
         """A tuple of num_envs RGB frames (as `SyncVectorEnv.render`)."""
@@ -663,8 +784,10 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
         frames = []
         for i in range(self.num_envs):
             k = int(self._loop.k[i])
-            title = (f"env {i}  {self.scenario.name}  t = {k * self._s.dt:5.2f} s  "
-                     f"step {k}/{self._s.episode_steps}  reward {self._last_reward[i]:+.4f}")
+            title = (
+                f"env {i}  {self.scenario.name}  t = {k * self._s.dt:5.2f} s  "
+                f"step {k}/{self._s.episode_steps}  reward {self._last_reward[i]:+.4f}"
+            )
             frames.append(self._renderer.draw(self._loop.eta[i], np.array(self._trails[i]), title))
         return tuple(frames)
 

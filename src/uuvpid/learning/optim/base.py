@@ -15,7 +15,8 @@ optimiser built with the same arguments; it then continues bit for bit.
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Protocol, runtime_checkable
+from collections.abc import Mapping
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -120,17 +121,13 @@ def make_optimizer(
             )
         if x0 is not None:
             raise ValueError(
-                "make_optimizer('cem'): x0 is not supported (CEM starts from "
-                "config.init_mean); pass x0=None"
+                "make_optimizer('cem'): x0 is not supported (CEM starts from config.init_mean); pass x0=None"
             )
         return CEM(dim, config, rng)
     if name == "cmaes":
         if not isinstance(config, CMAESConfig):
             raise ValueError(
-                "make_optimizer('cmaes'): config must be a CMAESConfig, "
-                f"got {type(config).__name__}"
+                f"make_optimizer('cmaes'): config must be a CMAESConfig, got {type(config).__name__}"
             )
         return CMAES(dim, config, rng, x0)
-    raise ValueError(
-        f"make_optimizer: unknown optimizer name {name!r}; expected one of {OPTIMIZER_NAMES}"
-    )
+    raise ValueError(f"make_optimizer: unknown optimizer name {name!r}; expected one of {OPTIMIZER_NAMES}")

@@ -37,8 +37,9 @@ import dataclasses
 import json
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -55,9 +56,7 @@ def _is_int(x: Any) -> bool:
 
 
 def _is_real(x: Any) -> bool:
-    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(
-        x, (bool, np.bool_)
-    )
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
 
 
 @dataclass(frozen=True)
@@ -126,17 +125,13 @@ class CEMConfig:
         if not _is_real(self.init_var) or not math.isfinite(self.init_var) or self.init_var <= 0:
             raise ValueError(f"init_var must be finite and > 0, got {self.init_var!r}")
         if self.covariance not in _COVARIANCE_KINDS:
-            raise ValueError(
-                f"covariance must be one of {_COVARIANCE_KINDS}, got {self.covariance!r}"
-            )
+            raise ValueError(f"covariance must be one of {_COVARIANCE_KINDS}, got {self.covariance!r}")
         if self.max_epochs is not None:
             if not _is_int(self.max_epochs) or self.max_epochs < 1:
                 raise ValueError(f"max_epochs must be None or an int >= 1, got {self.max_epochs!r}")
         if self.target_cost is not None:
             if not _is_real(self.target_cost) or math.isnan(self.target_cost):
-                raise ValueError(
-                    f"target_cost must be None or a real number, got {self.target_cost!r}"
-                )
+                raise ValueError(f"target_cost must be None or a real number, got {self.target_cost!r}")
 
     @property
     def n_elites(self) -> int:
@@ -144,7 +139,7 @@ class CEMConfig:
         return round(self.elite_frac * self.popsize)
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "CEMConfig":
+    def from_dict(cls, d: Mapping[str, Any]) -> CEMConfig:
         """Build a config from a mapping, rejecting unknown keys.
 
         Parameters
@@ -166,8 +161,7 @@ class CEMConfig:
         unknown = sorted(set(d) - known, key=str)
         if unknown:
             raise ValueError(
-                f"unknown CEMConfig key(s): {', '.join(map(str, unknown))}; "
-                f"allowed keys are {sorted(known)}"
+                f"unknown CEMConfig key(s): {', '.join(map(str, unknown))}; allowed keys are {sorted(known)}"
             )
         return cls(**dict(d))
 
@@ -177,8 +171,6 @@ class CEMConfig:
 
 
 CEMResult = OptimResult  # the shared snapshot type (earlier name kept)
-
-
 
 
 def _scalar(x: Any) -> Any:
@@ -328,11 +320,7 @@ class CEM:
             xi = self._rng.standard_normal((P, k))
             zeta = self._rng.standard_normal((P, D))
             # (P, k) @ (k, D): each row is Delta xi / sqrt(k-1) for one sample.
-            return (
-                self._mean
-                + (xi @ self._deltas.T) / math.sqrt(k - 1)
-                + math.sqrt(cfg.noise_var) * zeta
-            )
+            return self._mean + (xi @ self._deltas.T) / math.sqrt(k - 1) + math.sqrt(cfg.noise_var) * zeta
         # diag
         var = np.sum(self._deltas**2, axis=1) / (k - 1)  # (D,)
         zeta = self._rng.standard_normal((P, D))
@@ -363,9 +351,7 @@ class CEM:
         """
         X = np.asarray(solutions)
         if X.ndim != 2 or X.shape[1] != self._dim:
-            raise ValueError(
-                f"solutions must have shape (P, {self._dim}), got {X.shape}"
-            )
+            raise ValueError(f"solutions must have shape (P, {self._dim}), got {X.shape}")
         if not (np.issubdtype(X.dtype, np.floating) or np.issubdtype(X.dtype, np.integer)):
             raise ValueError(f"solutions must be real-valued, got dtype {X.dtype}")
         X = X.astype(float)
@@ -444,9 +430,7 @@ class CEM:
             "config_json": json.dumps(self._config.to_dict()),
             "mean": self._mean.copy(),
             "has_deltas": self._deltas is not None,
-            "deltas": (
-                np.zeros((self._dim, k)) if self._deltas is None else self._deltas.copy()
-            ),
+            "deltas": (np.zeros((self._dim, k)) if self._deltas is None else self._deltas.copy()),
             "epoch": self._epoch,
             "evaluations": self._evaluations,
             "has_best": self._best_x is not None,
@@ -458,9 +442,7 @@ class CEM:
         }
 
     @classmethod
-    def from_state_dict(
-        cls, d: Mapping[str, Any], config: CEMConfig | None = None
-    ) -> "CEM":
+    def from_state_dict(cls, d: Mapping[str, Any], config: CEMConfig | None = None) -> CEM:
         """Rebuild an optimiser (including its generator) from :meth:`state_dict`.
 
         Parameters
@@ -496,9 +478,7 @@ class CEM:
             raise ValueError(f"state dict is missing key(s): {', '.join(missing)}")
         version = int(_scalar(d["format_version"]))
         if version != _STATE_FORMAT_VERSION:
-            raise ValueError(
-                f"format_version {version} is not supported (expected {_STATE_FORMAT_VERSION})"
-            )
+            raise ValueError(f"format_version {version} is not supported (expected {_STATE_FORMAT_VERSION})")
         if config is None:
             config = CEMConfig.from_dict(json.loads(str(_scalar(d["config_json"]))))
         dim = int(_scalar(d["dim"]))
@@ -534,9 +514,7 @@ class CEM:
             opt._best_x = best_x
         opt._best_cost = float(_scalar(d["best_cost"]))
         opt._hist_min_cost = [float(v) for v in np.asarray(d["history_min_cost"]).ravel()]
-        opt._hist_elite_mean_cost = [
-            float(v) for v in np.asarray(d["history_elite_mean_cost"]).ravel()
-        ]
+        opt._hist_elite_mean_cost = [float(v) for v in np.asarray(d["history_elite_mean_cost"]).ravel()]
         return opt
 
     def load_state_dict(self, d: Mapping[str, Any]) -> None:
@@ -555,9 +533,7 @@ class CEM:
         """
         restored = type(self).from_state_dict(d, self._config)
         if restored._dim != self._dim:
-            raise ValueError(
-                f"stored dim {restored._dim} differs from this optimiser's dim {self._dim}"
-            )
+            raise ValueError(f"stored dim {restored._dim} differs from this optimiser's dim {self._dim}")
         # Everything validated by from_state_dict: adopt its state wholesale.
         self.__dict__.update(restored.__dict__)
 
@@ -572,9 +548,7 @@ class CEM:
         np.savez(path, **self.state_dict())
 
     @classmethod
-    def load(
-        cls, path: str | os.PathLike[str], config: CEMConfig | None = None
-    ) -> "CEM":
+    def load(cls, path: str | os.PathLike[str], config: CEMConfig | None = None) -> CEM:
         """Read an ``.npz`` file written by :meth:`save` (``allow_pickle=False``).
 
         Parameters

@@ -42,8 +42,9 @@ import dataclasses
 import json
 import math
 import pickle
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -69,9 +70,7 @@ def _is_int(x: Any) -> bool:
 
 
 def _is_real(x: Any) -> bool:
-    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(
-        x, (bool, np.bool_)
-    )
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
 
 
 def _scalar(x: Any) -> Any:
@@ -128,8 +127,7 @@ class CMAESConfig:
             )
         if not _is_int(self.max_generations) or self.max_generations < 0:
             raise ValueError(
-                "cmaes.max_generations: expected an int >= 0 (0 = no limit), "
-                f"got {self.max_generations!r}"
+                f"cmaes.max_generations: expected an int >= 0 (0 = no limit), got {self.max_generations!r}"
             )
 
     def resolved_covariance(self, dim: int) -> str:
@@ -139,7 +137,7 @@ class CMAESConfig:
         return self.covariance
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "CMAESConfig":
+    def from_dict(cls, d: Mapping[str, Any]) -> CMAESConfig:
         """Build a config from a mapping; missing fields take their defaults.
 
         Raises
@@ -151,11 +149,10 @@ class CMAESConfig:
         if not isinstance(d, Mapping):
             raise ValueError(f"cmaes: expected a mapping of options, got {type(d).__name__}")
         known = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted((str(k) for k in d if k not in known))
+        unknown = sorted(str(k) for k in d if k not in known)
         if unknown:
             raise ValueError(
-                f"cmaes: unknown key(s) {', '.join(map(repr, unknown))}; "
-                f"allowed keys are {', '.join(known)}"
+                f"cmaes: unknown key(s) {', '.join(map(repr, unknown))}; allowed keys are {', '.join(known)}"
             )
         return cls(**dict(d))
 
@@ -180,8 +177,6 @@ class _GeneratorRandn:
 
     def __call__(self, *shape: int) -> np.ndarray:
         return self.rng.standard_normal(shape)
-
-
 
 
 def _worse_than(finite: np.ndarray) -> float:
@@ -386,9 +381,7 @@ class CMAES:
         P, D = len(self._pending), self._dim
         X = np.asarray(solutions)
         if X.shape != (P, D):
-            raise ValueError(
-                f"solutions must have shape ({P}, {D}) (the last ask()), got {X.shape}"
-            )
+            raise ValueError(f"solutions must have shape ({P}, {D}) (the last ask()), got {X.shape}")
         if not np.array_equal(X, np.asarray(self._pending)):
             raise ValueError("solutions must be exactly the array returned by the last ask()")
         c = np.asarray(costs)
@@ -444,9 +437,7 @@ class CMAES:
             pycma criteria are reported.
         """
         reasons = {
-            str(k): v
-            for k, v in dict(self._es.stop(check=False)).items()
-            if k not in _IGNORED_PYCMA_STOPS
+            str(k): v for k, v in dict(self._es.stop(check=False)).items() if k not in _IGNORED_PYCMA_STOPS
         }
         n = self._config.max_generations
         if n and self.epoch >= n:
@@ -481,9 +472,7 @@ class CMAES:
             "dim": np.array(D, dtype=np.int64),
             "es_pickle": np.frombuffer(blob, dtype=np.uint8).copy(),
             "has_pending": np.array(self._pending is not None),
-            "pending": (
-                np.zeros((0, D)) if self._pending is None else np.array(self._pending, dtype=float)
-            ),
+            "pending": (np.zeros((0, D)) if self._pending is None else np.array(self._pending, dtype=float)),
             "has_best": np.array(self._best_x is not None),
             "best_x": np.zeros(D) if self._best_x is None else self._best_x.copy(),
             "best_cost": np.array(self._best_cost, dtype=float),
@@ -506,9 +495,7 @@ class CMAES:
         self._restore(state, self._config, self._dim)
 
     @classmethod
-    def from_state_dict(
-        cls, state: Mapping[str, Any], config: CMAESConfig | None = None
-    ) -> "CMAES":
+    def from_state_dict(cls, state: Mapping[str, Any], config: CMAESConfig | None = None) -> CMAES:
         """Build an optimiser from :meth:`state_dict` output.
 
         Parameters
@@ -525,9 +512,7 @@ class CMAES:
         opt._restore(state, config, None)
         return opt
 
-    def _restore(
-        self, state: Mapping[str, Any], config: CMAESConfig | None, dim: int | None
-    ) -> None:
+    def _restore(self, state: Mapping[str, Any], config: CMAESConfig | None, dim: int | None) -> None:
         required = (
             "format_version", "config_json", "dim", "es_pickle", "has_pending", "pending",
             "has_best", "best_x", "best_cost", "worst_finite",
@@ -537,9 +522,7 @@ class CMAES:
             raise ValueError(f"state dict is missing key(s): {', '.join(missing)}")
         version = int(_scalar(state["format_version"]))
         if version != _STATE_FORMAT_VERSION:
-            raise ValueError(
-                f"format_version {version} is not supported (expected {_STATE_FORMAT_VERSION})"
-            )
+            raise ValueError(f"format_version {version} is not supported (expected {_STATE_FORMAT_VERSION})")
         stored = CMAESConfig.from_dict(json.loads(str(_scalar(state["config_json"]))))
         if config is not None and config != stored:
             raise ValueError(f"config {config} differs from the stored config {stored}")
@@ -558,9 +541,7 @@ class CMAES:
         if bool(_scalar(state["has_pending"])):
             P_arr = np.array(state["pending"], dtype=float)
             if P_arr.shape != (int(es.popsize), sdim):
-                raise ValueError(
-                    f"pending has shape {P_arr.shape}, expected ({es.popsize}, {sdim})"
-                )
+                raise ValueError(f"pending has shape {P_arr.shape}, expected ({es.popsize}, {sdim})")
             pending = [row.copy() for row in P_arr]
         best_x = None
         if bool(_scalar(state["has_best"])):
