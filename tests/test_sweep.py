@@ -72,8 +72,11 @@ def _cli(argv) -> tuple[int, str, str]:
 
 def _files(root: Path) -> dict:
     """{relative path: (bytes, mtime)} of every file under root."""
-    return {str(p.relative_to(root)): (p.read_bytes(), p.stat().st_mtime_ns)
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): (p.read_bytes(), p.stat().st_mtime_ns)
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 def _write(tmp_path: Path, grid: str, base: str = TINY, name: str = "s.toml") -> Path:
@@ -90,8 +93,12 @@ def test_example_is_the_issue_text_and_expands_to_four_cells():
     assert EXAMPLE.read_text() == ISSUE_EXAMPLE
     sw = load_sweep(EXAMPLE)
     assert sw.columns == ("seed", "variant")
-    assert [(c.seed, c.variant) for c in sw.cells] == [(0, "lb"), (0, "lb_constrained"), (1, "lb"),
-                                                        (1, "lb_constrained")]
+    assert [(c.seed, c.variant) for c in sw.cells] == [
+        (0, "lb"),
+        (0, "lb_constrained"),
+        (1, "lb"),
+        (1, "lb_constrained"),
+    ]
     assert sw.scenarios == ("nominal",) and sw.evaluation_seed == 0
     for c in sw.cells:
         cfg = c.config
@@ -103,8 +110,13 @@ def test_example_is_the_issue_text_and_expands_to_four_cells():
 
 
 def test_grid_keys_dotted_shorthands_and_ids(tmp_path):
-    sw = load_sweep(_write(tmp_path, 'seed = [3]\nvariant = ["lb"]\ncem.popsize = [10, 20]\n'
-                                     '"train.steps" = [40, 50]\nvehicle = ["rexrov2-simple"]\n'))
+    sw = load_sweep(
+        _write(
+            tmp_path,
+            'seed = [3]\nvariant = ["lb"]\ncem.popsize = [10, 20]\n'
+            '"train.steps" = [40, 50]\nvehicle = ["rexrov2-simple"]\n',
+        )
+    )
     assert sw.columns == ("seed", "variant", "cem.popsize", "train.steps", "vehicle")
     assert len(sw.cells) == 4
     c = sw.cells[-1]
@@ -163,9 +175,11 @@ def test_bad_sweep_file_names_the_key_and_writes_nothing(tmp_path, text, key):
 
 def test_bad_flags_and_directories(tmp_path, monkeypatch):
     f = _write(tmp_path, "seed = [0]\n")
-    for argv, msg in ((["--max-retries", "-1"], "--max-retries"),
-                      (["--cpus-per-cell", "0"], "--cpus-per-cell"),
-                      (["--executor", "serial", "--address", "auto"], "--address")):
+    for argv, msg in (
+        (["--max-retries", "-1"], "--max-retries"),
+        (["--cpus-per-cell", "0"], "--cpus-per-cell"),
+        (["--executor", "serial", "--address", "auto"], "--address"),
+    ):
         rc, _, err = _cli(["sweep", f, "--out", tmp_path / "o", *argv])
         assert rc == 2 and msg in err, err
     other = tmp_path / "other"
@@ -198,8 +212,13 @@ def test_serial_sweep_results_and_rerun_does_nothing(tmp_path):
         rec = json.loads((d / "cell.json").read_text())
         assert rec["status"] == "ok" and rec["attempts"] == 1 and rec["values"] == c.values
         assert rec["info"]["host"] and rec["info"]["wall_s"] > 0
-        assert {p.name for p in d.iterdir()} == {"cell.json", "metrics.json", "policy.npz", "train_log.csv",
-                                                 "config.toml"}
+        assert {p.name for p in d.iterdir()} == {
+            "cell.json",
+            "metrics.json",
+            "policy.npz",
+            "train_log.csv",
+            "config.toml",
+        }
         m = json.loads((d / "metrics.json").read_text())
         assert set(m) == {"nominal", "sensor_noise"} and set(m["nominal"]) == {"naive", c.variant}
     cells_csv = (out / "cells.csv").read_text().splitlines()
@@ -208,9 +227,22 @@ def test_serial_sweep_results_and_rerun_does_nothing(tmp_path):
 
     rows = list(csv.DictReader(io.StringIO((out / "results.csv").read_text())))
     assert len(rows) == 4 * 2 * 2  # cells x scenarios x controllers
-    for k in ("cell_id", "seed", "variant", "scenario", "controller", "mse", "final_mse",
-              "state_stability_pct", "param_stability_rigorous_pct", "paired_vs_naive_gmean_ratio",
-              "final_abs_error_psi", "mse_per_episode", "host", "wall_s"):
+    for k in (
+        "cell_id",
+        "seed",
+        "variant",
+        "scenario",
+        "controller",
+        "mse",
+        "final_mse",
+        "state_stability_pct",
+        "param_stability_rigorous_pct",
+        "paired_vs_naive_gmean_ratio",
+        "final_abs_error_psi",
+        "mse_per_episode",
+        "host",
+        "wall_s",
+    ):
         assert k in rows[0], k
     lb = [r for r in rows if r["controller"] == "lb" and r["scenario"] == "nominal"]
     assert [r["seed"] for r in lb] == ["0", "1"]
@@ -265,8 +297,10 @@ def test_failing_cell_is_retried_recorded_and_rerun(tmp_path, monkeypatch):
     assert bad["status"] == "failed" and bad["attempts"] == 2 and "injected failure of seed 1" in bad["error"]
     assert "RuntimeError" in bad["traceback"]
     assert "## Failed cells" in (out / "summary.md").read_text()
-    assert (out / "cells.csv").read_text().splitlines()[1:] == [f"{sw.cells[0].id},0,lb,done",
-                                                                f"{sw.cells[1].id},1,lb,failed"]
+    assert (out / "cells.csv").read_text().splitlines()[1:] == [
+        f"{sw.cells[0].id},0,lb,done",
+        f"{sw.cells[1].id},1,lb,failed",
+    ]
     kept = _files(out / "cells" / sw.cells[0].id)
     monkeypatch.setattr(sweep_mod, "_run_cell", real)
     r = run_sweep(sw, out, SerialExecutor())  # only the failed cell runs again
@@ -319,9 +353,14 @@ def test_bootstrap_ci_known_answers():
 
 
 def test_paired_across_seeds_known_answer():
-    p = paired_across_seeds([{"gmean_ratio": 0.5, "better_episodes": 3, "episodes": 3},
-                             {"gmean_ratio": 2.0, "better_episodes": 0, "episodes": 3}, None],
-                            np.random.default_rng(0))
+    p = paired_across_seeds(
+        [
+            {"gmean_ratio": 0.5, "better_episodes": 3, "episodes": 3},
+            {"gmean_ratio": 2.0, "better_episodes": 0, "episodes": 3},
+            None,
+        ],
+        np.random.default_rng(0),
+    )
     assert p["gmean_ratio"] == pytest.approx(1.0) and (p["ci_lo"], p["ci_hi"]) == pytest.approx((0.5, 2.0))
     counts = (p["seeds"], p["seeds_better"], p["episodes_better"], p["episodes"], p["missing"])
     assert counts == (2, 1, 3, 6, 1)
@@ -362,7 +401,7 @@ def _bound_addresses(pids) -> list:
             if f[9] not in inodes or (table.startswith("tcp") and f[3] != "0A"):  # 0A: LISTEN
                 continue
             raw = bytes.fromhex(f[1].split(":")[0])
-            raw = b"".join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))  # little-endian words
+            raw = b"".join(raw[i : i + 4][::-1] for i in range(0, len(raw), 4))  # little-endian words
             found.append(ipaddress.ip_address(raw))
     return found
 
@@ -381,8 +420,10 @@ def ray_cluster():
     import ray
     from ray.cluster_utils import Cluster
 
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False,
-                                                            "node_ip_address": "127.0.0.1"})
+    cluster = Cluster(
+        initialize_head=True,
+        head_node_args={"num_cpus": 1, "include_dashboard": False, "node_ip_address": "127.0.0.1"},
+    )
     try:
         cluster.add_node(num_cpus=1, node_ip_address="127.0.0.1")
         assert cluster.address.startswith("127.0.0.1:"), cluster.address
@@ -464,15 +505,28 @@ def test_ray_rerun_after_killed_driver_recomputes_nothing_finished(tmp_path, ray
     base = TINY.replace("epochs = 2", "epochs = 15").replace("steps = 40\nvalid", "steps = 100\nvalid")
     f = _write(tmp_path, 'seed = [0, 1, 2]\nvariant = ["lb", "lb_constrained"]\n', base)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "uuvpid", "sweep", str(f), "--out", str(out),
-           "--address", ray_cluster["address"], "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "uuvpid",
+        "sweep",
+        str(f),
+        "--out",
+        str(out),
+        "--address",
+        ray_cluster["address"],
+        "--quiet",
+    ]
     driver = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=dict(os.environ))
     try:
         t_end = time.time() + 90
         done: list = []
         while time.time() < t_end and not done and driver.poll() is None:
-            done = [p.name for p in (out / "cells").glob("*") if not p.name.startswith(".")] \
-                if (out / "cells").is_dir() else []
+            done = (
+                [p.name for p in (out / "cells").glob("*") if not p.name.startswith(".")]
+                if (out / "cells").is_dir()
+                else []
+            )
             time.sleep(0.02)
         driver.send_signal(signal.SIGKILL)  # the driver dies at once, nothing tidied up
         driver.wait(30)
@@ -546,20 +600,32 @@ def test_make_sweep_is_what_the_seed_study_needs(tmp_path):
     from uuvpid.study.seeds import summarize_seeds
     from uuvpid.study.sweep_stats import metrics_by_seed
 
-    cfg = load_config("quick", {"train": {"epochs": 2, "steps": 40, "validation_episodes": 2},
-                                "evaluate": {"episodes": 2, "steps": 40}})
-    sw = make_sweep(cfg, {"seed": [0, 1]}, scenarios=["nominal"],
-                    controllers=["naive_alpha_paper", "lb_deterministic"])
-    assert [c.values for c in sw.cells] == [{"seed": s, "variant": v} for s in (0, 1)
-                                            for v in ("lb", "lb_constrained")]
+    cfg = load_config(
+        "quick",
+        {
+            "train": {"epochs": 2, "steps": 40, "validation_episodes": 2},
+            "evaluate": {"episodes": 2, "steps": 40},
+        },
+    )
+    sw = make_sweep(
+        cfg, {"seed": [0, 1]}, scenarios=["nominal"], controllers=["naive_alpha_paper", "lb_deterministic"]
+    )
+    assert [c.values for c in sw.cells] == [
+        {"seed": s, "variant": v} for s in (0, 1) for v in ("lb", "lb_constrained")
+    ]
     assert sw.evaluation_seed == cfg.seed
     assert sw.cells[0].config.evaluate.controllers == ("naive", "lb", "naive_alpha_paper", "lb_deterministic")
     assert sw.cells[1].config.evaluate.controllers == ("naive", "lb_constrained", "naive_alpha_paper")
     run_sweep(sw, tmp_path / "out", SerialExecutor())
     per_seed = metrics_by_seed(sw, sweep_mod.CellStore(tmp_path / "out"))
     assert set(per_seed) == {"0", "1"}
-    assert set(per_seed["0"]["nominal"]) == {"naive", "lb", "lb_constrained", "naive_alpha_paper",
-                                             "lb_deterministic"}
+    assert set(per_seed["0"]["nominal"]) == {
+        "naive",
+        "lb",
+        "lb_constrained",
+        "naive_alpha_paper",
+        "lb_deterministic",
+    }
     assert per_seed["0"]["nominal"]["naive"] == per_seed["1"]["nominal"]["naive"]  # common episodes
     summary = summarize_seeds(per_seed)
     assert summary["nominal"]["lb"]["mse"]["n"] == 2 and summary["nominal"]["naive"]["mse"]["std"] == 0.0

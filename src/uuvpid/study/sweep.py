@@ -71,9 +71,25 @@ from ..learning.optim.cmaes import CMAESConfig
 from ..physics.scenarios import GaussMarkov, Scenario
 from ..physics.vehicle import builtin_vehicles, load_vehicle
 
-__all__ = ["FORMAT", "Cell", "CellStore", "RayExecutor", "SerialExecutor", "Sweep", "SweepResult",
-           "cell_id", "check_sweep_dir", "format_cells", "load_sweep", "make_executor", "make_sweep",
-           "parse_sweep", "put_file", "run_cell", "run_sweep"]
+__all__ = [
+    "FORMAT",
+    "Cell",
+    "CellStore",
+    "RayExecutor",
+    "SerialExecutor",
+    "Sweep",
+    "SweepResult",
+    "cell_id",
+    "check_sweep_dir",
+    "format_cells",
+    "load_sweep",
+    "make_executor",
+    "make_sweep",
+    "parse_sweep",
+    "put_file",
+    "run_cell",
+    "run_sweep",
+]
 
 FORMAT = 1  # of the cell ids and the files of a sweep directory; part of every cell id
 SWEEP_KEYS = ("preset", "config", "grid", "evaluate")
@@ -82,14 +98,26 @@ EVALUATE_KEYS = ("scenarios", "seed", "episodes", "steps", "controllers")
 # derived from the cell's own variant (``tuned`` is picked across cells: see docs/sweeps.md §8)
 EXTRA_CONTROLLERS = {"naive_alpha_paper": None, "lb_deterministic": "lb"}
 # grid keys the sweep itself sets (every cell is evaluated beside the naive PID, without the floor)
-_SET_BY_SWEEP = {"evaluate.scenarios": "use [evaluate] scenarios",
-                 "evaluate.controllers": "every cell evaluates its variant and the naive PID",
-                 "evaluate.floor": "a sweep does not compute the thrust-limited floor",
-                 "evaluate.floor_horizon": "a sweep does not compute the thrust-limited floor",
-                 "name": "the name comes from the base config", "variants": "use the variant column",
-                 "variant": None, "preset": "set preset at the top of the sweep file"}
-_TABLES = {"vehicle": VehicleConfig, "sim": SimConfig, "policy": PolicyConfig, "train": TrainConfig,
-           "evaluate": EvalConfig, "optimizer": OptimizerConfig, "cem": CEMConfig, "cmaes": CMAESConfig}
+_SET_BY_SWEEP = {
+    "evaluate.scenarios": "use [evaluate] scenarios",
+    "evaluate.controllers": "every cell evaluates its variant and the naive PID",
+    "evaluate.floor": "a sweep does not compute the thrust-limited floor",
+    "evaluate.floor_horizon": "a sweep does not compute the thrust-limited floor",
+    "name": "the name comes from the base config",
+    "variants": "use the variant column",
+    "variant": None,
+    "preset": "set preset at the top of the sweep file",
+}
+_TABLES = {
+    "vehicle": VehicleConfig,
+    "sim": SimConfig,
+    "policy": PolicyConfig,
+    "train": TrainConfig,
+    "evaluate": EvalConfig,
+    "optimizer": OptimizerConfig,
+    "cem": CEMConfig,
+    "cmaes": CMAESConfig,
+}
 _SHORT = {"optimizer": ("optimizer.name",), "vehicle": ("vehicle.plant", "vehicle.model")}
 _BAD_INPUT = (ValueError, TypeError, KeyError)
 
@@ -139,8 +167,14 @@ class Cell:
 
     def spec(self, threads: int | None = None) -> dict:
         """What a worker needs to run the cell: plain data (picklable, JSON-able)."""
-        return {"id": self.id, "format": FORMAT, "configs": {v: c.to_dict() for v, c in self.configs.items()},
-                "evaluation_seed": self.evaluation_seed, "files": dict(self.files), "threads": threads}
+        return {
+            "id": self.id,
+            "format": FORMAT,
+            "configs": {v: c.to_dict() for v, c in self.configs.items()},
+            "evaluation_seed": self.evaluation_seed,
+            "files": dict(self.files),
+            "threads": threads,
+        }
 
 
 @dataclass(frozen=True)
@@ -209,11 +243,15 @@ def _check_key(key: str) -> None:
             return
         if len(parts) == 4 and parts[2].startswith("current_") and parts[2] in sc and parts[3] in gm:
             return
-        raise ValueError(f"grid.{key}: unknown config key; a scenario key is scenarios.NAME.FIELD "
-                         f"(FIELD one of {', '.join(n for n in sc if not n.startswith('current_'))}) or "
-                         f"scenarios.NAME.current_*.FIELD ({', '.join(gm)})")
-    raise ValueError(f"grid.{key}: unknown config key; the grid takes seed, variant, optimizer, vehicle "
-                     f"and dotted config keys ({', '.join(_TABLES)}, scenarios.NAME)")
+        raise ValueError(
+            f"grid.{key}: unknown config key; a scenario key is scenarios.NAME.FIELD "
+            f"(FIELD one of {', '.join(n for n in sc if not n.startswith('current_'))}) or "
+            f"scenarios.NAME.current_*.FIELD ({', '.join(gm)})"
+        )
+    raise ValueError(
+        f"grid.{key}: unknown config key; the grid takes seed, variant, optimizer, vehicle "
+        f"and dotted config keys ({', '.join(_TABLES)}, scenarios.NAME)"
+    )
 
 
 def _nested(values: Mapping[str, Any]) -> dict:
@@ -250,10 +288,19 @@ def _vehicle_files(cfgs: Iterable[Config]) -> dict:
     return out
 
 
-def make_sweep(base: Config, grid: Mapping[str, Sequence] | None = None, *, scenarios=None,
-               evaluation_seed: int | None = None, episodes: int | None = None, steps: int | None = None,
-               controllers: Sequence[str] = (), name: str | None = None, where: str = "sweep",
-               source: str = "") -> Sweep:
+def make_sweep(
+    base: Config,
+    grid: Mapping[str, Sequence] | None = None,
+    *,
+    scenarios=None,
+    evaluation_seed: int | None = None,
+    episodes: int | None = None,
+    steps: int | None = None,
+    controllers: Sequence[str] = (),
+    name: str | None = None,
+    where: str = "sweep",
+    source: str = "",
+) -> Sweep:
     """Expand a grid over a base config into cells, each with its resolved configs and id.
 
     Parameters
@@ -306,8 +353,9 @@ def make_sweep(base: Config, grid: Mapping[str, Sequence] | None = None, *, scen
         columns.insert(1, "variant")
     for v in grid["variant"]:
         if not isinstance(v, str) or v not in VARIANTS:
-            raise ValueError(f"{where}: grid.variant: unknown variant {_show(v)}; choose from "
-                             f"{', '.join(VARIANTS)}")
+            raise ValueError(
+                f"{where}: grid.variant: unknown variant {_show(v)}; choose from {', '.join(VARIANTS)}"
+            )
     for s in grid["seed"]:
         if not (isinstance(s, int) and not isinstance(s, bool) and s >= 0):
             raise ValueError(f"{where}: grid.seed: expected integers >= 0, got {_show(s)}")
@@ -317,16 +365,20 @@ def make_sweep(base: Config, grid: Mapping[str, Sequence] | None = None, *, scen
             raise ValueError(f"{where}: grid.vehicle: expected vehicle names or files, got {_show(bad[0])}")
     scenarios = scenarios if scenarios is not None else base.evaluate.scenarios
     if isinstance(scenarios, str) or not isinstance(scenarios, Sequence):
-        raise ValueError(f"{where}: evaluate.scenarios: expected a list of scenario names, "
-                         f"got {_show(scenarios)}")
+        raise ValueError(
+            f"{where}: evaluate.scenarios: expected a list of scenario names, got {_show(scenarios)}"
+        )
     scenarios = tuple(scenarios)
     if not scenarios or not all(isinstance(s, str) for s in scenarios):
-        raise ValueError(f"{where}: evaluate.scenarios: expected a non-empty list of scenario names, "
-                         f"got {_show(list(scenarios))}")
+        raise ValueError(
+            f"{where}: evaluate.scenarios: expected a non-empty list of scenario names, "
+            f"got {_show(list(scenarios))}"
+        )
     for s in scenarios:
         if s not in base.scenarios:
-            raise ValueError(f"{where}: evaluate.scenarios: unknown scenario {s!r}; defined: "
-                             f"{', '.join(base.scenarios)}")
+            raise ValueError(
+                f"{where}: evaluate.scenarios: unknown scenario {s!r}; defined: {', '.join(base.scenarios)}"
+            )
     es = base.seed if evaluation_seed is None else evaluation_seed
     if not (isinstance(es, int) and not isinstance(es, bool) and es >= 0):
         raise ValueError(f"{where}: evaluate.seed: expected an integer >= 0, got {_show(es)}")
@@ -340,10 +392,17 @@ def make_sweep(base: Config, grid: Mapping[str, Sequence] | None = None, *, scen
         raise ValueError(f"{where}: evaluate.controllers: expected a list of names, got {_show(controllers)}")
     for c in controllers:
         if c not in EXTRA_CONTROLLERS:
-            why = (" (it is picked across cells, from their validation costs)" if c == "tuned"
-                   else " (always evaluated)" if c == "naive" else "")
-            raise ValueError(f"{where}: evaluate.controllers: {c!r} cannot be added{why}; a cell evaluates "
-                             f"the naive PID, its variant and any of {', '.join(EXTRA_CONTROLLERS)}")
+            why = (
+                " (it is picked across cells, from their validation costs)"
+                if c == "tuned"
+                else " (always evaluated)"
+                if c == "naive"
+                else ""
+            )
+            raise ValueError(
+                f"{where}: evaluate.controllers: {c!r} cannot be added{why}; a cell evaluates "
+                f"the naive PID, its variant and any of {', '.join(EXTRA_CONTROLLERS)}"
+            )
     extra = tuple(dict.fromkeys(controllers))
     cells: list = []
     ids: dict = {}
@@ -357,8 +416,10 @@ def make_sweep(base: Config, grid: Mapping[str, Sequence] | None = None, *, scen
             raise ValueError(f"{where}: grid cell ({label}): {exc}") from None
         cid = cell_id({v: c.to_dict() for v, c in configs.items()}, es, files)
         if cid in ids:  # two grid points, one resolved config: one cell directory for both
-            raise ValueError(f"{where}: grid cells ({ids[cid]}) and ({label}) resolve to the same config; "
-                             "remove the duplicate value")
+            raise ValueError(
+                f"{where}: grid cells ({ids[cid]}) and ({label}) resolve to the same config; "
+                "remove the duplicate value"
+            )
         ids[cid] = label
         cells.append(Cell(cid, values, configs, es, files))
     return Sweep(name or base.name, base, tuple(columns), tuple(cells), scenarios, es, source)
@@ -371,8 +432,11 @@ def _resolve(d0: dict, variant: str, overrides: dict, extra: Sequence[str] = ())
     chain = [variant]
     while True:
         d = copy.deepcopy(d0)
-        d["evaluate"]["controllers"] = ["naive", variant, *(c for c in extra if EXTRA_CONTROLLERS[c] in
-                                                            (None, variant))]
+        d["evaluate"]["controllers"] = [
+            "naive",
+            variant,
+            *(c for c in extra if EXTRA_CONTROLLERS[c] in (None, variant)),
+        ]
         vt = d.setdefault("variants", {})
         for v in chain:
             vt[v] = _merge(vt.get(v, {}), overrides)
@@ -381,8 +445,10 @@ def _resolve(d0: dict, variant: str, overrides: dict, extra: Sequence[str] = ())
         if not base:
             break
         if base not in VARIANTS:
-            raise ValueError(f"variant {chain[0]}: policy.residual_base = {base!r}: a sweep trains the "
-                             "base of a residual itself; give a variant name, not a policy file")
+            raise ValueError(
+                f"variant {chain[0]}: policy.residual_base = {base!r}: a sweep trains the "
+                "base of a residual itself; give a variant name, not a policy file"
+            )
         if base in chain:
             raise ValueError(f"variant {variant}: policy.residual_base forms a cycle ({' -> '.join(chain)})")
         chain.insert(0, base)
@@ -396,22 +462,32 @@ def _show(v) -> str:
         return repr(v)
 
 
-def parse_sweep(data: Mapping, *, where: str = "sweep", base_dir: str | Path | None = None,
-                source: str = "", name: str | None = None) -> Sweep:
+def parse_sweep(
+    data: Mapping,
+    *,
+    where: str = "sweep",
+    base_dir: str | Path | None = None,
+    source: str = "",
+    name: str | None = None,
+) -> Sweep:
     """A `Sweep` from the table of a sweep file (docs/sweeps.md §1); relative paths (the preset
     file, vehicle files in the grid) are taken from ``base_dir``."""
     unknown = sorted(set(data) - set(SWEEP_KEYS))
     if unknown:
-        raise ValueError(f"{where}: unknown top-level key(s): {', '.join(unknown)} "
-                         f"(a sweep file has {', '.join(SWEEP_KEYS)})")
+        raise ValueError(
+            f"{where}: unknown top-level key(s): {', '.join(unknown)} "
+            f"(a sweep file has {', '.join(SWEEP_KEYS)})"
+        )
     for k in ("config", "grid", "evaluate"):
         if k in data and not isinstance(data[k], Mapping):
             raise ValueError(f"{where}: [{k}] must be a table")
     ev = dict(data.get("evaluate", {}))
     unknown = sorted(set(ev) - set(EVALUATE_KEYS))
     if unknown:
-        raise ValueError(f"{where}: evaluate: unknown key(s): {', '.join(unknown)} "
-                         f"([evaluate] has {', '.join(EVALUATE_KEYS)})")
+        raise ValueError(
+            f"{where}: evaluate: unknown key(s): {', '.join(unknown)} "
+            f"([evaluate] has {', '.join(EVALUATE_KEYS)})"
+        )
     preset = data.get("preset", "paper")
     if not isinstance(preset, str) or not preset:
         raise ValueError(f"{where}: preset: expected a preset name or a config file, got {_show(preset)}")
@@ -432,10 +508,18 @@ def parse_sweep(data: Mapping, *, where: str = "sweep", base_dir: str | Path | N
     for k in ("vehicle.plant", "vehicle.model"):
         if bd is not None and isinstance(grid.get(k), list):
             grid[k] = [_local_file(v, bd) for v in grid[k]]
-    return make_sweep(base, grid, scenarios=ev.get("scenarios"), evaluation_seed=ev.get("seed"),
-                      episodes=ev.get("episodes"), steps=ev.get("steps"),
-                      controllers=ev.get("controllers", ()), where=where, source=source,
-                      name=name)
+    return make_sweep(
+        base,
+        grid,
+        scenarios=ev.get("scenarios"),
+        evaluation_seed=ev.get("seed"),
+        episodes=ev.get("episodes"),
+        steps=ev.get("steps"),
+        controllers=ev.get("controllers", ()),
+        where=where,
+        source=source,
+        name=name,
+    )
 
 
 def _local_file(v, base_dir: Path):
@@ -500,8 +584,12 @@ def run_cell(spec: Mapping) -> dict:
         files = _run_cell(spec, info)
     except Exception as exc:  # any failure of one cell is recorded; the sweep goes on
         info.update(_ray_node(), wall_s=round(time.perf_counter() - t0, 3), finished=_now())
-        return {"status": "failed", "error": f"{type(exc).__name__}: {exc}",
-                "traceback": traceback.format_exc(limit=20), "info": info}
+        return {
+            "status": "failed",
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(limit=20),
+            "info": info,
+        }
     info.update(_ray_node(), wall_s=round(time.perf_counter() - t0, 3), finished=_now())
     return {"status": "ok", "files": files, "info": info}
 
@@ -522,13 +610,17 @@ def _run_cell(spec: Mapping, info: dict) -> dict:
     # a worker with another uuvpid would resolve the same file differently: refuse, do not mix
     got = cell_id({v: c.to_dict() for v, c in configs.items()}, spec["evaluation_seed"], spec["files"])
     if got != spec["id"]:
-        raise ValueError(f"cell {spec['id']}: this worker resolves its config to {got} (another uuvpid "
-                         "version on this node?)")
+        raise ValueError(
+            f"cell {spec['id']}: this worker resolves its config to {got} (another uuvpid "
+            "version on this node?)"
+        )
     for path, sha in spec["files"].items():
         p = Path(path)
         if not p.is_file() or hashlib.sha256(p.read_bytes()).hexdigest() != sha:
-            raise ValueError(f"vehicle file {path}: missing or different on host {info['host']} "
-                             "(a sweep needs the same vehicle files at the same paths on every node)")
+            raise ValueError(
+                f"vehicle file {path}: missing or different on host {info['host']} "
+                "(a sweep needs the same vehicle files at the same paths on every node)"
+            )
     out: dict = {}
     runs: dict = {}
     variants = list(configs)
@@ -550,8 +642,11 @@ def _run_cell(spec: Mapping, info: dict) -> dict:
     variant = variants[-1]
     t = time.perf_counter()
     cfg = configs[variant]
-    ev = evaluate(cfg.replace(seed=spec["evaluation_seed"]), {variant: runs[variant].policy},
-                  controllers=list(cfg.evaluate.controllers))
+    ev = evaluate(
+        cfg.replace(seed=spec["evaluation_seed"]),
+        {variant: runs[variant].policy},
+        controllers=list(cfg.evaluate.controllers),
+    )
     info["eval_wall_s"] = round(time.perf_counter() - t, 3)
     out["metrics.json"] = (json.dumps(_strict(ev.metrics), indent=1, allow_nan=False) + "\n").encode()
     return out
@@ -634,8 +729,10 @@ def _import_ray():
     try:
         import ray
     except ImportError:
-        raise RayMissing("the Ray executor needs Ray, an optional extra: pip install 'uuvpid[distributed]' "
-                         "(or run the cells in this process with --executor serial)") from None
+        raise RayMissing(
+            "the Ray executor needs Ray, an optional extra: pip install 'uuvpid[distributed]' "
+            "(or run the cells in this process with --executor serial)"
+        ) from None
     return ray
 
 
@@ -659,8 +756,14 @@ class RayExecutor:
 
     name = "ray"
 
-    def __init__(self, address: str | None = None, *, cpus_per_cell: int = 1, num_cpus: int | None = None,
-                 init_kwargs: dict | None = None):
+    def __init__(
+        self,
+        address: str | None = None,
+        *,
+        cpus_per_cell: int = 1,
+        num_cpus: int | None = None,
+        init_kwargs: dict | None = None,
+    ):
         if not isinstance(cpus_per_cell, int) or isinstance(cpus_per_cell, bool) or cpus_per_cell < 1:
             raise ValueError(f"--cpus-per-cell: expected an integer >= 1, got {cpus_per_cell!r}")
         self.address = address
@@ -704,13 +807,19 @@ class RayExecutor:
         elif self.address is None:
             self._setenv("RAY_USAGE_STATS_ENABLED", "0")
             if os.environ.get("RAY_AUTH_MODE", "") != "disabled" and not (
-                    os.environ.get("RAY_AUTH_TOKEN") or os.environ.get("RAY_AUTH_TOKEN_PATH")):
+                os.environ.get("RAY_AUTH_TOKEN") or os.environ.get("RAY_AUTH_TOKEN_PATH")
+            ):
                 # a throwaway instance gets a throwaway token, rather than one written to ~/.ray
                 self._setenv("RAY_AUTH_TOKEN", _process_token())
             self._tmp = tempfile.mkdtemp(prefix="uuvpid-ray-")
             try:
-                ray.init(num_cpus=self.num_cpus, include_dashboard=False, _node_ip_address="127.0.0.1",
-                         _temp_dir=self._tmp, **{**quiet, **self.init_kwargs})
+                ray.init(
+                    num_cpus=self.num_cpus,
+                    include_dashboard=False,
+                    _node_ip_address="127.0.0.1",
+                    _temp_dir=self._tmp,
+                    **{**quiet, **self.init_kwargs},
+                )
             except Exception as exc:
                 self.close()
                 raise ValueError(f"cannot start a local Ray instance: {type(exc).__name__}: {exc}") from None
@@ -719,18 +828,24 @@ class RayExecutor:
             try:
                 ray.init(address=self.address, **{**quiet, **self.init_kwargs})
             except Exception as exc:
-                raise ValueError(f"--address {self.address}: cannot connect to the Ray cluster "
-                                 f"({type(exc).__name__}: {exc})") from None
+                raise ValueError(
+                    f"--address {self.address}: cannot connect to the Ray cluster "
+                    f"({type(exc).__name__}: {exc})"
+                ) from None
             self._owns = True
-        biggest = max((n.get("Resources", {}).get("CPU", 0.0) for n in ray.nodes() if n.get("Alive")),
-                      default=0.0)
+        biggest = max(
+            (n.get("Resources", {}).get("CPU", 0.0) for n in ray.nodes() if n.get("Alive")), default=0.0
+        )
         if biggest < self.cpus_per_cell:
             self.close()
-            raise ValueError(f"--cpus-per-cell {self.cpus_per_cell}: no Ray node has that many CPUs "
-                             f"(the largest has {biggest:g})")
+            raise ValueError(
+                f"--cpus-per-cell {self.cpus_per_cell}: no Ray node has that many CPUs "
+                f"(the largest has {biggest:g})"
+            )
         # retries are the driver's (run_sweep), so that a crash and an exception count alike
-        self._remote = ray.remote(run_cell).options(num_cpus=self.cpus_per_cell, max_retries=0,
-                                                    scheduling_strategy="SPREAD")
+        self._remote = ray.remote(run_cell).options(
+            num_cpus=self.cpus_per_cell, max_retries=0, scheduling_strategy="SPREAD"
+        )
 
     def _setenv(self, key: str, value: str) -> None:
         if key not in os.environ:
@@ -741,8 +856,13 @@ class RayExecutor:
         ray = self._ray
         nodes = [n for n in ray.nodes() if n.get("Alive")]
         cpus = ray.cluster_resources().get("CPU", 0.0)
-        where = (f"Ray at {self.address}" if self.address is not None
-                 else "a local Ray instance" if self._owns else "the connected Ray cluster")
+        where = (
+            f"Ray at {self.address}"
+            if self.address is not None
+            else "a local Ray instance"
+            if self._owns
+            else "the connected Ray cluster"
+        )
         return f"{where}: {len(nodes)} node(s), {cpus:g} CPUs, {self.cpus_per_cell} per cell"
 
     def capacity(self) -> int:
@@ -769,8 +889,17 @@ class RayExecutor:
             try:
                 out.append((h, ray.get(h)))
             except Exception as exc:  # the worker or its node died, the task was cancelled, ...
-                out.append((h, {"status": "failed", "error": f"{type(exc).__name__}: {_first_line(exc)}",
-                                "traceback": "", "info": {}}))
+                out.append(
+                    (
+                        h,
+                        {
+                            "status": "failed",
+                            "error": f"{type(exc).__name__}: {_first_line(exc)}",
+                            "traceback": "",
+                            "info": {},
+                        },
+                    )
+                )
         return out
 
     def cancel(self, handles: Sequence) -> None:
@@ -811,8 +940,9 @@ def _first_line(exc: BaseException) -> str:
     return lines[0][:300] if lines else ""
 
 
-def make_executor(kind: str = "ray", *, address: str | None = None, cpus_per_cell: int = 1,
-                  num_cpus: int | None = None):
+def make_executor(
+    kind: str = "ray", *, address: str | None = None, cpus_per_cell: int = 1, num_cpus: int | None = None
+):
     """``"serial"`` or ``"ray"`` (checks that Ray is installed; connects in `run_sweep`)."""
     if kind == "serial":
         if address is not None:
@@ -888,10 +1018,18 @@ class CellStore:
                 p = tmp / name
                 p.parent.mkdir(parents=True, exist_ok=True)
                 atomic_write_bytes(p, data)
-            rec = {"id": cell.id, "status": outcome["status"], "values": cell.values,
-                   "variant": cell.variant, "seed": cell.seed, "evaluation_seed": cell.evaluation_seed,
-                   "config_hash": cell.config.hash(), "attempts": attempts, "format": FORMAT,
-                   "info": _strict(outcome.get("info") or {})}
+            rec = {
+                "id": cell.id,
+                "status": outcome["status"],
+                "values": cell.values,
+                "variant": cell.variant,
+                "seed": cell.seed,
+                "evaluation_seed": cell.evaluation_seed,
+                "config_hash": cell.config.hash(),
+                "attempts": attempts,
+                "format": FORMAT,
+                "info": _strict(outcome.get("info") or {}),
+            }
             if outcome["status"] != "ok":
                 rec["error"] = outcome.get("error", "")
                 rec["traceback"] = outcome.get("traceback", "")
@@ -928,8 +1066,9 @@ class _Lock:
         except OSError:
             os.close(self.fd)
             self.fd = None
-            raise RunDirError(f"{self.path.parent}: another uuvpid sweep is running in this "
-                              "directory") from None
+            raise RunDirError(
+                f"{self.path.parent}: another uuvpid sweep is running in this directory"
+            ) from None
         return self
 
     def __exit__(self, *exc):
@@ -950,12 +1089,16 @@ def check_sweep_dir(out: str | Path) -> bool:
         if not isinstance(d, dict) or d.get("kind") != "uuvpid-sweep":
             raise RunDirError(f"{out}/sweep.json: not written by uuvpid sweep")
         if d.get("format") != FORMAT:
-            raise RunDirError(f"{out}: a sweep directory of format {d.get('format')!r}; this uuvpid "
-                              f"writes format {FORMAT} (choose another --out)")
+            raise RunDirError(
+                f"{out}: a sweep directory of format {d.get('format')!r}; this uuvpid "
+                f"writes format {FORMAT} (choose another --out)"
+            )
         return True
     if out.is_dir() and any(out.iterdir()):
-        raise RunDirError(f"output directory {out} is not empty and not a sweep directory (no sweep.json); "
-                          "choose another --out (a sweep resumes only in a directory it wrote)")
+        raise RunDirError(
+            f"output directory {out} is not empty and not a sweep directory (no sweep.json); "
+            "choose another --out (a sweep resumes only in a directory it wrote)"
+        )
     check_out_dir(out, overwrite=False)  # a file, or a file on the way to it
     return False
 
@@ -978,9 +1121,16 @@ class SweepResult:
     files: list  # the result files written
 
 
-def run_sweep(sweep: Sweep, out_dir: str | Path, executor=None, *, max_retries: int = 2,
-              progress: bool = False, say: Callable[[str], None] | None = None,
-              write_results: bool = True) -> SweepResult:
+def run_sweep(
+    sweep: Sweep,
+    out_dir: str | Path,
+    executor=None,
+    *,
+    max_retries: int = 2,
+    progress: bool = False,
+    say: Callable[[str], None] | None = None,
+    write_results: bool = True,
+) -> SweepResult:
     """Run the cells of ``sweep`` not finished yet in ``out_dir``, then write the results.
 
     Parameters
@@ -1064,21 +1214,27 @@ def _drive(todo, store: CellStore, executor, status: dict, max_retries: int, pro
                     status[c.id] = "done"
                     ran.append(c.id)
                     bar.update(1)
-                    tell(f"[sweep] {c.id} ({c.label()}) done in {outcome['info'].get('wall_s', 0):.1f} s "
-                         f"on {where}")
+                    tell(
+                        f"[sweep] {c.id} ({c.label()}) done in {outcome['info'].get('wall_s', 0):.1f} s "
+                        f"on {where}"
+                    )
                 elif attempts[c.id] <= max_retries:
                     retries += 1
                     pending.appendleft(c)
-                    tell(f"[sweep] {c.id} ({c.label()}) attempt {attempts[c.id]} failed on {where}: "
-                         f"{outcome.get('error', '')}; retrying")
+                    tell(
+                        f"[sweep] {c.id} ({c.label()}) attempt {attempts[c.id]} failed on {where}: "
+                        f"{outcome.get('error', '')}; retrying"
+                    )
                 else:
                     store.write(c, outcome, attempts[c.id])
                     status[c.id] = "failed"
                     ran.append(c.id)
                     failed.append(c.id)
                     bar.update(1)
-                    tell(f"[sweep] {c.id} ({c.label()}) FAILED after {attempts[c.id]} attempt(s): "
-                         f"{outcome.get('error', '')}")
+                    tell(
+                        f"[sweep] {c.id} ({c.label()}) FAILED after {attempts[c.id]} attempt(s): "
+                        f"{outcome.get('error', '')}"
+                    )
                 show()
     except BaseException:
         executor.cancel(list(inflight))
@@ -1093,18 +1249,27 @@ def _drive(todo, store: CellStore, executor, status: dict, max_retries: int, pro
 def _write_meta(out: Path, sweep: Sweep) -> None:
     from .. import __version__
 
-    meta = {"kind": "uuvpid-sweep", "format": FORMAT, "name": sweep.name, "uuvpid": __version__,
-            "columns": list(sweep.columns), "scenarios": list(sweep.scenarios),
-            "evaluation_seed": sweep.evaluation_seed, "cells": [c.id for c in sweep.cells],
-            "base_config_hash": sweep.base.hash()}
+    meta = {
+        "kind": "uuvpid-sweep",
+        "format": FORMAT,
+        "name": sweep.name,
+        "uuvpid": __version__,
+        "columns": list(sweep.columns),
+        "scenarios": list(sweep.scenarios),
+        "evaluation_seed": sweep.evaluation_seed,
+        "cells": [c.id for c in sweep.cells],
+        "base_config_hash": sweep.base.hash(),
+    }
     put_file(out / "sweep.json", (json.dumps(meta, indent=1) + "\n").encode())
     if sweep.source:
         put_file(out / "sweep.toml", sweep.source.encode())
 
 
 def _write_cells_csv(out: Path, sweep: Sweep, status: Mapping[str, str]) -> None:
-    rows = [{"cell_id": c.id, **{k: _text(c.values[k]) for k in sweep.columns},
-             "status": status.get(c.id, "")} for c in sweep.cells]
+    rows = [
+        {"cell_id": c.id, **{k: _text(c.values[k]) for k in sweep.columns}, "status": status.get(c.id, "")}
+        for c in sweep.cells
+    ]
     put_file(out / "cells.csv", _csv_bytes(["cell_id", *sweep.columns, "status"], rows))
 
 

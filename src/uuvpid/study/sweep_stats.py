@@ -36,8 +36,18 @@ from ..fileio import atomic_write_bytes
 from .metrics import METRIC_KEYS, NON_CONTROLLER_KEYS
 from .tables import fmt, markdown_table
 
-__all__ = ["BOOTSTRAP_RESAMPLES", "DOF_NAMES", "bootstrap_ci", "describe", "group_cells", "metrics_by_seed",
-           "paired_across_seeds", "result_rows", "summarize_sweep", "write_results"]
+__all__ = [
+    "BOOTSTRAP_RESAMPLES",
+    "DOF_NAMES",
+    "bootstrap_ci",
+    "describe",
+    "group_cells",
+    "metrics_by_seed",
+    "paired_across_seeds",
+    "result_rows",
+    "summarize_sweep",
+    "write_results",
+]
 
 BOOTSTRAP_RESAMPLES = 10_000
 LEVEL = 0.95
@@ -46,8 +56,14 @@ STATS_SEED = 0  # the bootstrap's generators derive from it (docs/sweeps.md §6)
 _CELL_COLUMNS = ("validation_cost", "attempts", "host", "node_id", "wall_s", "train_wall_s", "eval_wall_s")
 
 
-def bootstrap_ci(x, rng: np.random.Generator, *, n_boot: int = BOOTSTRAP_RESAMPLES, level: float = LEVEL,
-                 statistic: Callable = np.mean) -> tuple[float, float]:
+def bootstrap_ci(
+    x,
+    rng: np.random.Generator,
+    *,
+    n_boot: int = BOOTSTRAP_RESAMPLES,
+    level: float = LEVEL,
+    statistic: Callable = np.mean,
+) -> tuple[float, float]:
     """Percentile bootstrap interval of ``statistic`` of the sample ``x`` (n,).
 
     ``n_boot`` resamples of n values drawn with replacement by ``rng``; the interval is the
@@ -85,9 +101,16 @@ def describe(values: Sequence, rng: np.random.Generator) -> dict:
     def num(x):
         return float(x) if x is not None and math.isfinite(x) else None
 
-    return {"n": n, "missing": len(values) - n, "mean": num(a.mean()) if n else None,
-            "std": num(a.std(ddof=1)) if n > 1 else None, "ci_lo": num(lo), "ci_hi": num(hi),
-            "min": num(a.min()) if n else None, "max": num(a.max()) if n else None}
+    return {
+        "n": n,
+        "missing": len(values) - n,
+        "mean": num(a.mean()) if n else None,
+        "std": num(a.std(ddof=1)) if n > 1 else None,
+        "ci_lo": num(lo),
+        "ci_hi": num(hi),
+        "min": num(a.min()) if n else None,
+        "max": num(a.max()) if n else None,
+    }
 
 
 def paired_across_seeds(per_seed: Sequence[Mapping | None], rng: np.random.Generator) -> dict:
@@ -104,11 +127,16 @@ def paired_across_seeds(per_seed: Sequence[Mapping | None], rng: np.random.Gener
     logs = np.log(r)
     lo, hi = bootstrap_ci(logs, rng)
     ex = lambda x: float(math.exp(x)) if math.isfinite(x) else None  # noqa: E731
-    return {"gmean_ratio": ex(float(logs.mean())) if logs.size else None,
-            "ci_lo": ex(lo), "ci_hi": ex(hi), "seeds": int(logs.size), "seeds_better": int(np.sum(r < 1)),
-            "episodes_better": int(sum(int(p.get("better_episodes") or 0) for p in ok)),
-            "episodes": int(sum(int(p.get("episodes") or 0) for p in ok)),
-            "missing": len(per_seed) - int(logs.size)}
+    return {
+        "gmean_ratio": ex(float(logs.mean())) if logs.size else None,
+        "ci_lo": ex(lo),
+        "ci_hi": ex(hi),
+        "seeds": int(logs.size),
+        "seeds_better": int(np.sum(r < 1)),
+        "episodes_better": int(sum(int(p.get("better_episodes") or 0) for p in ok)),
+        "episodes": int(sum(int(p.get("episodes") or 0) for p in ok)),
+        "missing": len(per_seed) - int(logs.size),
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -141,18 +169,32 @@ def result_rows(sweep, store) -> tuple[list[dict], list[str]]:
             continue
         m = store.metrics(c.id)
         info = rec.get("info") or {}
-        cell = {"validation_cost": (info.get("validation_cost") or {}).get(c.variant),
-                "attempts": rec.get("attempts"), "host": info.get("host"), "node_id": info.get("node_id"),
-                "wall_s": info.get("wall_s"), "train_wall_s": info.get("train_wall_s"),
-                "eval_wall_s": info.get("eval_wall_s")}
+        cell = {
+            "validation_cost": (info.get("validation_cost") or {}).get(c.variant),
+            "attempts": rec.get("attempts"),
+            "host": info.get("host"),
+            "node_id": info.get("node_id"),
+            "wall_s": info.get("wall_s"),
+            "train_wall_s": info.get("train_wall_s"),
+            "eval_wall_s": info.get("eval_wall_s"),
+        }
         for sc in sweep.scenarios:
             for ctrl, cm in (m.get(sc) or {}).items():
                 if ctrl in NON_CONTROLLER_KEYS:
                     continue
                 flat = _scalar_metrics(cm)
                 metric_cols.update(dict.fromkeys(flat))
-                rows.append({"cell_id": c.id, **c.values, "evaluation_seed": c.evaluation_seed,
-                             "scenario": sc, "controller": ctrl, **flat, **cell})
+                rows.append(
+                    {
+                        "cell_id": c.id,
+                        **c.values,
+                        "evaluation_seed": c.evaluation_seed,
+                        "scenario": sc,
+                        "controller": ctrl,
+                        **flat,
+                        **cell,
+                    }
+                )
     cols = ["cell_id", *sweep.columns, "evaluation_seed", "scenario", "controller"]
     per_ep = ["mse_per_episode"] if "mse_per_episode" in metric_cols else []
     cols += [k for k in metric_cols if k not in per_ep] + per_ep + list(_CELL_COLUMNS)
@@ -186,8 +228,10 @@ def _write_parquet(path: Path, rows: list[dict], cols: list[str]) -> bool:
         elif present and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in present):
             data[k] = pa.array([None if v is None else float(v) for v in vals], type=pa.float64())
         else:
-            data[k] = pa.array([None if v is None else (v if isinstance(v, str) else json.dumps(v))
-                                for v in vals], type=pa.string())
+            data[k] = pa.array(
+                [None if v is None else (v if isinstance(v, str) else json.dumps(v)) for v in vals],
+                type=pa.string(),
+            )
     buf = pa.BufferOutputStream()
     pq.write_table(pa.table(data), buf)
     _put(path, buf.getvalue().to_pybytes())
@@ -226,20 +270,29 @@ def summarize_sweep(sweep, store) -> dict:
             if rec is not None and rec["status"] == "ok":
                 metrics[c.id] = store.metrics(c.id)
                 done.append(c)
-        g = {"label": label, "values": values, "cells": [c.id for c in cells], "done": [c.id for c in done],
-             "seeds": [c.seed for c in done], "variant": cells[0].variant, "scenarios": {}}
+        g = {
+            "label": label,
+            "values": values,
+            "cells": [c.id for c in cells],
+            "done": [c.id for c in done],
+            "seeds": [c.seed for c in done],
+            "variant": cells[0].variant,
+            "scenarios": {},
+        }
         for sc in sweep.scenarios:
             per_ctrl = {}
             one = (metrics[done[0].id].get(sc) or {}) if done else {}
             names = [n for n in one if n not in NON_CONTROLLER_KEYS]
             for ctrl in names:
                 ms = [(metrics[c.id].get(sc) or {}).get(ctrl) or {} for c in done]
-                st: dict = {k: describe([m.get(k) for m in ms], _rng(label, sc, ctrl, k))
-                            for k in METRIC_KEYS}
+                st: dict = {
+                    k: describe([m.get(k) for m in ms], _rng(label, sc, ctrl, k)) for k in METRIC_KEYS
+                }
                 st["per_seed_mse"] = [m.get("mse") for m in ms]
                 if ctrl != "naive":
-                    st["paired_vs_naive"] = paired_across_seeds([m.get("paired_vs_naive") for m in ms],
-                                                                _rng(label, sc, ctrl, "paired"))
+                    st["paired_vs_naive"] = paired_across_seeds(
+                        [m.get("paired_vs_naive") for m in ms], _rng(label, sc, ctrl, "paired")
+                    )
                     st["per_seed_ratio"] = [(m.get("paired_vs_naive") or {}).get("gmean_ratio") for m in ms]
                 per_ctrl[ctrl] = st
             g["scenarios"][sc] = per_ctrl
@@ -249,21 +302,36 @@ def summarize_sweep(sweep, store) -> dict:
     for c in sweep.cells:
         if status[c.id] == "failed":
             rec = store.read(c.id) or {}
-            failed.append({"id": c.id, "values": c.values, "attempts": rec.get("attempts"),
-                           "error": rec.get("error", "")})
+            failed.append(
+                {
+                    "id": c.id,
+                    "values": c.values,
+                    "attempts": rec.get("attempts"),
+                    "error": rec.get("error", ""),
+                }
+            )
     first = next((store.metrics(c.id) for c in sweep.cells if status[c.id] == "done"), None)
     ep: dict = {}
     if first:
         sc0: dict = next(iter(first.values()), {})
         naive = sc0.get("naive", {})
         ep = {"episodes": naive.get("episodes"), "steps": naive.get("steps")}
-    return {"name": sweep.name, "base": sweep.base.name, "base_config_hash": sweep.base.hash(),
-            "columns": list(sweep.columns), "group_columns": list(sweep.group_columns()),
-            "scenarios": list(sweep.scenarios), "evaluation_seed": sweep.evaluation_seed, **ep,
-            "cells": len(sweep.cells), "done": sum(s == "done" for s in status.values()),
-            "failed": failed, "missing": [c.id for c in sweep.cells if status[c.id] == "missing"],
-            "bootstrap": {"resamples": BOOTSTRAP_RESAMPLES, "level": LEVEL, "seed": STATS_SEED},
-            "groups": groups}
+    return {
+        "name": sweep.name,
+        "base": sweep.base.name,
+        "base_config_hash": sweep.base.hash(),
+        "columns": list(sweep.columns),
+        "group_columns": list(sweep.group_columns()),
+        "scenarios": list(sweep.scenarios),
+        "evaluation_seed": sweep.evaluation_seed,
+        **ep,
+        "cells": len(sweep.cells),
+        "done": sum(s == "done" for s in status.values()),
+        "failed": failed,
+        "missing": [c.id for c in sweep.cells if status[c.id] == "missing"],
+        "bootstrap": {"resamples": BOOTSTRAP_RESAMPLES, "level": LEVEL, "seed": STATS_SEED},
+        "groups": groups,
+    }
 
 
 def metrics_by_seed(sweep, store) -> dict:
@@ -312,27 +380,41 @@ def _paired_text(p: Mapping | None) -> tuple[str, str, str]:
 
 def _md(summary: dict, figures: Mapping[str, str]) -> str:
     s = summary
-    L = [f"# Sweep `{s['name']}`: {s['cells']} cells ({s['done']} done, {len(s['failed'])} failed, "
-         f"{len(s['missing'])} not run)", "",
-         f"Base config `{s['base']}` (hash `{s['base_config_hash']}`). Every cell trains one variant "
-         "with one training seed and is evaluated beside the naive PID on the same episodes: evaluation seed "
-         f"{s['evaluation_seed']}, {s.get('episodes', '?')} episodes x {s.get('steps', '?')} steps per "
-         "scenario. A group is the cells that differ only by their training seed "
-         f"(grid columns: {', '.join(f'`{c}`' for c in s['columns'])}).", "",
-         f"Cells: mean ± std across seeds [95 % bootstrap CI of the mean, {s['bootstrap']['resamples']} "
-         "resamples of the seeds]. Paired: geometric mean across seeds of each seed's geometric-mean MSE "
-         "ratio to the naive PID on the same episodes [95 % bootstrap CI]; below 1 is better "
-         "(docs/sweeps.md §6).", ""]
+    L = [
+        f"# Sweep `{s['name']}`: {s['cells']} cells ({s['done']} done, {len(s['failed'])} failed, "
+        f"{len(s['missing'])} not run)",
+        "",
+        f"Base config `{s['base']}` (hash `{s['base_config_hash']}`). Every cell trains one variant "
+        "with one training seed and is evaluated beside the naive PID on the same episodes: evaluation seed "
+        f"{s['evaluation_seed']}, {s.get('episodes', '?')} episodes x {s.get('steps', '?')} steps per "
+        "scenario. A group is the cells that differ only by their training seed "
+        f"(grid columns: {', '.join(f'`{c}`' for c in s['columns'])}).",
+        "",
+        f"Cells: mean ± std across seeds [95 % bootstrap CI of the mean, {s['bootstrap']['resamples']} "
+        "resamples of the seeds]. Paired: geometric mean across seeds of each seed's geometric-mean MSE "
+        "ratio to the naive PID on the same episodes [95 % bootstrap CI]; below 1 is better "
+        "(docs/sweeps.md §6).",
+        "",
+    ]
     for sc in s["scenarios"]:
         L += [f"## `{sc}`", ""]
         rows = []
         naive = [(g["label"], g["scenarios"].get(sc, {}).get("naive")) for g in s["groups"]]
         naive = [(lab, st) for lab, st in naive if st]
         same = len({json.dumps({k: st[k] for k in METRIC_KEYS}, sort_keys=True) for _, st in naive}) == 1
-        for lab, st in (naive[:1] if same else naive):
-            rows.append([f"naive PID{'' if same else f' ({lab})'}", st["mse"]["n"], _ci(st["mse"], ".3g"),
-                         "1", "", "", _ci(st["state_stability_pct"], ".1f"),
-                         _ci(st["param_stability_rigorous_pct"], ".1f")])
+        for lab, st in naive[:1] if same else naive:
+            rows.append(
+                [
+                    f"naive PID{'' if same else f' ({lab})'}",
+                    st["mse"]["n"],
+                    _ci(st["mse"], ".3g"),
+                    "1",
+                    "",
+                    "",
+                    _ci(st["state_stability_pct"], ".1f"),
+                    _ci(st["param_stability_rigorous_pct"], ".1f"),
+                ]
+            )
         for g in s["groups"]:
             per = g["scenarios"].get(sc, {})
             if not per.get(g["variant"]):
@@ -343,19 +425,56 @@ def _md(summary: dict, figures: Mapping[str, str]) -> str:
                 st = per[ctrl]
                 r, sb, eb = _paired_text(st.get("paired_vs_naive"))
                 name = f"`{g['label']}`" + ("" if ctrl == g["variant"] else f": `{ctrl}`")
-                rows.append([name, st["mse"]["n"], _ci(st["mse"], ".3g"), r, sb, eb,
-                             _ci(st["state_stability_pct"], ".1f"),
-                             _ci(st["param_stability_rigorous_pct"], ".1f")])
-        L += [markdown_table(["group", "seeds", "MSE", "MSE / naive, paired", "seeds better",
-                              "episodes better", "state stability [%]", "rigorous parameter stability [%]"],
-                             rows), ""]
+                rows.append(
+                    [
+                        name,
+                        st["mse"]["n"],
+                        _ci(st["mse"], ".3g"),
+                        r,
+                        sb,
+                        eb,
+                        _ci(st["state_stability_pct"], ".1f"),
+                        _ci(st["param_stability_rigorous_pct"], ".1f"),
+                    ]
+                )
+        L += [
+            markdown_table(
+                [
+                    "group",
+                    "seeds",
+                    "MSE",
+                    "MSE / naive, paired",
+                    "seeds better",
+                    "episodes better",
+                    "state stability [%]",
+                    "rigorous parameter stability [%]",
+                ],
+                rows,
+            ),
+            "",
+        ]
         if sc in figures:
             L += [f"![{sc}]({figures[sc]})", ""]
     if s["failed"]:
-        L += ["## Failed cells", "", "Re-run the same command to retry them.", "",
-              markdown_table(["cell", "values", "attempts", "error"],
-                             [[f"`{f['id']}`", _label(f["values"]), f["attempts"],
-                               str(f["error"]).replace("|", "\\|")[:200]] for f in s["failed"]]), ""]
+        L += [
+            "## Failed cells",
+            "",
+            "Re-run the same command to retry them.",
+            "",
+            markdown_table(
+                ["cell", "values", "attempts", "error"],
+                [
+                    [
+                        f"`{f['id']}`",
+                        _label(f["values"]),
+                        f["attempts"],
+                        str(f["error"]).replace("|", "\\|")[:200],
+                    ]
+                    for f in s["failed"]
+                ],
+            ),
+            "",
+        ]
     if s["missing"]:
         L += [f"{len(s['missing'])} cell(s) not run yet (interrupted): re-run the same command.", ""]
     return "\n".join(L)
@@ -381,9 +500,9 @@ def _plot(summary: dict, sc: str, path: Path) -> None:
         col = controller_color(g["variant"])
         pv = st.get("paired_vs_naive") or {}
         for ax, vals, mean, lo, hi in (
-                (ax_m, st["per_seed_mse"], st["mse"]["mean"], st["mse"]["ci_lo"], st["mse"]["ci_hi"]),
-                (ax_r, st.get("per_seed_ratio", []), pv.get("gmean_ratio"), pv.get("ci_lo"),
-                 pv.get("ci_hi"))):
+            (ax_m, st["per_seed_mse"], st["mse"]["mean"], st["mse"]["ci_lo"], st["mse"]["ci_hi"]),
+            (ax_r, st.get("per_seed_ratio", []), pv.get("gmean_ratio"), pv.get("ci_lo"), pv.get("ci_hi")),
+        ):
             v = _finite(vals)
             v = v[v > 0]
             if v.size:
@@ -393,15 +512,21 @@ def _plot(summary: dict, sc: str, path: Path) -> None:
                 if lo is not None and hi is not None:
                     err = [[max(mean - lo, 0.0)], [max(hi - mean, 0.0)]]
                 ax.errorbar([i + 0.3], [mean], yerr=err, fmt="D", color="k", ms=5, capsize=4, zorder=4)
-    naive = {g["scenarios"][sc]["naive"]["mse"]["mean"] for g in groups
-             if g["scenarios"][sc].get("naive") and g["scenarios"][sc]["naive"]["mse"]["mean"]}
+    naive = {
+        g["scenarios"][sc]["naive"]["mse"]["mean"]
+        for g in groups
+        if g["scenarios"][sc].get("naive") and g["scenarios"][sc]["naive"]["mse"]["mean"]
+    }
     for j, m in enumerate(sorted(naive)):
-        ax_m.axhline(m, color=controller_color("naive"), ls="--", lw=1.2,
-                     label="naive PID" if j == 0 else None)
+        ax_m.axhline(
+            m, color=controller_color("naive"), ls="--", lw=1.2, label="naive PID" if j == 0 else None
+        )
     ax_r.axhline(1.0, color=controller_color("naive"), ls="--", lw=1.2, label="naive PID (ratio 1)")
     labels = [g["label"].replace(", ", "\n") for g in groups]
-    for ax, ylab in ((ax_m, "MSE [m², rad²]  (dots: seeds; ◆: mean, 95 % CI)"),
-                     (ax_r, "MSE / naive PID, paired  (◆: geometric mean, 95 % CI)")):
+    for ax, ylab in (
+        (ax_m, "MSE [m², rad²]  (dots: seeds; ◆: mean, 95 % CI)"),
+        (ax_r, "MSE / naive PID, paired  (◆: geometric mean, 95 % CI)"),
+    ):
         ax.set_yscale("log")
         ax.set_ylabel(ylab, fontsize=8)
         ax.set_xticks(x, labels, rotation=30, ha="right", fontsize=8)
@@ -411,8 +536,9 @@ def _plot(summary: dict, sc: str, path: Path) -> None:
     plain = FuncFormatter(lambda v, _: f"{v:g}")  # ratios near 1: 1.05, not 1.05 x 10^0
     ax_r.yaxis.set_major_formatter(plain)
     ax_r.yaxis.set_minor_formatter(plain)
-    fig.suptitle(f"{scenario_title(sc)}: {n} group(s) across training seeds, common evaluation episodes",
-                 fontsize=10)
+    fig.suptitle(
+        f"{scenario_title(sc)}: {n} group(s) across training seeds, common evaluation episodes", fontsize=10
+    )
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     _put(path, buf.getvalue())
