@@ -66,6 +66,7 @@ _EXPORTS = {
     "BatchSimulator": "physics.simulator",
     "Trajectory": "physics.simulator",
     "simulate_open_loop": "physics.simulator",
+    "linearize": "physics.linearize",
     "simulate_closed_loop": "control.simulate",
     "ClosedLoopResult": "control.simulate",
     "resolve_controller": "control.resolve",

@@ -331,6 +331,9 @@ def cmd_plot(args) -> int:
     try:
         paths = plot_run(run)
         report = write_report(run, info)
+        from .study.html_report import write_html_report
+
+        write_html_report(run)
     except (KeyError, TypeError, IndexError, AttributeError) as exc:  # content of another layout
         raise UsageError(
             f"{run}: metrics.json or timeseries.npz does not have the layout uuvpid "
@@ -547,7 +550,8 @@ def cmd_export(args) -> int:
     if args.source == "naive":
         bundle = bundle_from_controller(LyapunovPID.naive(), model=model or "rexrov2")
     else:
-        bundle = bundle_of_policy(args.source, variant=args.variant, deterministic=args.deterministic)
+        # deterministic gains unless --stochastic (docs/deployment.md §6)
+        bundle = bundle_of_policy(args.source, variant=args.variant, deterministic=not args.stochastic)
         if model is not None and bundle["model"]["vehicle"] != load_vehicle(model).to_dict():
             raise UsageError(
                 f"--vehicle {model}: the policy was trained with the model "
@@ -557,7 +561,11 @@ def cmd_export(args) -> int:
     text = json.dumps(bundle, indent=1) + "\n"
     if onnx_path is not None:
         onnx_new = not onnx_path.exists()
-        export_onnx(load_policy(find_policy(args.source, args.variant), variant=args.variant), onnx_path)
+        export_onnx(
+            load_policy(find_policy(args.source, args.variant), variant=args.variant),
+            onnx_path,
+            bundle_sha256=bundle["sha256"],
+        )
         try:
             atomic_write_text(out, text)
         except BaseException:
@@ -663,6 +671,37 @@ def cmd_simulate(args) -> int:
     if out is not None:
         written = tr.save(out)
         _say(args, f"  trajectory: {written}")
+    return 0
+
+
+def cmd_animate(args) -> int:
+    from .study.animate import animate
+
+    run = Path(args.run_dir)
+    if not (run / "timeseries.npz").is_file():
+        raise UsageError(f"{run} is not an evaluated run directory (no timeseries.npz)")
+    m = re.fullmatch(r"(\d+)x(\d+)", args.size)
+    if not m or min(int(m[1]), int(m[2])) < 100:
+        raise UsageError(f"--size: expected WxH in pixels (each >= 100), got {args.size!r}")
+    for flag in ("speed", "fps"):
+        if not getattr(args, flag) > 0:
+            raise UsageError(f"--{flag}: expected a number > 0, got {getattr(args, flag)}")
+    a = animate(
+        run,
+        args.out,
+        controller=args.controller,
+        scenario=args.scenario,
+        episode=args.episode,
+        compare=args.compare,
+        speed=args.speed,
+        fps=args.fps,
+        steps=args.steps,
+        layout=args.layout,
+        size=(int(m[1]), int(m[2])),
+        progress=_progress(args),
+    )
+    kb = a.path.stat().st_size / 1024
+    _say(args, f"{a.path}: {a.frames} frames, {a.width}x{a.height}, {a.fps:g} fps, {kb:.0f} kB")
     return 0
 
 
@@ -897,7 +936,11 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="which trained variant of a reproduce run (default: tuned if the run has it, else lb)",
     )
-    x.add_argument("--deterministic", action="store_true", help="use the policy mean, no sampling")
+    sampling = x.add_mutually_exclusive_group()
+    sampling.add_argument(
+        "--stochastic", action="store_true", help="sample the policy's actions (default: its mean)"
+    )
+    sampling.add_argument("--deterministic", action="store_true", help="the policy mean (the default)")
     x.add_argument("--model", default=None, help="vehicle model for 'naive' (default rexrov2)")
     x.add_argument(
         "--vehicle",
@@ -945,6 +988,21 @@ def _parser() -> argparse.ArgumentParser:
     )
     vc.add_argument("file", metavar="FILE|NAME", help="a vehicle TOML file or a built-in name")
     vc.set_defaults(func=cmd_vehicle)
+
+    an = sub.add_parser("animate", help="animate one evaluation episode of a run directory (GIF or MP4)")
+    an.add_argument("run_dir", metavar="RUN_DIR")
+    an.add_argument("--controller", required=True, metavar="NAME", help="the controller to animate")
+    an.add_argument("--scenario", required=True, metavar="NAME", help="the scenario of the episode")
+    an.add_argument("--episode", type=int, default=0, metavar="K", help="which episode (default 0)")
+    an.add_argument("--out", required=True, metavar="FILE", help="FILE.gif, or FILE.mp4 (extra 'video')")
+    an.add_argument("--compare", nargs="+", default=[], metavar="NAME", help="more controllers, same episode")
+    an.add_argument("--layout", choices=["overlay", "side"], default="overlay", help="3-D views, --compare")
+    an.add_argument("--speed", type=float, default=1.0, help="times real time (default 1)")
+    an.add_argument("--fps", type=float, default=20.0, help="frames per second (default 20)")
+    an.add_argument("--steps", type=int, metavar="N", help="only the first N control steps")
+    an.add_argument("--size", default="960x540", metavar="WxH", help="frame size in pixels (default 960x540)")
+    common(an, config=False)
+    an.set_defaults(func=cmd_animate)
     return p
 
 

@@ -1,15 +1,20 @@
 """Export a trained controller as a self-describing, versioned JSON bundle for `uuvpid.interop.runtime`.
 
-The bundle holds everything the control law needs and nothing else: the policy (layer spec, flat
-weights, input scaling), P and the gain-map settings, the controller's vehicle model (its mass
-matrix, restoring data and thruster allocation), the control period, provenance (uuvpid version,
-the training config hash) and a SHA-256 of the content. ONNX export of the policy network is in
-`export_onnx` (optional extra ``export``).
+The bundle (version 2, JSON Schema ``uuvpid/data/schema/bundle-v2.json``; docs/deployment.md §2)
+holds everything the control law needs and nothing else: its conventions (NED/FRD, units), the
+input, output and action layout, the set-point, the policy (layer spec, flat weights, input
+scaling), P and the gain-map settings, the controller's vehicle model (its mass matrix, restoring
+data, thruster allocation, limits, rotor and time constants), the control period, provenance
+(uuvpid version, the resolved policy file and its SHA-256, the training config hash) and a
+SHA-256 of the content. Gains are deterministic (the policy mean) unless sampling is asked for.
+ONNX export of the policy network is in `export_onnx` (optional extra ``export``).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -35,15 +40,92 @@ __all__ = [
 ]
 
 
+_ETA = (["x", "y", "z", "phi", "theta", "psi"], ["m", "m", "m", "rad", "rad", "rad"])
+_NU = (["u", "v", "w", "p", "q", "r"], ["m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s"])
+_TAU = (["X", "Y", "Z", "K", "M", "N"], ["N", "N", "N", "N m", "N m", "N m"])
+
+
+def _signal(name: str, frame: str, comps: tuple[list[str], list[str]], description: str) -> dict:
+    return {
+        "name": name,
+        "frame": frame,
+        "size": len(comps[0]),
+        "components": comps[0],
+        "units": comps[1],
+        "description": description,
+    }
+
+
+def _layout(n: int) -> dict:
+    """The ``io`` section: what `Controller.step` takes and returns, the policy input and action."""
+    forces = ([f"thruster {i}" for i in range(n)], ["N"] * n)
+    return {
+        "inputs": [
+            _signal("eta", "NED", _ETA, "measured pose: NED position, zyx Euler angles (unwrapped)"),
+            _signal("nu", "FRD", _NU, "measured body velocity"),
+            _signal("eta_d", "NED", _ETA, "set-point pose, held constant (default: setpoint.eta_d)"),
+        ],
+        "outputs": [
+            _signal("forces", "thrusters", forces, "saturated force commands, model.allocation order"),
+            _signal("tau", "FRD", _TAU, "body wrench command before allocation"),
+        ],
+        "policy_input": [
+            {"name": "p", "start": 0, "stop": 6, "description": "J^-T M nu (NED momentum)"},
+            {"name": "eta_tilde", "start": 6, "stop": 12, "description": "eta - eta_d, angles unwrapped"},
+            {"name": "I", "start": 12, "stop": 18, "description": "sum of dt e, e = wrap(eta_d - eta)"},
+        ],
+        "action": [
+            {"name": "Lambda1", "start": 0, "stop": 6, "description": "kd = M_eta + P diag(.) P^-1"},
+            {"name": "Lambda2", "start": 6, "stop": 12, "description": "ki = P diag(.) P^-1"},
+            {
+                "name": "Lambda3",
+                "start": 12,
+                "stop": 18,
+                "description": "kp = kd + 2 ki / alpha + P diag(.) P^-1",
+            },
+            {"name": "eps", "start": 18, "stop": 19, "description": "alpha's margin"},
+        ],
+    }
+
+
 def bundle_from_controller(
-    controller, model="rexrov2", dt: float = CONTROL_DT, provenance: dict | None = None
+    controller,
+    model="rexrov2",
+    dt: float = CONTROL_DT,
+    provenance: dict | None = None,
+    setpoint=None,
 ) -> dict:
-    """The bundle dict of an `LBPolicy` or `LyapunovPID` using the vehicle ``model``."""
+    """The bundle dict (version 2) of an `LBPolicy` or `LyapunovPID` using the vehicle ``model``.
+
+    ``setpoint`` (6,) is the bundle's default eta_d (NED m, rad; zero, the training task, if
+    omitted); ``provenance`` is merged over ``{"uuvpid_version": ...}``.
+    """
     v = load_vehicle(model)
+    eta_d = np.zeros(6) if setpoint is None else np.asarray(setpoint, dtype=float)
+    if eta_d.shape != (6,) or not np.all(np.isfinite(eta_d)):
+        raise ValueError(f"setpoint: expected 6 finite numbers, got {np.shape(setpoint)}")
+    th = v.thrusters
     b = {
         "format": BUNDLE_FORMAT,
         "version": BUNDLE_VERSION,
         "created_by": f"uuvpid {__version__}",
+        # docs/conventions.md §1-§3, stated so that a robot can check them (docs/deployment.md §2)
+        "conventions": {
+            "earth_frame": "NED",
+            "body_frame": "FRD",
+            "euler": "zyx: R = Rz(psi) Ry(theta) Rx(phi)",
+            "order": "SNAME",
+            "units": {
+                "eta": _ETA[1],
+                "nu": _NU[1],
+                "tau": _TAU[1],
+                "forces": "N",
+                "rotor_speed": "rad/s",
+                "time": "s",
+            },
+        },
+        "io": _layout(v.n_thrusters),
+        "setpoint": {"eta_d": eta_d.tolist(), "kind": "constant"},
         "control_period": dt,
         "model": {
             "name": v.name,
@@ -54,11 +136,14 @@ def bundle_from_controller(
             "cob": v.cob.tolist(),
             "allocation": v.allocation.tolist(),
             "allocation_pinv": v.allocation_pinv.tolist(),
-            "max_thrust": [t.max_thrust for t in v.thrusters],
-            "max_thrust_reverse": [t.max_thrust_reverse for t in v.thrusters],
+            "max_thrust": [t.max_thrust for t in th],
+            "max_thrust_reverse": [t.max_thrust_reverse for t in th],
+            "rotor_constant": [t.rotor_constant for t in th],
+            "rotor_constant_reverse": [t.rotor_constant_reverse for t in th],
+            "time_constant": [t.time_constant for t in th],
             "vehicle": v.to_dict(),
         },
-        "provenance": provenance or {},
+        "provenance": {"uuvpid_version": __version__, **(provenance or {})},
     }
     if isinstance(controller, ConstantGains):  # constant parameters: the fixed-gain form
         a = np.asarray(controller.action(), dtype=float)
@@ -88,11 +173,9 @@ def bundle_from_controller(
         b["controller"] = {"kind": "policy", "name": controller.name}
         b["policy"] = {
             "layers": [dict(layer) for layer in LAYERS],
-            "weights": w.tolist(),
-            "input": "x = [p = J^-T M nu (6), eta (6), I = sum dt e (6)], times input_scale",
+            "weights": w.tolist(),  # x = [p, eta_tilde, I] (io.policy_input) times input_scale
             "input_scale": (DEFAULT_INPUT_SCALE if controller.input_scaling else np.ones(N_IN)).tolist(),
-            "sigma_min": SIGMA_MIN,
-            "action": "[Lambda1 (kd), Lambda2 (ki), Lambda3 (kp), eps] = mu + sigma xi",
+            "sigma_min": SIGMA_MIN,  # action (io.action) = mu [+ sigma xi when sampling]
         }
         b["gain_map"] = {
             "P": np.asarray(controller.P).tolist(),
@@ -136,10 +219,13 @@ def export_bundle(
     source: str | Path,
     out: str | Path,
     variant: str = "lb",
-    deterministic: bool = False,
+    deterministic: bool = True,
     overwrite: bool = False,
 ) -> Path:
-    """Write the bundle of the policy in ``source`` (a run directory or policy.npz) to ``out``."""
+    """Write the bundle of the policy in ``source`` (a run directory or policy.npz) to ``out``.
+
+    ``deterministic=False`` keeps a stochastic policy's sampling (docs/deployment.md §6).
+    """
     out = Path(out)
     if out.exists() and not overwrite:
         raise ValueError(f"{out} already exists (pass --overwrite to replace it)")
@@ -151,15 +237,20 @@ def export_bundle(
     return out
 
 
-def bundle_of_policy(source: str | Path, variant: str = "lb", deterministic: bool = False) -> dict:
-    """The bundle dict of the policy in ``source`` (a run directory or policy.npz); writes nothing."""
-    path = find_policy(source, variant)
+def bundle_of_policy(source: str | Path, variant: str = "lb", deterministic: bool = True) -> dict:
+    """The bundle dict of the policy in ``source`` (a run directory or policy.npz); writes nothing.
+
+    Provenance names the policy file by its resolved absolute path and its SHA-256, so it does
+    not depend on the working directory (docs/deployment.md §2).
+    """
+    path = Path(find_policy(source, variant)).resolve()
     pol = load_policy(path, deterministic=deterministic, variant=variant)
     z = load_npz(path, "uuvpid policy file")
     try:
         model = str(z["model"]) if "model" in z else "rexrov2"
         prov = {
             "policy_file": str(path),
+            "policy_sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
             "config_hash": str(z["config_hash"]),
             "variant": str(z["variant"]),
             "selected": str(z["selected"]),
@@ -176,11 +267,14 @@ def onnx_available() -> bool:
     return importlib.util.find_spec("onnx") is not None
 
 
-def export_onnx(policy: LBPolicy, out: str | Path) -> Path:
-    """Write the policy network (x (1, 18) -> mu (1, 19), sigma (1, 19)) as an ONNX model.
+def export_onnx(policy: LBPolicy, out: str | Path, *, bundle_sha256: str, dtype: str = "float32") -> Path:
+    """Write the policy network (x (b, 18) -> mu (b, 19), sigma (b, 19)) as an ONNX model.
 
     Needs the optional extra ``export`` (the ``onnx`` package). Input scaling is folded into the
-    first layer's weights, so the graph takes the raw x = [p, eta, I].
+    first layer's weights, so the graph takes the raw x = [p, eta_tilde, I] (io.policy_input of
+    the bundle). ``dtype`` is the type of the inputs, outputs and weights: ``"float32"`` (the
+    default: what embedded inference engines take) or ``"float64"``. The model's metadata names
+    the bundle it belongs to: ``uuvpid.bundle_sha256`` (docs/deployment.md §7).
     """
     try:
         import onnx
@@ -194,18 +288,24 @@ def export_onnx(policy: LBPolicy, out: str | Path) -> Path:
             "ONNX export needs a policy network (an LBPolicy), not "
             f"{getattr(policy, 'name', type(policy).__name__)!r}"
         )
+    if not (isinstance(bundle_sha256, str) and re.fullmatch("[0-9a-f]{64}", bundle_sha256)):
+        raise ValueError(f"bundle_sha256: expected 64 lower-case hex digits, got {bundle_sha256!r}")
+    types = {"float32": (np.float32, TensorProto.FLOAT), "float64": (np.float64, TensorProto.DOUBLE)}
+    if dtype not in types:
+        raise ValueError(f"dtype must be 'float32' or 'float64', got {dtype!r}")
+    npt, elem = types[dtype]
     w = np.asarray(policy.weights, dtype=float)
     if w.ndim != 1 or not np.all(np.isfinite(w)):
         raise ValueError("ONNX export needs one finite weight vector of shape (2918,)")
     W1, b1, W2, b2, Wm, bm, Ws, bs = unflatten(np.asarray(policy.weights))
     scale = DEFAULT_INPUT_SCALE if policy.input_scaling else np.ones(N_IN)
-    W1 = W1 * scale[None, :]
+    W1 = W1 * scale[None, :]  # folded in float64, then rounded once to dtype
     inits = [
-        numpy_helper.from_array(a.T.astype(np.float64), n)
+        numpy_helper.from_array(a.T.astype(npt), n)
         for a, n in ((W1, "W1"), (W2, "W2"), (Wm, "Wm"), (Ws, "Ws"))
     ]
     inits += [
-        numpy_helper.from_array(a.astype(np.float64), n)
+        numpy_helper.from_array(np.asarray(a).astype(npt), n)
         for a, n in (
             (b1, "b1"),
             (b2, "b2"),
@@ -222,7 +322,7 @@ def export_onnx(policy: LBPolicy, out: str | Path) -> Path:
         helper.make_node("Sigmoid", ["z2"], ["h2"]),
         helper.make_node("Gemm", ["h2", "Wm", "bm"], ["mu"]),
         helper.make_node("Gemm", ["h2", "Ws", "bs"], ["zs"]),
-        # softplus(z) = relu(z) + log(1 + exp(-|z|)): stable, and every op has a float64 kernel
+        # softplus(z) = relu(z) + log(1 + exp(-|z|)): stable, and every op has float32 and float64 kernels
         helper.make_node("Relu", ["zs"], ["zr"]),
         helper.make_node("Abs", ["zs"], ["za"]),
         helper.make_node("Neg", ["za"], ["zn"]),
@@ -235,14 +335,24 @@ def export_onnx(policy: LBPolicy, out: str | Path) -> Path:
     graph = helper.make_graph(
         nodes,
         "uuvpid_policy",
-        [helper.make_tensor_value_info("x", TensorProto.DOUBLE, [None, N_IN])],
+        [helper.make_tensor_value_info("x", elem, [None, N_IN])],
         [
-            helper.make_tensor_value_info("mu", TensorProto.DOUBLE, [None, N_OUT]),
-            helper.make_tensor_value_info("sigma", TensorProto.DOUBLE, [None, N_OUT]),
+            helper.make_tensor_value_info("mu", elem, [None, N_OUT]),
+            helper.make_tensor_value_info("sigma", elem, [None, N_OUT]),
         ],
         inits,
     )
     model = helper.make_model(graph, producer_name="uuvpid", opset_imports=[helper.make_opsetid("", 17)])
+    model.producer_version = __version__
+    helper.set_model_props(
+        model,
+        {
+            "uuvpid.bundle_sha256": bundle_sha256,
+            "uuvpid.bundle_format": f"{BUNDLE_FORMAT} v{BUNDLE_VERSION}",
+            "uuvpid.input": "x = [p = J^-T M nu (6), eta - eta_d (6), I (6)], NED/FRD, SI (raw, unscaled)",
+            "uuvpid.output": "mu, sigma (19) = [Lambda1, Lambda2, Lambda3, eps] of the gain map",
+        },
+    )
     onnx.checker.check_model(model)
     out = Path(out)
     atomic_write_bytes(out, model.SerializeToString())

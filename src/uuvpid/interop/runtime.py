@@ -1,18 +1,22 @@
 """Dependency-light runtime of a trained controller (numpy only): what a ROS 2 node calls at 20 Hz.
 
-    ctrl = Controller.from_bundle("controller.json")   # written by `uuvpid export`
+    ctrl = Controller.from_bundle("controller.json")   # written by `uuvpid export`; checked on load
     ctrl.reset()                                        # new episode: integral = 0
-    f, info = ctrl.step(eta, nu)                        # thruster forces (n,) [N]; info: tau, gains
+    f, info = ctrl.step(eta, nu, eta_d=eta_d)           # thruster forces (n,) [N]; info: tau, gains
+    w = ctrl.rotor_speeds(f)                            # rotor-speed set-points (n,) [rad/s]
 
 This module deliberately imports nothing from the rest of uuvpid (no numba, no scipy): it is a
 second, plain-numpy implementation of the control law of `uuvpid.control.controllers` and the gain map of
 `uuvpid.control.lyapunov`, and the tests check that the two agree to 1e-12 on recorded episodes.
 
-Bundle (JSON, ``format = "uuvpid-controller"``, ``version = 1``): the policy (layer spec and flat
-weights, or none for the naive PID), P, the gain-map settings, the controller's vehicle model
-(mass matrix, restoring data, thruster allocation, forward limits ``max_thrust`` and reverse
-limits ``max_thrust_reverse``, the latter optional: the forward ones if absent), the control
-period, and a SHA-256 of the content.
+Bundle (JSON, ``format = "uuvpid-controller"``, ``version = 2``; docs/deployment.md §2): its
+conventions (NED/FRD, SNAME order, units), the input, output and action layout, the set-point,
+the policy (layer spec and flat weights, or none for the naive PID), P, the gain-map settings,
+the controller's vehicle model (mass matrix, restoring data, thruster allocation, forward limits
+``max_thrust`` and reverse limits ``max_thrust_reverse``, the latter optional: the forward ones if
+absent; rotor constants and time constants), the control period, provenance and a mandatory
+SHA-256 of the content. The layout is fixed by the JSON Schema ``uuvpid/data/schema/bundle-v2.json``,
+checked on load by the small built-in checker below (docs/deployment.md §3).
 """
 
 from __future__ import annotations
@@ -20,20 +24,190 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["BUNDLE_FORMAT", "BUNDLE_VERSION", "Controller", "bundle_hash"]
+__all__ = [
+    "BUNDLE_FORMAT",
+    "BUNDLE_VERSION",
+    "Controller",
+    "bundle_hash",
+    "bundle_schema",
+    "schema_path",
+    "validate_bundle",
+]
 
 BUNDLE_FORMAT = "uuvpid-controller"
-BUNDLE_VERSION = 1
+BUNDLE_VERSION = 2
+_SCHEMA_DIR = Path(__file__).resolve().parents[1] / "data" / "schema"
 
 
 def bundle_hash(bundle: dict) -> str:
-    """SHA-256 of the canonical JSON of a bundle without its ``sha256`` field."""
+    """SHA-256 (64 hex digits) of the canonical JSON of a bundle without its ``sha256`` field.
+
+    Canonical: sorted keys, no spaces, and no NaN or inf (a non-finite number raises ValueError).
+    """
     body = {k: v for k, v in bundle.items() if k != "sha256"}
-    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+    try:
+        text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    except ValueError:
+        raise ValueError("bundle contains NaN or inf: it cannot be hashed or trusted") from None
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+# -- the schema and its checker (docs/deployment.md §3) -------------------------------------------
+
+
+def schema_path(version: int = BUNDLE_VERSION) -> Path:
+    """The JSON Schema file of bundle ``version`` shipped in the package."""
+    return _SCHEMA_DIR / f"bundle-v{version}.json"
+
+
+def bundle_schema(version: int = BUNDLE_VERSION) -> dict:
+    """The JSON Schema (a dict) of bundle ``version``."""
+    return json.loads(schema_path(version).read_text(encoding="utf-8"))
+
+
+# keywords the built-in checker implements; those that only annotate are accepted and ignored
+_ANNOTATIONS = {"$schema", "$id", "$defs", "title", "description"}
+_KEYWORDS = {
+    "type",
+    "enum",
+    "const",
+    "required",
+    "properties",
+    "additionalProperties",
+    "items",
+    "minItems",
+    "maxItems",
+    "minimum",
+    "maximum",
+    "exclusiveMinimum",
+    "pattern",
+    "$ref",
+    "allOf",
+    "if",
+    "then",
+    "else",
+    "not",
+}
+
+
+def _is_type(x, t: str) -> bool:
+    if t == "object":
+        return isinstance(x, dict)
+    if t == "array":
+        return isinstance(x, list)
+    if t == "string":
+        return isinstance(x, str)
+    if t == "boolean":
+        return isinstance(x, bool)
+    if t == "null":
+        return x is None
+    if isinstance(x, bool):  # JSON true is not the number 1
+        return False
+    if t == "number":
+        return isinstance(x, int | float)
+    if t == "integer":  # JSON Schema: 2.0 is an integer
+        return isinstance(x, int) or (isinstance(x, float) and x.is_integer())
+    raise ValueError(f"bundle schema: unknown type {t!r}")
+
+
+def _same(a, b) -> bool:
+    """JSON equality: booleans differ from numbers, 1 equals 1.0, containers compare deeply."""
+    if isinstance(a, bool) or isinstance(b, bool):
+        return isinstance(a, bool) and isinstance(b, bool) and a == b
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    numbers = _is_type(a, "number") and _is_type(b, "number")
+    return (numbers or type(a) is type(b)) and a == b
+
+
+def _errors(x, schema: dict, root: dict, where: str) -> Iterator[str]:
+    """Every violation of ``schema`` by ``x`` (messages naming the field), for the keywords above."""
+    unknown = set(schema) - _KEYWORDS - _ANNOTATIONS
+    if unknown:  # a schema the checker would silently misread is a programming error
+        raise ValueError(f"bundle schema uses keywords the built-in checker lacks: {sorted(unknown)}")
+    if "$ref" in schema:
+        node = root
+        for part in schema["$ref"].removeprefix("#/").split("/"):
+            node = node[part]
+        yield from _errors(x, node, root, where)
+    if "type" in schema:
+        types = schema["type"] if isinstance(schema["type"], list) else [schema["type"]]
+        if not any(_is_type(x, t) for t in types):
+            yield f"{where}: expected {' or '.join(types)}, got {type(x).__name__}"
+            return
+    if "const" in schema and not _same(x, schema["const"]):
+        yield f"{where}: must be {json.dumps(schema['const'])}, got {json.dumps(x)[:80]}"
+    if "enum" in schema and not any(_same(x, v) for v in schema["enum"]):
+        yield f"{where}: must be one of {json.dumps(schema['enum'])}, got {json.dumps(x)[:80]}"
+    if _is_type(x, "number"):
+        if "minimum" in schema and not x >= schema["minimum"]:
+            yield f"{where}: {x} is below the minimum {schema['minimum']}"
+        if "maximum" in schema and not x <= schema["maximum"]:
+            yield f"{where}: {x} is above the maximum {schema['maximum']}"
+        if "exclusiveMinimum" in schema and not x > schema["exclusiveMinimum"]:
+            yield f"{where}: {x} must be > {schema['exclusiveMinimum']}"
+    if isinstance(x, str) and "pattern" in schema and not re.search(schema["pattern"], x):
+        yield f"{where}: {x[:80]!r} does not match {schema['pattern']!r}"
+    if isinstance(x, list):
+        if "minItems" in schema and len(x) < schema["minItems"]:
+            yield f"{where}: expected at least {schema['minItems']} items, got {len(x)}"
+        if "maxItems" in schema and len(x) > schema["maxItems"]:
+            yield f"{where}: expected at most {schema['maxItems']} items, got {len(x)}"
+        if "items" in schema:
+            for i, item in enumerate(x):
+                yield from _errors(item, schema["items"], root, f"{where}[{i}]")
+    if isinstance(x, dict):
+        for k in schema.get("required", ()):
+            if k not in x:
+                yield f"{where}: missing required field {k!r}"
+        props = schema.get("properties", {})
+        for k, v in x.items():
+            if k in props:
+                yield from _errors(v, props[k], root, f"{where}.{k}")
+            elif schema.get("additionalProperties", True) is False:
+                yield f"{where}: unexpected field {k!r}"
+    for sub in schema.get("allOf", ()):
+        yield from _errors(x, sub, root, where)
+    if "if" in schema:
+        branch = "then" if next(_errors(x, schema["if"], root, where), None) is None else "else"
+        if branch in schema:
+            yield from _errors(x, schema[branch], root, where)
+    if "not" in schema and next(_errors(x, schema["not"], root, where), None) is None:
+        yield f"{where}: must not match {json.dumps(schema['not'])}"
+
+
+def validate_bundle(bundle: dict, backend: str = "builtin") -> None:
+    """Check ``bundle`` against the JSON Schema of its version; raise ValueError naming the field.
+
+    ``backend="builtin"`` (the default, what `Controller` uses) is the checker above, numpy-free
+    and dependency-free; ``"jsonschema"`` uses the `jsonschema` package (if installed) on the same
+    schema file. Both refuse the same bundles (tests/test_bundle_schema.py; docs/deployment.md §3).
+    """
+    version = bundle.get("version") if isinstance(bundle, dict) else None
+    if not (isinstance(version, int) and not isinstance(version, bool) and schema_path(version).is_file()):
+        raise ValueError(
+            f"bundle version {version!r} has no schema (this runtime reads version {BUNDLE_VERSION})"
+        )
+    schema = bundle_schema(version)
+    if backend == "builtin":
+        err = next(_errors(bundle, schema, schema, "bundle"), None)
+    elif backend == "jsonschema":
+        import jsonschema  # optional: only when asked for
+
+        best = jsonschema.exceptions.best_match(jsonschema.Draft202012Validator(schema).iter_errors(bundle))
+        err = None if best is None else f"bundle{best.json_path.removeprefix('$')}: {best.message}"
+    else:
+        raise ValueError(f"backend must be 'builtin' or 'jsonschema', got {backend!r}")
+    if err is not None:
+        raise ValueError(f"bundle does not follow its schema ({schema_path(version).name}): {err}")
 
 
 def _wrap(a):
@@ -122,7 +296,20 @@ def _softplus(x):
 
 
 class Controller:
-    """A trained LB-PID (or the naive PID) from a bundle, stepped one measurement at a time."""
+    """A trained LB-PID (or the naive PID) from a bundle, stepped one measurement at a time.
+
+    The bundle is checked before anything is read from it: format and version, a mandatory
+    ``sha256``, the JSON Schema of its version, the hash, then the rules the schema cannot state
+    (equal thruster counts, the weight count of the layer spec). Any failure is a ValueError.
+    Gains are deterministic (the policy mean) unless a step is given ``xi`` or ``rng``.
+
+    Attributes
+    ----------
+    setpoint : ndarray, shape (6,)
+        The bundle's set-point eta_d (NED m, rad), used when `step` is given none.
+    rotor_constant, rotor_constant_reverse : ndarray, shape (n,)
+        Thrust per squared rotor speed [N/(rad/s)^2] for forward (f >= 0) and reverse forces.
+    """
 
     def __init__(self, bundle: dict):
         if not isinstance(bundle, dict):
@@ -131,12 +318,17 @@ class Controller:
             )
         if bundle.get("format") != BUNDLE_FORMAT:
             raise ValueError(f"not a {BUNDLE_FORMAT} bundle (format = {bundle.get('format')!r})")
-        if bundle.get("version") != BUNDLE_VERSION:
+        version = bundle.get("version")
+        if version == 1:  # docs/deployment.md §4: no frames, units or set-point to check against
             raise ValueError(
-                f"bundle version {bundle.get('version')!r} is not supported (expected {BUNDLE_VERSION})"
+                "bundle version 1 predates the bundle schema (it declares no frames, units or "
+                "set-point): re-export it with `uuvpid export`"
             )
+        if version != BUNDLE_VERSION:
+            raise ValueError(f"bundle version {version!r} is not supported (expected {BUNDLE_VERSION})")
         if "sha256" not in bundle:  # mandatory: a bundle without it cannot be checked
             raise ValueError("bundle has no sha256: it cannot be checked (re-export it with uuvpid export)")
+        validate_bundle(bundle)
         if bundle["sha256"] != bundle_hash(bundle):
             raise ValueError("bundle hash mismatch: the file was modified or corrupted")
         try:
@@ -147,18 +339,27 @@ class Controller:
 
     def _load(self, bundle: dict) -> None:
         self.bundle = bundle
+        self.sha256 = bundle["sha256"]
+        self.setpoint = np.array(bundle["setpoint"]["eta_d"], dtype=float)
         m = bundle["model"]
         self.M = np.array(m["M"], dtype=float)
         self.W, self.B = float(m["weight"]), float(m["buoyancy"])
         self.r_g, self.r_b = np.array(m["cog"], dtype=float), np.array(m["cob"], dtype=float)
         self.B_pinv = np.array(m["allocation_pinv"], dtype=float)
+        n = self.B_pinv.shape[0]
+        self.n_thrusters = n
         self.f_max = np.array(m["max_thrust"], dtype=float)
         # asymmetric thrusters (docs/vehicle_model.md §9); a bundle without the key is symmetric
         self.f_max_reverse = np.array(m.get("max_thrust_reverse", m["max_thrust"]), dtype=float)
-        if self.f_max_reverse.shape != self.f_max.shape:
-            raise ValueError(
-                f"model.max_thrust_reverse: expected {self.f_max.size} limits, got {self.f_max_reverse.size}"
-            )
+        self.rotor_constant = np.array(m["rotor_constant"], dtype=float)
+        self.rotor_constant_reverse = np.array(m["rotor_constant_reverse"], dtype=float)
+        self.time_constant = np.array(m["time_constant"], dtype=float)
+        for key in ("max_thrust", "max_thrust_reverse", "rotor_constant", "rotor_constant_reverse"):
+            size = len(m.get(key, m["max_thrust"]))
+            if size != n:
+                raise ValueError(f"model.{key}: expected {n} values (one per thruster), got {size}")
+        if any(len(row) != n for row in m["allocation"]):
+            raise ValueError(f"model.allocation: expected 6 rows of {n} thrusters")
         self.dt = float(bundle["control_period"])
         g = bundle["gain_map"]
         self.alpha_mode = g["alpha_mode"]
@@ -210,6 +411,18 @@ class Controller:
         """Start a new episode: the integral of the error is set to zero."""
         self.integral = np.zeros(6)
 
+    def rotor_speeds(self, forces) -> np.ndarray:
+        """Rotor-speed set-points (n,) [rad/s] of thruster forces (n,) [N]: sign(f) sqrt(|f| / k(f)).
+
+        k(f) is the forward rotor constant for f >= 0 and the reverse one for f < 0, as in the
+        simulator's thruster chain (docs/vehicle_model.md §9).
+        """
+        f = np.asarray(forces, dtype=float)
+        if f.shape != (self.n_thrusters,):
+            raise ValueError(f"forces: expected shape ({self.n_thrusters},), got {f.shape}")
+        k = np.where(f >= 0.0, self.rotor_constant, self.rotor_constant_reverse)
+        return np.sign(f) * np.sqrt(np.abs(f) / k)
+
     # -- the pieces ------------------------------------------------------------------------
 
     def policy_heads(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -223,15 +436,20 @@ class Controller:
                 heads[name] = W @ h + b
         return heads["mu"], _softplus(heads["sigma"]) + self.sigma_min
 
-    def gains(self, eta: np.ndarray, M123: np.ndarray, eps: float) -> dict:
-        """kp, ki, kd (6, 6) and alpha of the Lyapunov gain map at the pose eta."""
+    def gains(self, eta: np.ndarray, M123: np.ndarray, eps: float, eta_d: np.ndarray | None = None) -> dict:
+        """kp, ki, kd (6, 6) and alpha of the Lyapunov gain map at the pose eta (6,).
+
+        M_eta follows the true pose; the S term weighs dJ^-1/deta by the wrapped angle errors of
+        eta_tilde = eta - eta_d (docs/deployment.md §5; eta_d = 0: docs/lyapunov.md §2.2).
+        """
+        eta_t = eta if eta_d is None else eta - eta_d
         Ji = _jac_inv(eta)
         M_eta = Ji.T @ self.M @ Ji
         dJi = _jac_inv_derivatives(eta)
         S = np.zeros((6, 6))
         for a in range(3):
             X = dJi[a].T @ self.M @ Ji
-            S += _wrap(eta[3 + a]) * (X + X.T)
+            S += _wrap(eta_t[3 + a]) * (X + X.T)
         kd, ki = M_eta + M123[0], M123[1].copy()
         if self.alpha_mode == "paper":
             den = -kd - 2 * M_eta + S
@@ -273,40 +491,51 @@ class Controller:
 
     # -- one control step -----------------------------------------------------------------
 
-    def step(self, eta, nu, xi=None, rng: np.random.Generator | None = None):
-        """One 20 Hz control step from the measured pose and body velocity.
+    def step(self, eta, nu, eta_d=None, xi=None, rng: np.random.Generator | None = None):
+        """One 20 Hz control step from the measured pose and body velocity towards a set-point.
 
         Parameters
         ----------
         eta, nu : array_like, shape (6,)
-            Measured pose (NED m, rad) and body velocity (m/s, rad/s).
+            Measured pose (NED m, zyx Euler rad; angles unwrapped or not) and body velocity (FRD
+            m/s, rad/s).
+        eta_d : array_like, shape (6,), optional
+            Set-point pose (NED m, rad), held constant; the bundle's ``setpoint`` if omitted. The
+            error is e = eta_d - eta with the angles wrapped (docs/deployment.md §5).
         xi : array_like, shape (19,), optional
-            Standard normal draws for the stochastic policy; drawn from ``rng`` if omitted
-            (the policy mean is used if the bundle is deterministic or neither is given).
+            Standard normal draws for a stochastic policy. Sampling happens only on request: with
+            ``xi``, or with ``rng`` (drawn from it), and only if the bundle is not deterministic;
+            otherwise the policy mean gives the gains.
 
         Returns
         -------
         forces : ndarray, shape (n,)
             Thruster force commands [N], saturated per thruster to [-max_thrust_reverse, max_thrust].
         info : dict
-            ``tau`` (6,) body wrench command, ``action`` (19,) or None, and the gains.
+            ``tau`` (6,) body wrench command [N, N m], ``action`` (19,) or None, and the gains.
         """
         eta = np.asarray(eta, dtype=float)
         nu = np.asarray(nu, dtype=float)
+        eta_d = self.setpoint if eta_d is None else np.asarray(eta_d, dtype=float)
         if (
             eta.shape != (6,)
             or nu.shape != (6,)
             or not (np.all(np.isfinite(eta)) and np.all(np.isfinite(nu)))
         ):
             raise ValueError("eta and nu must be finite arrays of shape (6,)")
-        e = -np.concatenate([eta[:3], _wrap(eta[3:])])
+        if eta_d.shape != (6,) or not np.all(np.isfinite(eta_d)):
+            raise ValueError("eta_d must be a finite array of shape (6,)")
+        # eta_tilde = eta - eta_d, unwrapped, is what the policy sees in place of eta (trained at
+        # eta_d = 0: docs/conventions.md §5); e = -eta_tilde with the angles wrapped
+        eta_t = eta - eta_d
+        e = -np.concatenate([eta_t[:3], _wrap(eta_t[3:])])
         self.integral = self.integral + self.dt * e
         action = None
         if self.kind == "fixed":
             M123, eps = self.M_fixed, self.eps_fixed
         else:
             p = _jac_inv(eta).T @ (self.M @ nu)
-            mu, sigma = self.policy_heads(np.concatenate([p, eta, self.integral]))
+            mu, sigma = self.policy_heads(np.concatenate([p, eta_t, self.integral]))
             if xi is None and rng is not None and not self.deterministic:
                 xi = rng.standard_normal(19)
             a = mu if (self.deterministic or xi is None) else mu + sigma * np.asarray(xi, dtype=float)
@@ -315,7 +544,7 @@ class Controller:
             lam = action[:18].reshape(3, 6)
             M123 = np.stack([self.P @ np.diag(lam[k]) @ self.P_inv for k in range(3)])
             eps = float(action[18])
-        g = self.gains(eta, M123, eps)
+        g = self.gains(eta, M123, eps, eta_d)
         J = _jac(eta)
         u = g["kp"] @ e + g["ki"] @ self.integral - g["kd"] @ (J @ nu)
         tau = self.restoring(eta) + J.T @ u

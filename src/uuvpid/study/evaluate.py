@@ -11,8 +11,9 @@ thrust-limited bound of `uuvpid.study.floor` on the same episodes. It is a yards
 Files written to the run directory: ``metrics.json`` (``{scenario: {controller: {mse, mse_std,
 final_mse, ..., episodes, steps}}}``) and ``timeseries.npz`` with, for each ``{scenario}__{controller}``:
 ``eta`` (E, T+1, 6), ``V``, ``V_dot``, ``V_next`` (E, T), ``paper_ok``, ``rigorous_ok``, ``state_ok``
-(E, T) bool, ``margins`` (E, T, 5), ``lmin_PQ`` (E, T, 2), ``alpha`` (E, T), all float32 except the
-flags. Besides the keys of docs/training_and_evaluation.md, ``metrics.json`` carries diagnostics:
+(E, T) bool, ``margins`` (E, T, 5), ``lmin_PQ`` (E, T, 2), ``alpha`` (E, T), ``thrust`` (E, T, n) the
+saturated force command of each thruster [N], all float32 except the flags. Besides the keys of
+docs/training_and_evaluation.md, ``metrics.json`` carries diagnostics:
 ``P_posdef_pct`` and ``Q_posdef_pct`` (% of steps with sym(P) of V, and the local V_dot form Q,
 positive definite) and
 ``fd_sign_agreement_pct`` (analytic V_dot vs the frozen-gain finite difference).
@@ -341,6 +342,7 @@ def evaluate(
                 "paper_ok": r.paper_ok,
                 "rigorous_ok": r.rigorous_ok,
                 "state_ok": r.state_stable,
+                "thrust": f32(_force_commands(plant, r.logged("tau_cmd"), ep.actuator)),
             }
             bar.update(1)
         if config.evaluate.floor if floor is None else floor:
@@ -379,6 +381,15 @@ def evaluate(
     if out_dir is not None:
         write_results(out_dir, metrics, series)
     return EvalResult(metrics=metrics, timeseries=series, wall_s=wall)
+
+
+def _force_commands(plant, tau_cmd: np.ndarray, actuator: np.ndarray) -> np.ndarray:
+    """Saturated thruster force commands (E, T, n) [N] of the logged wrench commands: the thruster
+    chain's first two lines, f = clip(B^+ tau_cmd + actuator noise, -f_max,rev, f_max)
+    (docs/vehicle_model.md §9), for the animation's thruster arrows; not used by any metric."""
+    f = np.einsum("ij,etj->eti", plant.allocation_pinv, tau_cmd) + actuator
+    with np.errstate(invalid="ignore"):  # NaN after a divergence stays NaN
+        return np.clip(f, -plant.max_thrust_reverse, plant.max_thrust)
 
 
 def _diagnostics(r) -> dict:

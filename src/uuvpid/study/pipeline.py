@@ -177,5 +177,8 @@ def reproduce(
     info["total_wall_s"] = round(time.perf_counter() - t0, 2)
     atomic_write_text(out / "run.json", json.dumps(info, indent=2) + "\n")
     report = write_report(out, info)
+    from .html_report import write_html_report
+
+    write_html_report(out)  # report.html beside report.md (docs/training_and_evaluation.md §8)
     say(f"[report] {len(paths)} figures; total {info['total_wall_s']:.1f} s")
     return {**info, "metrics": res.metrics, "report": report}
