@@ -25,12 +25,12 @@ from uuvpid.physics.scenarios import sample_episodes  # noqa: E402
 from uuvpid.physics.simulator import BatchSimulator  # noqa: E402
 from uuvpid.physics.vehicle import load_vehicle  # noqa: E402
 
-# check_env's advice on unbounded observation boxes and a non-[-1, 1] gains box: by design
+# check_env's advice on the unbounded observation box: by design (the actions are normalised)
 EXPECTED_WARNINGS = (
     "Box observation space minimum value is -infinity",
     "Box observation space maximum value is infinity",
-    "we recommend using a symmetric and normalized space",
 )
+RAW = dict(scaled_observations=False, normalized_actions=False)  # the raw SI / raw-gain options
 
 
 def _true_cost(eta):
@@ -60,7 +60,10 @@ def test_check_env_passes(action_mode, scenario):
 def test_spaces_and_dtypes():
     env = E.RexROV2SetpointEnv()
     assert env.observation_space.shape == (18,) and env.observation_space.dtype == np.float32
-    assert env.action_space.shape == (19,) and np.all(env.action_space.high == 10.0)
+    assert env.action_space.shape == (19,)
+    assert np.all(env.action_space.low == -1.0) and np.all(env.action_space.high == 1.0)
+    raw = E.RexROV2SetpointEnv(**RAW)
+    assert np.all(raw.action_space.low == -10.0) and np.all(raw.action_space.high == 10.0)
     w = E.RexROV2SetpointEnv(action_mode="wrench")
     assert w.action_space.shape == (6,)
     assert np.all(w.action_space.low == -1) and np.all(w.action_space.high == 1)
@@ -76,7 +79,7 @@ def test_spaces_and_dtypes():
 
 def test_reset_seed_determinism():
     env = E.RexROV2SetpointEnv(scenario="sensor_noise")
-    a = np.full(19, 0.5, np.float32)
+    a = np.full(19, 0.05, np.float32)  # normalised: the parameters 0.5
 
     def episode(seed=None, n=5):
         obs, info = env.reset(seed=seed)
@@ -107,7 +110,7 @@ def test_reward_is_minus_true_squared_error(action_mode):
     env.action_space.seed(0)
     obs, info = env.reset(seed=1)
     for _ in range(20):
-        a = env.action_space.sample() if action_mode == "wrench" else np.full(19, 0.5, np.float32)
+        a = env.action_space.sample() if action_mode == "wrench" else np.full(19, 0.05, np.float32)
         obs, r, term, trunc, info = env.step(a)
         assert isinstance(r, float) and not term and not trunc
         assert r == pytest.approx(-_true_cost(info["eta"]), rel=1e-12, abs=1e-300)
@@ -147,7 +150,7 @@ def test_terminated_only_on_nonfinite_state(action_mode):
 
 def test_gains_mode_equals_loop_stepper():
     """The env's gains mode is the library's LoopStepper with ActionPID on the same episode."""
-    env = E.RexROV2SetpointEnv(scenario="actuator_noise_current", episode_steps=30)
+    env = E.RexROV2SetpointEnv(scenario="actuator_noise_current", episode_steps=30, **RAW)
     obs, _ = env.reset(seed=5)
     ep = sample_episodes("actuator_noise_current", 1, 30, env.plant.n_thrusters, seeding.np_random(5)[0])
     ls = LoopStepper(env.plant, ActionPID(env.P), 1)
@@ -191,10 +194,32 @@ def test_wrench_limits_saturate_exactly_one_axis_at_a_time():
     assert np.all((lim > 1000) & (lim < 5000))
 
 
+def test_default_spaces_are_the_raw_ones_scaled():
+    """Default: observation * DEFAULT_INPUT_SCALE, parameters = action_bound * action, else the same."""
+    raw = E.RexROV2SetpointEnv(scenario="sensor_noise", episode_steps=12, **RAW)
+    env = E.RexROV2SetpointEnv(scenario="sensor_noise", episode_steps=12)
+    o_raw, _ = raw.reset(seed=6)
+    o, _ = env.reset(seed=6)
+    scale = DEFAULT_INPUT_SCALE.astype(np.float32)
+    np.testing.assert_allclose(o, o_raw * scale, rtol=1e-6)  # float32 of the same float64 product
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        a = rng.uniform(0.01, 0.2, 19).astype(np.float32)
+        o_raw, r_raw, *_, i_raw = raw.step(a.astype(float) * 10.0)
+        o, r, *_, i = env.step(a)
+        assert r == r_raw
+        np.testing.assert_array_equal(i["eta"], i_raw["eta"])
+        np.testing.assert_allclose(o, o_raw * scale, rtol=1e-6)
+    big, clip = E.RexROV2SetpointEnv(episode_steps=3), E.RexROV2SetpointEnv(episode_steps=3)
+    big.reset(seed=0)
+    clip.reset(seed=0)
+    np.testing.assert_array_equal(big.step(np.full(19, 5.0))[4]["eta"], clip.step(np.full(19, 1.0))[4]["eta"])
+
+
 def test_scaled_observations_and_positive_actions():
-    raw = E.RexROV2SetpointEnv()
-    sc = E.RexROV2SetpointEnv(scaled_observations=True)
-    pos = E.RexROV2SetpointEnv(positive_actions=True)
+    raw = E.RexROV2SetpointEnv(**RAW)
+    sc = E.RexROV2SetpointEnv(scaled_observations=True, normalized_actions=False)
+    pos = E.RexROV2SetpointEnv(**RAW, positive_actions=True)
     o_raw, _ = raw.reset(seed=4)
     o_sc, _ = sc.reset(seed=4)
     pos.reset(seed=4)
@@ -205,8 +230,8 @@ def test_scaled_observations_and_positive_actions():
         o_pos, *_, i_pos = pos.step(a)
         np.testing.assert_allclose(i_pos["eta"], i_raw["eta"], rtol=1e-9, atol=1e-12)
     # actions outside the box are clipped to it
-    big = E.RexROV2SetpointEnv(episode_steps=3)
-    clip = E.RexROV2SetpointEnv(episode_steps=3)
+    big = E.RexROV2SetpointEnv(episode_steps=3, **RAW)
+    clip = E.RexROV2SetpointEnv(episode_steps=3, **RAW)
     big.reset(seed=0)
     clip.reset(seed=0)
     np.testing.assert_array_equal(
@@ -324,6 +349,13 @@ def test_make_and_make_vec():
         venv.close()
     sync = gym.make_vec(E.ENV_ID, num_envs=2, vectorization_mode="sync")
     assert isinstance(sync.unwrapped, SyncVectorEnv)
+    # the spec's time limit (RL code reads it), = the default episode length
+    assert gym.spec(E.ENV_ID).max_episode_steps == E.MAX_EPISODE_STEPS == 200
+    assert E.RexROV2SetpointEnv().episode_steps == E.MAX_EPISODE_STEPS
+    limited = gym.make_vec(E.ENV_ID, num_envs=2, max_episode_steps=3, action_mode="wrench")
+    limited.reset(seed=0)
+    trunc = [limited.step(np.zeros((2, 6), np.float32))[3].tolist() for _ in range(3)]
+    assert trunc == [[False, False], [False, False], [True, True]]  # as TimeLimit(3) on scalar envs
     # registering again is a no-op (no "overriding" warning)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -339,6 +371,8 @@ def test_make_and_make_vec():
         ({"alpha_mode": "fast"}, "alpha_mode"),
         ({"render_mode": "human"}, "render_mode"),
         ({"action_bound": -1.0}, "action_bound"),
+        ({"action_bound": np.inf}, "action_bound"),  # normalised actions need a finite range
+        ({"normalized_actions": 1}, "normalized_actions"),
         ({"vehicle": "no-such-vehicle"}, "vehicle"),
         ({"model": "no-such-vehicle"}, "vehicle"),
     ],

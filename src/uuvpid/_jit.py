@@ -8,6 +8,10 @@ after a hash of all kernel sources (the ``physics`` and ``control`` subpackages,
 or moved kernel module is covered without editing a list). Any edit there compiles every kernel
 afresh; editing plots or the CLI recompiles nothing. A ``NUMBA_CACHE_DIR`` set by the user is
 respected.
+
+It also sets the two threading rules of docs/architecture.md §7: a fork-safe threading layer
+(``THREADING_LAYER``) and the batch sizes from which a kernel runs its parallel entry point
+(`parallel_batch`).
 """
 
 from __future__ import annotations
@@ -61,6 +65,31 @@ def _configure() -> None:
 
 
 _configure()
+
+# The threading layer (docs/architecture.md §7). numba's default picks GNU OpenMP on Linux when
+# TBB is absent; a process that has run an OpenMP parallel region then aborts in any child it
+# fork()s ("fork() called from a process already using GNU OpenMP"), which is how gymnasium's
+# AsyncVectorEnv and SB3's SubprocVecEnv start their workers. "forksafe" is TBB when installed,
+# else numba's own workqueue: both survive fork, and results do not depend on the layer (every
+# vehicle of a batch is one independent iteration). It must be set before the first parallel
+# kernel runs, i.e. here; the user's NUMBA_THREADING_LAYER wins.
+THREADING_LAYER = os.environ.get("NUMBA_THREADING_LAYER") or "forksafe"
+if not os.environ.get("NUMBA_THREADING_LAYER"):
+    numba.config.THREADING_LAYER = THREADING_LAYER  # type: ignore[attr-defined]  # set at runtime
+
+# Batch sizes from which the batched kernels run their parallel entry point; below, the same loop
+# body runs on the calling thread (bit-identical: each vehicle is one independent iteration).
+# A rollout is one parallel region over a whole episode, so two vehicles already pay; a single
+# control step is a region of ~30 us per vehicle, which the thread hand-off costs about as much
+# as it saves until several vehicles share a thread (measured: benchmarks/env_processes.py).
+ROLLOUT_PARALLEL_MIN = 2
+STEP_PARALLEL_MIN = 8
+
+
+def parallel_batch(batch: int, minimum: int) -> bool:
+    """Whether a kernel over ``batch`` vehicles should run parallel (batch >= ``minimum`` and more
+    than one numba thread configured; reading the configuration does not start the threads)."""
+    return batch >= minimum and int(numba.config.NUMBA_NUM_THREADS) > 1  # type: ignore[attr-defined]
 
 
 def njit(func: Callable[..., Any] | None = None, **options: Any) -> Any:

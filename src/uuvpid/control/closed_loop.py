@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import prange
 
-from .._jit import njit
+from .._jit import ROLLOUT_PARALLEL_MIN, STEP_PARALLEL_MIN, njit, parallel_batch
 from ..constants import CONTROL_DT, DEFAULT_SUBSTEPS, N_ACTION
 from ..physics.kernels import damping as _damping
 from ..physics.kernels import jacobian_inv as _jacobian_inv
@@ -180,6 +180,153 @@ def _sq_error(eta):
     return e2 / 6.0
 
 
+@njit
+def _rollout_one(
+    b,
+    plant,
+    model,
+    ck,
+    eta0,
+    nu0,
+    sensor,
+    sensor_nu,
+    actuator,
+    current,
+    action_noise,
+    dt,
+    n_sub,
+    log,
+    o_eta,
+    o_nu,
+    o_tau,
+    o_action,
+    o_alpha,
+    o_V,
+    o_Vdot,
+    o_Vnext,
+    o_margins,
+    o_diag,
+    o_paper,
+    cost,
+    o_diverged,
+):
+    """Episode b of `_rollout` (the loop body shared by its parallel and its serial entry point)."""
+    T = current.shape[1]
+    n_thr = actuator.shape[2]
+    lyap = ck.kind >= KIND_FIXED_GAINS
+    ws, J, R = _new_workspace()
+    gw = np.zeros((N_GW, 6, 6))
+    dJi = np.empty((3, 6, 6))
+    cw = np.zeros((6, 32))
+    v6 = np.empty((4, 6))
+    eta, nu = eta0[b].copy(), nu0[b].copy()
+    eta_m, nu_m = np.empty(6), np.empty(6)
+    integral = np.zeros(6)
+    omega = np.zeros(n_thr)
+    omega_cmd = np.empty(n_thr)
+    action = np.zeros(N_ACTION)
+    tau = np.empty(6)
+    tau_thr = np.empty(6)
+    nud = np.empty(6)
+    marg = np.empty(5)
+    z = np.empty(6)
+    J6 = np.empty((6, 6))
+    c = 0.0
+    d = -1  # index in eta of the first state outside the bounds
+    if not _state_ok(eta, nu):
+        d = 0
+    elif log >= 1:
+        o_eta[b, 0] = eta
+        o_nu[b, 0] = nu
+    for k in range(T if d < 0 else 0):
+        for i in range(6):
+            eta_m[i] = eta[i] + sensor[b, k, i]
+            nu_m[i] = nu[i] + sensor_nu[b, k, i]
+        alpha, ok = _control(
+            ck, model, b, eta_m, nu_m, integral, action_noise[b, k], dt, gw, dJi, cw, action, tau
+        )
+        if log >= 2:
+            if lyap:
+                o_V[b, k], o_Vdot[b, k] = _metrics_now(
+                    plant,
+                    model,
+                    gw,
+                    dJi,
+                    alpha,
+                    eta,
+                    nu,
+                    omega,
+                    integral,
+                    current[b, k],
+                    ws,
+                    R,
+                    v6,
+                    J6,
+                    z,
+                    nud,
+                    tau_thr,
+                    marg,
+                    o_diag[b, k],
+                )
+                o_paper[b, k] = ok
+                for i in range(5):
+                    o_margins[b, k, i] = marg[i]
+            else:
+                o_V[b, k] = np.nan
+                o_Vdot[b, k] = np.nan
+                o_Vnext[b, k] = np.nan
+                o_paper[b, k] = False
+                for i in range(5):
+                    o_margins[b, k, i] = np.nan
+                o_diag[b, k, 0] = np.nan
+                o_diag[b, k, 1] = np.nan
+        _command(plant, tau, actuator[b, k], omega_cmd)
+        _thruster_period(plant, eta, nu, omega, omega_cmd, current[b, k], dt, n_sub, ws, J, R)
+        if not _state_ok(eta, nu):
+            d = k + 1
+            if log >= 1:  # this step's control came from a valid state
+                o_alpha[b, k] = alpha
+                for i in range(6):
+                    o_tau[b, k, i] = tau[i]
+                for i in range(N_ACTION):
+                    o_action[b, k, i] = action[i]
+            if log >= 2:
+                o_Vnext[b, k] = np.nan
+            break
+        c += _sq_error(eta)
+        if log >= 1:
+            o_eta[b, k + 1] = eta
+            o_nu[b, k + 1] = nu
+            o_alpha[b, k] = alpha
+            for i in range(6):
+                o_tau[b, k, i] = tau[i]
+            for i in range(N_ACTION):
+                o_action[b, k, i] = action[i]
+        if log >= 2 and lyap:
+            o_Vnext[b, k] = _V_next(model, eta, nu, integral, sensor[b, k + 1], dt, gw, alpha, v6, z)
+    o_diverged[b] = d
+    if d < 0:
+        cost[b] = c
+    else:
+        cost[b] = np.inf
+        _fill_diverged(
+            d,
+            log,
+            o_eta,
+            o_nu,
+            o_tau,
+            o_action,
+            o_alpha,
+            o_V,
+            o_Vdot,
+            o_Vnext,
+            o_margins,
+            o_diag,
+            o_paper,
+            b,
+        )
+
+
 @njit(parallel=True)
 def _rollout(
     plant,
@@ -209,121 +356,99 @@ def _rollout(
     cost,
     o_diverged,
 ):
-    B, T = eta0.shape[0], current.shape[1]
-    n_thr = actuator.shape[2]
-    lyap = ck.kind >= KIND_FIXED_GAINS
-    for b in prange(B):
-        ws, J, R = _new_workspace()
-        gw = np.zeros((N_GW, 6, 6))
-        dJi = np.empty((3, 6, 6))
-        cw = np.zeros((6, 32))
-        v6 = np.empty((4, 6))
-        eta, nu = eta0[b].copy(), nu0[b].copy()
-        eta_m, nu_m = np.empty(6), np.empty(6)
-        integral = np.zeros(6)
-        omega = np.zeros(n_thr)
-        omega_cmd = np.empty(n_thr)
-        action = np.zeros(N_ACTION)
-        tau = np.empty(6)
-        tau_thr = np.empty(6)
-        nud = np.empty(6)
-        marg = np.empty(5)
-        z = np.empty(6)
-        J6 = np.empty((6, 6))
-        c = 0.0
-        d = -1  # index in eta of the first state outside the bounds
-        if not _state_ok(eta, nu):
-            d = 0
-        elif log >= 1:
-            o_eta[b, 0] = eta
-            o_nu[b, 0] = nu
-        for k in range(T if d < 0 else 0):
-            for i in range(6):
-                eta_m[i] = eta[i] + sensor[b, k, i]
-                nu_m[i] = nu[i] + sensor_nu[b, k, i]
-            alpha, ok = _control(
-                ck, model, b, eta_m, nu_m, integral, action_noise[b, k], dt, gw, dJi, cw, action, tau
-            )
-            if log >= 2:
-                if lyap:
-                    o_V[b, k], o_Vdot[b, k] = _metrics_now(
-                        plant,
-                        model,
-                        gw,
-                        dJi,
-                        alpha,
-                        eta,
-                        nu,
-                        omega,
-                        integral,
-                        current[b, k],
-                        ws,
-                        R,
-                        v6,
-                        J6,
-                        z,
-                        nud,
-                        tau_thr,
-                        marg,
-                        o_diag[b, k],
-                    )
-                    o_paper[b, k] = ok
-                    for i in range(5):
-                        o_margins[b, k, i] = marg[i]
-                else:
-                    o_V[b, k] = np.nan
-                    o_Vdot[b, k] = np.nan
-                    o_Vnext[b, k] = np.nan
-                    o_paper[b, k] = False
-                    for i in range(5):
-                        o_margins[b, k, i] = np.nan
-                    o_diag[b, k, 0] = np.nan
-                    o_diag[b, k, 1] = np.nan
-            _command(plant, tau, actuator[b, k], omega_cmd)
-            _thruster_period(plant, eta, nu, omega, omega_cmd, current[b, k], dt, n_sub, ws, J, R)
-            if not _state_ok(eta, nu):
-                d = k + 1
-                if log >= 1:  # this step's control came from a valid state
-                    o_alpha[b, k] = alpha
-                    for i in range(6):
-                        o_tau[b, k, i] = tau[i]
-                    for i in range(N_ACTION):
-                        o_action[b, k, i] = action[i]
-                if log >= 2:
-                    o_Vnext[b, k] = np.nan
-                break
-            c += _sq_error(eta)
-            if log >= 1:
-                o_eta[b, k + 1] = eta
-                o_nu[b, k + 1] = nu
-                o_alpha[b, k] = alpha
-                for i in range(6):
-                    o_tau[b, k, i] = tau[i]
-                for i in range(N_ACTION):
-                    o_action[b, k, i] = action[i]
-            if log >= 2 and lyap:
-                o_Vnext[b, k] = _V_next(model, eta, nu, integral, sensor[b, k + 1], dt, gw, alpha, v6, z)
-        o_diverged[b] = d
-        if d < 0:
-            cost[b] = c
-        else:
-            cost[b] = np.inf
-            _fill_diverged(
-                d,
-                log,
-                o_eta,
-                o_nu,
-                o_tau,
-                o_action,
-                o_alpha,
-                o_V,
-                o_Vdot,
-                o_Vnext,
-                o_margins,
-                o_diag,
-                o_paper,
-                b,
-            )
+    """B episodes (B = eta0.shape[0]) of the closed loop, one vehicle per thread iteration."""
+    for b in prange(eta0.shape[0]):
+        _rollout_one(
+            b,
+            plant,
+            model,
+            ck,
+            eta0,
+            nu0,
+            sensor,
+            sensor_nu,
+            actuator,
+            current,
+            action_noise,
+            dt,
+            n_sub,
+            log,
+            o_eta,
+            o_nu,
+            o_tau,
+            o_action,
+            o_alpha,
+            o_V,
+            o_Vdot,
+            o_Vnext,
+            o_margins,
+            o_diag,
+            o_paper,
+            cost,
+            o_diverged,
+        )
+
+
+@njit
+def _rollout_serial(
+    plant,
+    model,
+    ck,
+    eta0,
+    nu0,
+    sensor,
+    sensor_nu,
+    actuator,
+    current,
+    action_noise,
+    dt,
+    n_sub,
+    log,
+    o_eta,
+    o_nu,
+    o_tau,
+    o_action,
+    o_alpha,
+    o_V,
+    o_Vdot,
+    o_Vnext,
+    o_margins,
+    o_diag,
+    o_paper,
+    cost,
+    o_diverged,
+):
+    """`_rollout` on the calling thread, for a batch of one (docs/architecture.md §7)."""
+    for b in range(eta0.shape[0]):
+        _rollout_one(
+            b,
+            plant,
+            model,
+            ck,
+            eta0,
+            nu0,
+            sensor,
+            sensor_nu,
+            actuator,
+            current,
+            action_noise,
+            dt,
+            n_sub,
+            log,
+            o_eta,
+            o_nu,
+            o_tau,
+            o_action,
+            o_alpha,
+            o_V,
+            o_Vdot,
+            o_Vnext,
+            o_margins,
+            o_diag,
+            o_paper,
+            cost,
+            o_diverged,
+        )
 
 
 @njit
@@ -494,7 +619,9 @@ def rollout(
     cost = np.empty(B)
     diverged_step = np.empty(B, np.int64)
     c = np.ascontiguousarray
-    _rollout(
+    # one parallel region per call (docs/architecture.md §6, §7): threads pay from two episodes on
+    kernel = _rollout if parallel_batch(B, ROLLOUT_PARALLEL_MIN) else _rollout_serial
+    kernel(
         plant.kernel(),
         model.kernel(),
         controller_kernel,
@@ -529,6 +656,95 @@ def rollout(
 
 # ---------------------------------------------------------------------------------------------
 # Step-by-step loop with the action given from outside (gymnasium environments, RL agents)
+
+
+@njit
+def _loop_step_one(
+    b,
+    plant,
+    model,
+    ck,
+    eta,
+    nu,
+    omega,
+    integral,
+    actions,
+    sensor,
+    sensor_nu,
+    sensor_next,
+    actuator,
+    current,
+    dt,
+    n_sub,
+    metrics,
+    tau_out,
+    alpha_out,
+    ok_out,
+    V_out,
+    Vdot_out,
+    Vnext_out,
+    margins_out,
+    diag_out,
+    k,
+    dstep,
+):
+    """Row b of `_loop_step` (the body shared by its parallel and its serial entry point)."""
+    if dstep[b] < 0 and not _state_ok(eta[b], nu[b]):
+        dstep[b] = k
+    if dstep[b] >= 0:
+        for i in range(6):
+            eta[b, i] = np.nan
+            nu[b, i] = np.nan
+    else:
+        ws, J, R = _new_workspace()
+        gw = np.zeros((N_GW, 6, 6))
+        dJi = np.empty((3, 6, 6))
+        cw = np.zeros((6, 32))
+        v6 = np.empty((4, 6))
+        eta_m = np.empty(6)
+        nu_m = np.empty(6)
+        for i in range(6):
+            eta_m[i] = eta[b, i] + sensor[b, i]
+            nu_m[i] = nu[b, i] + sensor_nu[b, i]
+        xi = actions[b].copy()
+        tau = np.empty(6)
+        alpha, ok = _control(ck, model, b, eta_m, nu_m, integral[b], xi, dt, gw, dJi, cw, actions[b], tau)
+        alpha_out[b], ok_out[b] = alpha, ok
+        z = np.empty(6)
+        if metrics:
+            V_out[b], Vdot_out[b] = _metrics_now(
+                plant,
+                model,
+                gw,
+                dJi,
+                alpha,
+                eta[b],
+                nu[b],
+                omega[b],
+                integral[b],
+                current[b],
+                ws,
+                R,
+                v6,
+                np.empty((6, 6)),
+                z,
+                np.empty(6),
+                np.empty(6),
+                margins_out[b],
+                diag_out[b],
+            )
+        omega_cmd = np.empty(omega.shape[1])
+        for i in range(6):
+            tau_out[b, i] = tau[i]
+        _command(plant, tau, actuator[b], omega_cmd)
+        _thruster_period(plant, eta[b], nu[b], omega[b], omega_cmd, current[b], dt, n_sub, ws, J, R)
+        if not _state_ok(eta[b], nu[b]):
+            dstep[b] = k + 1
+            for i in range(6):
+                eta[b, i] = np.nan
+                nu[b, i] = np.nan
+        elif metrics:
+            Vnext_out[b] = _V_next(model, eta[b], nu[b], integral[b], sensor_next[b], dt, gw, alpha, v6, z)
 
 
 @njit(parallel=True)
@@ -571,64 +787,97 @@ def _loop_step(
     stepped again; the outputs of a row that is not controlled are left as they were.
     """
     for b in prange(eta.shape[0]):
-        if dstep[b] < 0 and not _state_ok(eta[b], nu[b]):
-            dstep[b] = k
-        if dstep[b] >= 0:
-            for i in range(6):
-                eta[b, i] = np.nan
-                nu[b, i] = np.nan
-        else:
-            ws, J, R = _new_workspace()
-            gw = np.zeros((N_GW, 6, 6))
-            dJi = np.empty((3, 6, 6))
-            cw = np.zeros((6, 32))
-            v6 = np.empty((4, 6))
-            eta_m = np.empty(6)
-            nu_m = np.empty(6)
-            for i in range(6):
-                eta_m[i] = eta[b, i] + sensor[b, i]
-                nu_m[i] = nu[b, i] + sensor_nu[b, i]
-            xi = actions[b].copy()
-            tau = np.empty(6)
-            alpha, ok = _control(ck, model, b, eta_m, nu_m, integral[b], xi, dt, gw, dJi, cw, actions[b], tau)
-            alpha_out[b], ok_out[b] = alpha, ok
-            z = np.empty(6)
-            if metrics:
-                V_out[b], Vdot_out[b] = _metrics_now(
-                    plant,
-                    model,
-                    gw,
-                    dJi,
-                    alpha,
-                    eta[b],
-                    nu[b],
-                    omega[b],
-                    integral[b],
-                    current[b],
-                    ws,
-                    R,
-                    v6,
-                    np.empty((6, 6)),
-                    z,
-                    np.empty(6),
-                    np.empty(6),
-                    margins_out[b],
-                    diag_out[b],
-                )
-            omega_cmd = np.empty(omega.shape[1])
-            for i in range(6):
-                tau_out[b, i] = tau[i]
-            _command(plant, tau, actuator[b], omega_cmd)
-            _thruster_period(plant, eta[b], nu[b], omega[b], omega_cmd, current[b], dt, n_sub, ws, J, R)
-            if not _state_ok(eta[b], nu[b]):
-                dstep[b] = k + 1
-                for i in range(6):
-                    eta[b, i] = np.nan
-                    nu[b, i] = np.nan
-            elif metrics:
-                Vnext_out[b] = _V_next(
-                    model, eta[b], nu[b], integral[b], sensor_next[b], dt, gw, alpha, v6, z
-                )
+        _loop_step_one(
+            b,
+            plant,
+            model,
+            ck,
+            eta,
+            nu,
+            omega,
+            integral,
+            actions,
+            sensor,
+            sensor_nu,
+            sensor_next,
+            actuator,
+            current,
+            dt,
+            n_sub,
+            metrics,
+            tau_out,
+            alpha_out,
+            ok_out,
+            V_out,
+            Vdot_out,
+            Vnext_out,
+            margins_out,
+            diag_out,
+            k,
+            dstep,
+        )
+
+
+@njit
+def _loop_step_serial(
+    plant,
+    model,
+    ck,
+    eta,
+    nu,
+    omega,
+    integral,
+    actions,
+    sensor,
+    sensor_nu,
+    sensor_next,
+    actuator,
+    current,
+    dt,
+    n_sub,
+    metrics,
+    tau_out,
+    alpha_out,
+    ok_out,
+    V_out,
+    Vdot_out,
+    Vnext_out,
+    margins_out,
+    diag_out,
+    k,
+    dstep,
+):
+    """`_loop_step` on the calling thread, for small batches (docs/architecture.md §7)."""
+    for b in range(eta.shape[0]):
+        _loop_step_one(
+            b,
+            plant,
+            model,
+            ck,
+            eta,
+            nu,
+            omega,
+            integral,
+            actions,
+            sensor,
+            sensor_nu,
+            sensor_next,
+            actuator,
+            current,
+            dt,
+            n_sub,
+            metrics,
+            tau_out,
+            alpha_out,
+            ok_out,
+            V_out,
+            Vdot_out,
+            Vnext_out,
+            margins_out,
+            diag_out,
+            k,
+            dstep,
+        )
 
 
 @dataclass(frozen=True)
@@ -801,7 +1050,10 @@ class LoopStepper:
             "lmin_PQ": np.full((B, 2), np.nan),
         }
         c = np.ascontiguousarray
-        _loop_step(
+        # a step is one short parallel region: below STEP_PARALLEL_MIN rows, starting the threads
+        # costs more than they save (docs/architecture.md §7)
+        kernel = _loop_step if parallel_batch(B, STEP_PARALLEL_MIN) else _loop_step_serial
+        kernel(
             self.plant.kernel(),
             self.model.kernel(),
             self.ck,

@@ -1,11 +1,16 @@
 """A deep-RL baseline: the same PID and gain map, its 19 parameters chosen by SAC or PPO.
 
 The agent (stable-baselines3, optional extra ``rl``) is trained on the gymnasium environment
-`uuvpid.interop.envs.RexROV2SetpointEnv` (gains mode: the action is the LB PID's a = [Lambda1..3, eps],
-the reward minus the paper's per-step cost), on the training scenario of the config. It is then
+`uuvpid.interop.envs.RexROV2SetpointEnv` (gains mode: the action, normalised to [-1, 1]^19, is the
+LB PID's a = [Lambda1..3, eps] / ACTION_BOUND; the reward minus the paper's per-step cost), on the
+training scenario of the config, its episodes logged by SB3's ``Monitor`` to
+``train.monitor.csv``. It is then
 evaluated by `uuvpid.study.evaluate.evaluate` itself: wrapped as a step controller
 (`AgentController`), it runs on the same scenarios and episodes as the CEM-tuned PID (the
 evaluation's random streams, so its numbers sit beside them in one table), with the same metrics.
+`train_baseline` evaluates two reference rows beside it: ``naive`` (the naive Lyapunov PID) and
+``zero_action`` (the agent's action 0, i.e. all 19 parameters 0: what an untrained policy that
+outputs the middle of its box does), so a table shows whether the agent learnt anything.
 
     uuvpid baseline sac --steps 20000 --out runs/sac
 
@@ -30,7 +35,8 @@ from ..control.policy import DEFAULT_INPUT_SCALE
 __all__ = ["ALGORITHMS", "AgentController", "DRLBaseline", "require_sb3", "train_agent", "train_baseline"]
 
 ALGORITHMS = ("sac", "ppo")
-ACTION_BOUND = 10.0  # the agents' action space [-10, 10]^19: finite, as stable-baselines3 needs
+ACTION_BOUND = 10.0  # the parameters' range [-10, 10]^19; the agent acts in [-1, 1]^19 (x ACTION_BOUND)
+MONITOR_CSV = "train.monitor.csv"  # SB3 Monitor's episode log (reward, length, time), in out_dir
 
 
 def require_sb3():
@@ -59,27 +65,50 @@ class AgentController:
         ones for raw observations).
     action_bound : float
         The agent's actions are clipped to [-bound, bound] (its action space).
+    action_scale : float
+        The clipped action times this is the PID's parameter vector (ACTION_BOUND for an agent
+        trained on the environment's normalised actions; 1 for raw ones).
     pid : ActionPID, optional
         The gain map the actions drive (default: the evaluation config's policy settings).
     name : str
         The controller name in metrics.json.
     """
 
-    def __init__(self, agent, scale, action_bound: float, *, pid: ActionPID | None = None, name: str = "drl"):
+    def __init__(
+        self,
+        agent,
+        scale,
+        action_bound: float,
+        *,
+        pid: ActionPID | None = None,
+        name: str = "drl",
+        action_scale: float = 1.0,
+    ):
         scale = np.asarray(scale, dtype=float)
         if scale.shape != (18,) or not np.all(np.isfinite(scale)):
             raise ValueError(f"scale: expected 18 finite numbers, got shape {scale.shape}")
         if not (np.isfinite(action_bound) and action_bound > 0):
             raise ValueError(f"action_bound: expected a finite number > 0, got {action_bound!r}")
+        if not (np.isfinite(action_scale) and action_scale > 0):
+            raise ValueError(f"action_scale: expected a finite number > 0, got {action_scale!r}")
         self.agent, self.scale, self.action_bound = agent, scale, float(action_bound)
-        self.pid, self.name = pid, name
+        self.pid, self.name, self.action_scale = pid, name, float(action_scale)
 
     def act(self, observation: np.ndarray) -> np.ndarray:
-        """The agent's deterministic action (B, 19) for the observations x (B, 18), clipped."""
+        """The PID parameters (B, 19) of the agent's deterministic action for the observations x
+        (B, 18): clipped to the action box, times ``action_scale``."""
         a, _ = self.agent.predict(
             (np.asarray(observation) * self.scale).astype(np.float32), deterministic=True
         )
-        return np.clip(np.asarray(a, dtype=float), -self.action_bound, self.action_bound)
+        a = np.clip(np.asarray(a, dtype=float), -self.action_bound, self.action_bound)
+        return a * self.action_scale if self.action_scale != 1.0 else a
+
+
+class _ZeroAgent:
+    """An agent whose action is always 0 (the reference row ``zero_action``)."""
+
+    def predict(self, obs, deterministic: bool = True):
+        return np.zeros((np.shape(obs)[0], 19), np.float32), None
 
 
 def _pid(config: Config) -> ActionPID:
@@ -105,9 +134,10 @@ def train_agent(
     """Train SAC or PPO for ``steps`` environment steps and save it as ``out_dir/<algo>_agent.zip``.
 
     Returns the agent as an `AgentController` named ``drl_<algo>`` and the facts of the run
-    (``algorithm``, ``steps``, ``train_wall_s``, ``config_hash``, ``scaled_observations``).
-    Observations are scaled to O(1) by default (raw momenta ~1e3 are hard on a neural-network
-    agent); actions are the raw 19 parameters.
+    (``algorithm``, ``steps``, ``train_wall_s``, ``config_hash``, ``scaled_observations``,
+    ``monitor_csv``). Observations are scaled to O(1) by default (raw momenta ~1e3 are hard on a
+    neural-network agent); actions are normalised, [-1, 1]^19 -> [-ACTION_BOUND, ACTION_BOUND]^19.
+    The training episodes are logged to ``out_dir/train.monitor.csv`` (SB3 ``Monitor``).
     """
     _check(algo, steps)
     sb3 = require_sb3()
@@ -127,24 +157,30 @@ def train_agent(
         P_seed=pc.P_seed,
         P_kind=pc.P_kind,
         action_bound=ACTION_BOUND,
+        normalized_actions=True,
     )
+    from stable_baselines3.common.monitor import Monitor
+
+    monitored = Monitor(env, filename=str(out / MONITOR_CSV))
     cls = {"sac": sb3.SAC, "ppo": sb3.PPO}[algo]
     kw = (
         {"learning_starts": min(1000, max(1, steps // 10))}
         if algo == "sac"
         else {"n_steps": min(2048, max(64, steps // 4)), "batch_size": 64}
     )
-    agent = cls("MlpPolicy", env, seed=config.seed, verbose=0, device="cpu", **kw)
+    agent = cls("MlpPolicy", monitored, seed=config.seed, verbose=0, device="cpu", **kw)
     t0 = time.perf_counter()
     agent.learn(total_timesteps=steps, progress_bar=False)
     train_wall = time.perf_counter() - t0
     agent.save(out / f"{algo}_agent.zip")
+    monitored.close()
     ctrl = AgentController(
         agent,
         DEFAULT_INPUT_SCALE if scaled_observations else np.ones(18),
-        ACTION_BOUND,
+        1.0,
         pid=_pid(config),
         name=f"drl_{algo}",
+        action_scale=ACTION_BOUND,
     )
     info = {
         "algorithm": algo,
@@ -152,6 +188,8 @@ def train_agent(
         "train_wall_s": round(train_wall, 2),
         "config_hash": config.hash(),
         "scaled_observations": scaled_observations,
+        "normalized_actions": True,
+        "monitor_csv": MONITOR_CSV,
     }
     return ctrl, info
 
@@ -168,13 +206,16 @@ def train_baseline(
     """Train SAC or PPO (`train_agent`), save the agent in ``out_dir``, evaluate it (`evaluate`).
 
     Returns ``{"metrics", "series", "algorithm", "steps", "train_wall_s", "eval_wall_s", ...}``:
-    the metrics ``{scenario: {"drl_<algo>": ...}}`` and time series ``{"scenario__drl_<algo>":
-    ...}`` in the layout of `uuvpid.study.evaluate` (no floor; `write_results` writes them).
+    the metrics ``{scenario: {"naive": ..., "zero_action": ..., "drl_<algo>": ...}}`` (the two
+    reference rows of the module docstring) and time series ``{"scenario__drl_<algo>": ...}`` in
+    the layout of `uuvpid.study.evaluate` (no floor; `write_results` writes them).
     """
     from ..study.evaluate import evaluate
 
     ctrl, info = train_agent(algo, config, steps, out_dir, scaled_observations=scaled_observations)
-    res = evaluate(config, controllers={ctrl.name: ctrl}, floor=False, raise_if_all_diverged=False)
+    zero = AgentController(_ZeroAgent(), np.ones(18), 1.0, pid=_pid(config), name="zero_action")
+    rows = {"naive": None, zero.name: zero, ctrl.name: ctrl}
+    res = evaluate(config, controllers=rows, floor=False, raise_if_all_diverged=False)
     info["eval_wall_s"] = round(res.wall_s, 2)
     _write_facts(Path(out_dir), info)
     return {"metrics": res.metrics, "series": res.timeseries, **info}

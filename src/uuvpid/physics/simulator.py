@@ -21,7 +21,7 @@ import numpy as np
 from numba import prange
 from numpy.typing import ArrayLike
 
-from .._jit import njit
+from .._jit import ROLLOUT_PARALLEL_MIN, STEP_PARALLEL_MIN, njit, parallel_batch
 from ..constants import CONTROL_DT, DEFAULT_SUBSTEPS
 from .dynamics import _rhs
 from .kinematics import as_batch, broadcast, check_pose
@@ -79,29 +79,55 @@ def _thruster_period(vk, eta, nu, omega, omega_cmd, v_c, dt, n_sub, ws, J, R):
     _lag(vk, omega, omega_cmd, dt)
 
 
+@njit
+def _step_one(b, vk, eta, nu, omega, tau_cmd, f_noise, v_c, dt, n_sub):
+    """Vehicle b of `_step_batch` (the body shared by its parallel and its serial entry point)."""
+    ws, J, R = _new_workspace()
+    omega_cmd = np.empty(omega.shape[1])
+    _command(vk, tau_cmd[b], f_noise[b], omega_cmd)
+    _thruster_period(vk, eta[b], nu[b], omega[b], omega_cmd, v_c[b], dt, n_sub, ws, J, R)
+
+
 @njit(parallel=True)
 def _step_batch(vk, eta, nu, omega, tau_cmd, f_noise, v_c, dt, n_sub):
     """Allocate, saturate and integrate one control period for each of B vehicles (in place)."""
     for b in prange(eta.shape[0]):
-        ws, J, R = _new_workspace()
-        omega_cmd = np.empty(omega.shape[1])
-        _command(vk, tau_cmd[b], f_noise[b], omega_cmd)
-        _thruster_period(vk, eta[b], nu[b], omega[b], omega_cmd, v_c[b], dt, n_sub, ws, J, R)
+        _step_one(b, vk, eta, nu, omega, tau_cmd, f_noise, v_c, dt, n_sub)
+
+
+@njit
+def _step_batch_serial(vk, eta, nu, omega, tau_cmd, f_noise, v_c, dt, n_sub):
+    """`_step_batch` on the calling thread, for small batches (docs/architecture.md §7)."""
+    for b in range(eta.shape[0]):
+        _step_one(b, vk, eta, nu, omega, tau_cmd, f_noise, v_c, dt, n_sub)
+
+
+@njit
+def _open_loop_one(b, vk, eta, nu, tau, n_steps, h, out_eta, out_nu):
+    """Vehicle b of `_open_loop`: RK4 with its constant body wrench and no current."""
+    zero = np.zeros(3)
+    ws, J, R = _new_workspace()
+    e, v = eta[b].copy(), nu[b].copy()
+    out_eta[b, 0] = e
+    out_nu[b, 0] = v
+    for k in range(n_steps):
+        _rk4(vk, e, v, tau[b], tau[b], tau[b], zero, h, ws, J, R)
+        out_eta[b, k + 1] = e
+        out_nu[b, k + 1] = v
 
 
 @njit(parallel=True)
 def _open_loop(vk, eta, nu, tau, n_steps, h, out_eta, out_nu):
     """RK4 with a constant body wrench and no current; samples every step."""
-    zero = np.zeros(3)
     for b in prange(eta.shape[0]):
-        ws, J, R = _new_workspace()
-        e, v = eta[b].copy(), nu[b].copy()
-        out_eta[b, 0] = e
-        out_nu[b, 0] = v
-        for k in range(n_steps):
-            _rk4(vk, e, v, tau[b], tau[b], tau[b], zero, h, ws, J, R)
-            out_eta[b, k + 1] = e
-            out_nu[b, k + 1] = v
+        _open_loop_one(b, vk, eta, nu, tau, n_steps, h, out_eta, out_nu)
+
+
+@njit
+def _open_loop_serial(vk, eta, nu, tau, n_steps, h, out_eta, out_nu):
+    """`_open_loop` on the calling thread, for a batch of one (docs/architecture.md §7)."""
+    for b in range(eta.shape[0]):
+        _open_loop_one(b, vk, eta, nu, tau, n_steps, h, out_eta, out_nu)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -204,7 +230,8 @@ def simulate_open_loop(
     tau, _ = as_batch(broadcast(wrench, lead + (6,), "wrench"), 6, "wrench")
     out_e = np.empty((e.shape[0], n + 1, 6))
     out_n = np.empty_like(out_e)
-    _open_loop(v.kernel(), e, nu.copy(), tau.copy(), n, float(dt), out_e, out_n)
+    kernel = _open_loop if parallel_batch(e.shape[0], ROLLOUT_PARALLEL_MIN) else _open_loop_serial
+    kernel(v.kernel(), e, nu.copy(), tau.copy(), n, float(dt), out_e, out_n)
     t = np.arange(n + 1) * dt
     return Trajectory(t=t, eta=out_e.reshape(lead + (n + 1, 6)), nu=out_n.reshape(lead + (n + 1, 6)))
 
@@ -381,7 +408,9 @@ class BatchSimulator:
         if self.k >= ep.steps:
             raise RuntimeError(f"episode horizon of {ep.steps} steps reached; reset()")
         tau, _ = as_batch(np.broadcast_to(wrench_cmd, (self.batch_size, 6)), 6, "wrench_cmd")
-        _step_batch(
+        # one short parallel region per step: serial below STEP_PARALLEL_MIN (docs/architecture.md §7)
+        kernel = _step_batch if parallel_batch(self.batch_size, STEP_PARALLEL_MIN) else _step_batch_serial
+        kernel(
             self.vehicle.kernel(),
             self.eta,
             self.nu,

@@ -34,6 +34,7 @@ from .setpoint import (
 __all__ = [
     "ACTION_MODES",
     "ENV_ID",
+    "MAX_EPISODE_STEPS",
     "NONFINITE_REWARD",
     "RexROV2SetpointEnv",
     "RexROV2SetpointVectorEnv",
@@ -42,6 +43,7 @@ __all__ = [
 ]
 
 ENV_ID = "uuvpid/RexROV2Setpoint-v0"
+MAX_EPISODE_STEPS = 200  # the registered spec's max_episode_steps = the default episode_steps
 
 
 def register_envs() -> None:
@@ -51,6 +53,9 @@ def register_envs() -> None:
             id=ENV_ID,
             entry_point="uuvpid.interop.envs.setpoint:RexROV2SetpointEnv",
             vector_entry_point="uuvpid.interop.envs.setpoint:RexROV2SetpointVectorEnv",
+            # for RL code that reads the spec (gymnasium's TimeLimit, SB3); = the default
+            # episode_steps (uuvpid.interop.envs.setpoint module docstring)
+            max_episode_steps=MAX_EPISODE_STEPS,
         )
 
 

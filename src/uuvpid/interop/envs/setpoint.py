@@ -10,15 +10,18 @@ Step k (0-based) of an episode:
   LB policy's input (docs/training_and_evaluation.md §1): p = J^-T M nu (M of the controller's
   ``model``), eta unwrapped, I = sum_{j <= k} dt e_j the controller's integral of
   e = wrap(eta_d - eta) on the measured pose;
-  float32, raw SI units, or multiplied by `uuvpid.control.policy.DEFAULT_INPUT_SCALE` with
-  ``scaled_observations=True``;
+  float32, multiplied by `uuvpid.control.policy.DEFAULT_INPUT_SCALE` (p / 1e3, I / 10: entries of
+  order one, as RL code expects) by default, or in raw SI units with ``scaled_observations=False``;
 - action, ``action_mode="gains"``: the 19 LB-PID parameters a = [Lambda1, Lambda2, Lambda3, eps]
   (docs/lyapunov.md §2) that the gain map turns into kp, ki, kd; the law
   tau = g + J^T (kp e + ki I - kd eta_dot) runs on the measured state with the ``model``'s g and M,
-  and tau goes through the thrusters (allocation, actuator noise, saturation, rotor lag). Raw
-  values (like the CEM policy's samples), or softplus(a) with ``positive_actions=True``. The box
-  is [-action_bound, action_bound]^19 (default 10: finite, as stable-baselines3 needs; the naive
-  PID sits near 0.5); actions outside it are clipped, non-finite actions are an error;
+  and tau goes through the thrusters (allocation, actuator noise, saturation, rotor lag). The
+  parameters are raw values (like the CEM policy's samples), or softplus(a) with
+  ``positive_actions=True``. Their range is [-action_bound, action_bound]^19 (default 10; the
+  naive PID sits near 0.5). By default the action space is normalised, [-1, 1]^19, and the
+  parameters are a = action_bound * action (so action_bound must be finite); with
+  ``normalized_actions=False`` the action space is the raw range itself. Actions outside the box
+  are clipped, non-finite actions are an error;
 - action, ``action_mode="wrench"``: a normalised body wrench a in [-1, 1]^6 (clipped), commanded as
   tau_cmd = a * `wrench_limits` (plant) [N, N m] through the same thruster chain, without any
   feed-forward (the agent has to hold the 263.5 N of net buoyancy itself). ``wrench_limits``
@@ -31,8 +34,12 @@ Step k (0-based) of an episode:
   `uuvpid.control.closed_loop` (`state_within_bounds`: non-finite, |position| > 1e4 m, |nu| > 1e3, pitch
   at the Euler singularity, ...); the state then reads NaN, the reward of that step is
   `NONFINITE_REWARD`, its observation is all zeros and ``info["diverged"]`` is True;
-  ``truncated`` when the episode reaches ``episode_steps`` (the environment sets it itself: no
-  `TimeLimit` wrapper is needed or registered);
+  ``truncated`` when the episode reaches ``episode_steps`` (the environment sets it itself). The
+  registered spec carries ``max_episode_steps=200`` (the default ``episode_steps``) for RL code
+  that reads it, so `gymnasium.make` adds a `TimeLimit` of 200 steps: pass
+  ``max_episode_steps=n`` to `gymnasium.make` with a longer ``episode_steps=n``. The vector
+  environment takes the same ``max_episode_steps`` (`gymnasium.make_vec` passes the spec's) and
+  truncates at the smaller of the two, as the wrapped scalar environment does;
 - info: ``eta``, ``nu`` (true state, (6,) float64), and after a step ``tau_cmd`` (the body wrench
   command, (6,)), ``diverged`` (bool, = ``terminated``) and, in gains mode, ``alpha`` (the
   Lyapunov alpha of the step's gains).
@@ -117,6 +124,7 @@ class _Settings:
     action_mode: str
     scaled_observations: bool
     positive_actions: bool
+    normalized_actions: bool
     alpha_mode: str
     P: np.ndarray
     action_bound: float
@@ -131,7 +139,8 @@ class _Settings:
     def spaces(self) -> tuple[spaces.Box, spaces.Box]:
         obs = spaces.Box(-np.inf, np.inf, (N_IN,), np.float32)
         if self.action_mode == "gains":
-            act = spaces.Box(-self.action_bound, self.action_bound, (N_ACTION,), np.float32)
+            hi = 1.0 if self.normalized_actions else self.action_bound
+            act = spaces.Box(-hi, hi, (N_ACTION,), np.float32)
         else:
             act = spaces.Box(-1.0, 1.0, (6,), np.float32)
         return obs, act
@@ -143,7 +152,7 @@ def _settings(
     model=None,
     episode_steps=200,
     action_mode="gains",
-    scaled_observations=False,
+    scaled_observations=True,
     positive_actions=False,
     alpha_mode="corrected",
     P_seed=0,
@@ -152,6 +161,7 @@ def _settings(
     dt=CONTROL_DT,
     substeps=DEFAULT_SUBSTEPS,
     P_kind="uniform",
+    normalized_actions=True,
 ) -> _Settings:
     from ...control.lyapunov import make_P
 
@@ -182,9 +192,17 @@ def _settings(
         raise ValueError(f"dt must be > 0, got {dt!r}")
     if not (isinstance(substeps, (int, np.integer)) and substeps >= 1):
         raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
-    for k, v in (("scaled_observations", scaled_observations), ("positive_actions", positive_actions)):
+    for k, v in (
+        ("scaled_observations", scaled_observations),
+        ("positive_actions", positive_actions),
+        ("normalized_actions", normalized_actions),
+    ):
         if not isinstance(v, (bool, np.bool_)):
             raise ValueError(f"{k} must be True or False, got {v!r}")
+    if normalized_actions and action_mode == "gains" and not np.isfinite(bound):
+        raise ValueError(
+            "action_bound must be finite with normalized_actions=True (a = action_bound * action)"
+        )
     plant = load_vehicle(vehicle)
     mdl = plant if model is None else load_vehicle(model)
     if plant.n_thrusters == 0:
@@ -200,6 +218,7 @@ def _settings(
         action_mode=action_mode,
         scaled_observations=bool(scaled_observations),
         positive_actions=bool(positive_actions),
+        normalized_actions=bool(normalized_actions),
         alpha_mode=alpha_mode,
         P=make_P(P_kind, int(P_seed)),
         action_bound=bound,
@@ -397,6 +416,8 @@ def _clip_actions(s: _Settings, actions, n: int) -> np.ndarray:
     a = a.reshape(n, s.action_dim)
     if not np.all(np.isfinite(a)):
         raise ValueError("action: contains NaN or inf")
+    if s.action_mode == "gains" and s.normalized_actions:  # [-1, 1] -> [-action_bound, action_bound]
+        return np.clip(a, -1.0, 1.0) * s.action_bound
     lim = s.action_bound if s.action_mode == "gains" else 1.0
     return np.clip(a, -lim, lim)
 
@@ -415,65 +436,32 @@ def _rewards(eta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _Renderer:
-    """Top view (x north up, y east right) with the heading and trail, and the six errors."""
+    """The environment's frames, drawn by the renderer of the animation
+    (`uuvpid.study.render.SceneRenderer`, one renderer for both): the vehicle box with its body axes
+    and thruster forces in 3-D, NED views with the trail, and the six errors so far."""
 
-    TICKS = ("x", "y", "z", "φ", "θ", "ψ")
+    def __init__(self, plant: Vehicle, dt: float, width: int = 640, height: int = 320, dpi: int = 80):
+        from ...study.render import Hull
 
-    def __init__(self, width: int = 640, height: int = 320, dpi: int = 80):
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-        from matplotlib.patches import Polygon
+        self.hull, self.dt, self.size, self.dpi = Hull.from_vehicle(plant), float(dt), (width, height), dpi
+        self.plant = plant
+        self.scene: Any = None  # a uuvpid.study.render.SceneRenderer once the first frame is drawn
 
-        self.fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi)
-        self.canvas = FigureCanvasAgg(self.fig)
-        self.ax, self.bx = self.fig.subplots(1, 2, gridspec_kw={"width_ratios": [1, 1.25]})
-        ax, bx = self.ax, self.bx
-        ax.set_aspect("equal", adjustable="box")
-        ax.set_xlabel("y (east) [m]")
-        ax.set_ylabel("x (north) [m]")
-        ax.grid(alpha=0.3)
-        self.body = Polygon(
-            np.zeros((3, 2)), closed=True, fc="tab:orange", ec="tab:brown", alpha=0.55, zorder=2
-        )
-        ax.add_patch(self.body)
-        (self.trail,) = ax.plot([], [], "-", color="tab:blue", lw=1.2, zorder=3)
-        ax.plot([0], [0], "+", color="tab:green", ms=14, mew=2, zorder=4)
-        (self.heading,) = ax.plot([], [], "-", color="k", lw=1.5, zorder=5)
-        (self.dot,) = ax.plot([], [], "o", color="k", ms=3, zorder=6)
-        self.bars = bx.bar(range(6), np.zeros(6), color=["tab:blue"] * 3 + ["tab:red"] * 3)
-        bx.axhline(0.0, color="k", lw=0.8)
-        bx.set_xticks(range(6))
-        bx.set_ylabel("e = wrap(η_d − η)  [m | rad]")
-        bx.grid(axis="y", alpha=0.3)
-        self.title = self.fig.suptitle("", fontsize=10)
-        self.fig.subplots_adjust(left=0.09, right=0.98, bottom=0.2, top=0.88, wspace=0.32)
+    def draw(self, trail: np.ndarray, omega: np.ndarray, title: str) -> np.ndarray:
+        """Frame (H, W, 3) uint8 of the true poses so far ``trail`` (k + 1, 6), the last one now, and
+        the thrust of the rotor speeds ``omega`` (n,)."""
+        from ...physics.thrusters import thrust
+        from ...study.render import SceneRenderer, Track
 
-    def draw(self, eta: np.ndarray, trail: np.ndarray, title: str) -> np.ndarray:
-        """Frame (H, W, 3) uint8 of the true pose ``eta`` (6,) and the past positions (T, 2)."""
-        e = np.nan_to_num(-np.concatenate([eta[:3], wrap(eta[3:])]))
-        x, y, psi = (float(v) for v in np.nan_to_num(eta[[0, 1, 5]]))
-        tr = np.nan_to_num(np.asarray(trail, dtype=float).reshape(-1, 2))
-        r = max(1.5, 1.15 * float(np.max(np.abs(np.concatenate([tr.ravel(), [x, y]])))) + 0.3)
-        # the vehicle as an arrow-head along the heading, sized to the view
-        L = 0.12 * r
-        body = np.array([[L, 0.0], [-L, 0.6 * L], [-L, -0.6 * L]])
-        c, s = np.cos(psi), np.sin(psi)
-        north = x + c * body[:, 0] - s * body[:, 1]
-        east = y + s * body[:, 0] + c * body[:, 1]
-        self.body.set_xy(np.column_stack([east, north]))
-        self.heading.set_data([y, y + 2.0 * L * s], [x, x + 2.0 * L * c])
-        self.dot.set_data([y], [x])
-        self.trail.set_data(tr[:, 1], tr[:, 0])
-        self.ax.set_xlim(-r, r)
-        self.ax.set_ylim(-r, r)
-        for bar, v in zip(self.bars, e):
-            bar.set_height(v)
-        lim = max(0.25, 1.15 * float(np.max(np.abs(e))))
-        self.bx.set_ylim(-lim, lim)
-        self.bx.set_xticklabels([f"{n}\n{v:+.3f}" for n, v in zip(self.TICKS, e)], fontsize=8)
-        self.title.set_text(title)
-        self.canvas.draw()
-        return np.asarray(self.canvas.buffer_rgba())[..., :3].copy()
+        f = thrust(self.plant, np.nan_to_num(omega))[None] if self.hull.positions.shape[0] else None
+        track = Track("", "tab:orange", np.asarray(trail, dtype=float).reshape(-1, 6), f)
+        if self.scene is None:
+            self.scene = SceneRenderer(self.hull, [track], dt=self.dt, size=self.size, dpi=self.dpi)
+        else:
+            self.scene.set_tracks([track])
+        self.scene.draw(track.eta.shape[0] - 1)
+        self.scene.title.set_text(title)
+        return self.scene.rgb()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -495,7 +483,8 @@ _KWARGS_DOC = """
     action_mode : ``"gains"`` or ``"wrench"``
         The 19 LB-PID parameters, or a normalised body wrench in [-1, 1]^6.
     scaled_observations : bool
-        Multiply the observation by `uuvpid.control.policy.DEFAULT_INPUT_SCALE` (p / 1e3, I / 10).
+        Multiply the observation by `uuvpid.control.policy.DEFAULT_INPUT_SCALE` (p / 1e3, I / 10;
+        default); False gives raw SI units.
     positive_actions : bool
         Gains mode: pass the action through softplus (all parameters > 0).
     alpha_mode : ``"corrected"`` or ``"paper"``
@@ -505,7 +494,11 @@ _KWARGS_DOC = """
     P_kind : str
         ``"uniform"`` (the paper's P) or ``"orthogonal"`` (see `uuvpid.config.PolicyConfig`).
     action_bound : float
-        Gains mode: the action box is [-action_bound, action_bound]^19 (inf allowed).
+        Gains mode: the parameters' range [-action_bound, action_bound]^19 (inf allowed only with
+        ``normalized_actions=False``).
+    normalized_actions : bool
+        Gains mode: the action space is [-1, 1]^19 and the parameters are action_bound * action
+        (default); False makes the action space the raw range.
     render_mode : None or ``"rgb_array"``
     dt, substeps : float, int
         Control period [s] and RK4 steps per period.
@@ -542,7 +535,7 @@ class RexROV2SetpointEnv(_SettingsViews, gym.Env):
         model=None,
         episode_steps: int = 200,
         action_mode: str = "gains",
-        scaled_observations: bool = False,
+        scaled_observations: bool = True,
         positive_actions: bool = False,
         alpha_mode: str = "corrected",
         P_seed: int = 0,
@@ -551,6 +544,7 @@ class RexROV2SetpointEnv(_SettingsViews, gym.Env):
         dt: float = CONTROL_DT,
         substeps: int = DEFAULT_SUBSTEPS,
         P_kind: str = "uniform",
+        normalized_actions: bool = True,
     ):
         self._s = s = _settings(
             scenario,
@@ -567,6 +561,7 @@ class RexROV2SetpointEnv(_SettingsViews, gym.Env):
             dt,
             substeps,
             P_kind=P_kind,
+            normalized_actions=normalized_actions,
         )
         self.observation_space, self.action_space = s.spaces()
         self.render_mode = render_mode
@@ -589,7 +584,7 @@ class RexROV2SetpointEnv(_SettingsViews, gym.Env):
         eta, nu = self._loop.eta[0].copy(), self._loop.nu[0].copy()
         self._last_reward = np.nan
         if self.render_mode is not None:
-            self._trail = [eta[:2].copy()]
+            self._trail = [eta.copy()]
         return _observations(self._s, self._loop)[0], {"eta": eta, "nu": nu}
 
     def step(self, action):
@@ -604,11 +599,11 @@ class RexROV2SetpointEnv(_SettingsViews, gym.Env):
             info["alpha"] = float(out["alpha"][0])
         self._last_reward = reward
         if self.render_mode is not None:
-            self._trail.append(eta[:2].copy())
+            self._trail.append(eta.copy())
         return _observations(self._s, self._loop)[0], reward, terminated, truncated, info
 
     def render(self):
-        """An RGB frame (320, 640, 3) uint8 of the true pose, heading, trail and the six errors."""
+        """An RGB frame (320, 640, 3) uint8: vehicle, thrusters, trail and the six errors (`_Renderer`)."""
         if self.render_mode is None:
             gym.logger.warn(
                 "render() called without a render_mode; pass render_mode='rgb_array' to the constructor"
@@ -617,13 +612,13 @@ class RexROV2SetpointEnv(_SettingsViews, gym.Env):
         if not self._loop.started[0]:
             raise RuntimeError("call reset() before render()")
         if self._renderer is None:
-            self._renderer = _Renderer()
+            self._renderer = _Renderer(self.plant, self._s.dt)
         k = self.step_count
         title = (
             f"{self.plant.name}  {self.scenario.name}  t = {k * self._s.dt:5.2f} s  "
             f"step {k}/{self._s.episode_steps}  reward {self._last_reward:+.4f}"
         )
-        return self._renderer.draw(self._loop.eta[0], np.array(self._trail), title)
+        return self._renderer.draw(np.array(self._trail), self._loop.omega[0], title)
 
     def close(self):
         self._renderer = None
@@ -638,6 +633,8 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
             "    Parameters\n    ----------\n",
             "    Parameters\n    ----------\n    num_envs : int\n        Number of sub-environments.\n",
         )
+        + "    max_episode_steps : int, optional\n        A time limit below ``episode_steps`` (as "
+        "`gymnasium.make_vec` passes the registered spec's).\n"
     )
 
     metadata = {**_METADATA, "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -650,7 +647,7 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
         model=None,
         episode_steps: int = 200,
         action_mode: str = "gains",
-        scaled_observations: bool = False,
+        scaled_observations: bool = True,
         positive_actions: bool = False,
         alpha_mode: str = "corrected",
         P_seed: int = 0,
@@ -659,6 +656,8 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
         dt: float = CONTROL_DT,
         substeps: int = DEFAULT_SUBSTEPS,
         P_kind: str = "uniform",
+        normalized_actions: bool = True,
+        max_episode_steps: int | None = None,
     ):
         if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -677,8 +676,21 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
             dt,
             substeps,
             P_kind=P_kind,
+            normalized_actions=normalized_actions,
         )
         self.num_envs = int(num_envs)
+        if max_episode_steps is not None and (
+            not isinstance(max_episode_steps, (int, np.integer))
+            or isinstance(max_episode_steps, bool)
+            or max_episode_steps < 1
+        ):
+            raise ValueError(
+                f"max_episode_steps must be None or a positive integer, got {max_episode_steps!r}"
+            )
+        # the spec's TimeLimit as `gymnasium.make` applies it to the scalar env (module docstring)
+        self._limit = (
+            s.episode_steps if max_episode_steps is None else min(s.episode_steps, int(max_episode_steps))
+        )
         self.single_observation_space, self.single_action_space = s.spaces()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -707,7 +719,7 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
         self._last_reward[rows] = np.nan
         if self.render_mode is not None:
             for i in rows:
-                self._trails[i] = [self._loop.eta[i, :2].copy()]
+                self._trails[i] = [self._loop.eta[i].copy()]
         return {"eta": self._loop.eta[rows].copy(), "nu": self._loop.nu[rows].copy()}
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
@@ -755,7 +767,7 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
             eta = self._loop.eta[step_rows].copy()
             r, bad = _rewards(eta)
             rewards[step_rows], terminated[step_rows] = r, bad
-            truncated[step_rows] = self._loop.k[step_rows] >= self._s.episode_steps
+            truncated[step_rows] = self._loop.k[step_rows] >= self._limit
             vals = {
                 "eta": eta,
                 "nu": self._loop.nu[step_rows].copy(),
@@ -768,7 +780,7 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
             self._last_reward[step_rows] = r
             if self.render_mode is not None:
                 for j, i in enumerate(step_rows):
-                    self._trails[i].append(eta[j, :2].copy())
+                    self._trails[i].append(eta[j].copy())
         if reset_rows.size:
             parts.append((reset_rows, self._reset_rows(reset_rows)))
         self._autoreset = terminated | truncated
@@ -780,7 +792,7 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
             gym.logger.warn("render() called without a render_mode")
             return None
         if self._renderer is None:
-            self._renderer = _Renderer()
+            self._renderer = _Renderer(self.plant, self._s.dt)
         frames = []
         for i in range(self.num_envs):
             k = int(self._loop.k[i])
@@ -788,7 +800,7 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
                 f"env {i}  {self.scenario.name}  t = {k * self._s.dt:5.2f} s  "
                 f"step {k}/{self._s.episode_steps}  reward {self._last_reward[i]:+.4f}"
             )
-            frames.append(self._renderer.draw(self._loop.eta[i], np.array(self._trails[i]), title))
+            frames.append(self._renderer.draw(np.array(self._trails[i]), self._loop.omega[i], title))
         return tuple(frames)
 
     def close_extras(self, **kwargs):
