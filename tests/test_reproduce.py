@@ -37,6 +37,7 @@ TS_FIELDS = {
     "paper_ok",
     "rigorous_ok",
     "state_ok",
+    "thrust",
 }
 
 
@@ -116,6 +117,7 @@ def test_reproduce_timeseries_match_metrics(quick_run):
         for f in ("V", "V_dot", "alpha", "paper_ok", "rigorous_ok", "state_ok"):
             assert d[f].shape == (E, T), (key, f)
         assert d["margins"].shape == (E, T, 5)
+        assert d["thrust"].shape == (E, T, 6)  # the RexROV2's six force commands, for the animation
         assert d["paper_ok"].dtype == bool and d["state_ok"].dtype == bool
         s, c = key.split("__")
         per = episode_metrics(d["eta"].astype(float))
