@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from .options import options_from_mapping
 from .result import OptimResult, readonly_copy
 
 __all__ = ["CEMConfig", "CEMResult", "CEM"]
@@ -157,13 +158,7 @@ class CEMConfig:
             If ``d`` contains keys that are not fields (the message lists
             them), or if a value is invalid.
         """
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - known, key=str)
-        if unknown:
-            raise ValueError(
-                f"unknown CEMConfig key(s): {', '.join(map(str, unknown))}; allowed keys are {sorted(known)}"
-            )
-        return cls(**dict(d))
+        return options_from_mapping(cls, d, "cem")
 
     def to_dict(self) -> dict[str, Any]:
         """Return the config as a plain ``dict`` (inverse of :meth:`from_dict`)."""

@@ -48,6 +48,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .options import options_from_mapping
 from .result import OptimResult, readonly_copy
 
 if TYPE_CHECKING:  # pycma takes ~2 s to import: loaded only when a CMAES is built or restored
@@ -146,15 +147,7 @@ class CMAESConfig:
             If ``d`` is not a mapping, has unknown keys (the message names
             them) or an invalid value.
         """
-        if not isinstance(d, Mapping):
-            raise ValueError(f"cmaes: expected a mapping of options, got {type(d).__name__}")
-        known = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(str(k) for k in d if k not in known)
-        if unknown:
-            raise ValueError(
-                f"cmaes: unknown key(s) {', '.join(map(repr, unknown))}; allowed keys are {', '.join(known)}"
-            )
-        return cls(**dict(d))
+        return options_from_mapping(cls, d, "cmaes")
 
     def to_dict(self) -> dict[str, Any]:
         """Return the config as a plain ``dict`` (inverse of :meth:`from_dict`)."""
