@@ -2,9 +2,12 @@
 
 - every kernel is compiled with numba's ``error_model="numpy"`` (no Python ZeroDivisionError
   check on each division), which changes no result;
-- paper-scale training is bit for bit what it was before the speed work: the first epochs of the
-  paper preset (25 candidates x 200 steps, seed 0) reproduce the costs logged by the original
-  code, written here as exact float literals (repr round-trips);
+- paper-scale training is what it was before the speed work: the first epochs of the paper preset
+  (25 candidates x 200 steps, seed 0) reproduce the costs logged by the original code, written
+  here as exact float literals (repr round-trips). Every change is bit-identical but one: alpha's
+  largest eigenvalue comes from the compiled eigensolver instead of LAPACK (docs/lyapunov.md
+  §10); LAPACK's path is kept here as the reference, and the gains and alpha agree with it to
+  1e-12 relative;
 - the kernels the closed loop runs are compiled for one signature each in a rollout.
 """
 
@@ -44,14 +47,64 @@ def test_division_by_zero_in_a_kernel_gives_inf_not_an_exception():
     assert np.isnan(div(0.0, 0.0))
 
 
-def test_paper_training_is_bit_identical_to_the_reference():
+def test_paper_training_matches_the_reference():
+    """Best and elite costs to 1e-12 relative. The population mean averages in candidates whose
+    closed loop is close to unstable, where a rounding difference of 1e-16 in alpha grows over
+    200 steps: it is held to 1e-6."""
     from uuvpid.config import load_config
     from uuvpid.learning.train import train
 
     cfg = load_config("paper")
     res = train(replace(cfg, train=replace(cfg.train, epochs=len(REFERENCE_EPOCHS))))
-    got = [(r["best_cost"], r["elite_mean_cost"], r["population_mean_cost"]) for r in res.log]
-    assert got == REFERENCE_EPOCHS  # exact: no tolerance
+    got = np.array([(r["best_cost"], r["elite_mean_cost"], r["population_mean_cost"]) for r in res.log])
+    ref = np.array(REFERENCE_EPOCHS)
+    np.testing.assert_allclose(got[:, :2], ref[:, :2], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(got[:, 2], ref[:, 2], rtol=1e-6, atol=0)
+
+
+def _alpha_lapack(vehicle, eta, action, P):
+    """The gain map's alpha (corrected mode) with numpy's LAPACK, step for step as the kernel
+    computed it before the compiled eigensolver: Cholesky of A = sym(kd)/2, C = L^-1 B L^-T,
+    lmax(C) by eigvalsh."""
+    from scipy.linalg import solve_triangular
+
+    from uuvpid.control.lyapunov import gains_from_action
+
+    g = gains_from_action(vehicle, eta, action, P)
+    kd, Me, S = g.kd, g.M_eta, g.S
+    A = 0.25 * (kd + kd.T)
+    B = A + 0.5 * (Me + Me.T) - 0.25 * (S + S.T)
+    eps = min(max(action[18], -30.0), 10.0)
+    try:
+        L = np.linalg.cholesky(A)
+    except np.linalg.LinAlgError:  # sym(kd) indefinite: no bound from c4, the kernel takes 1
+        return np.exp(-eps), g
+    C = solve_triangular(L, solve_triangular(L, B, lower=True).T, lower=True)
+    lmax = np.linalg.eigvalsh(0.5 * (C + C.T))[-1]
+    return (1.0 / lmax if lmax > 1.0 else 1.0) * np.exp(-eps), g
+
+
+def test_gains_and_alpha_match_the_lapack_reference(rexrov2):
+    """The compiled eigensolver in alpha against LAPACK, over random poses and actions of both
+    signs: alpha and every gain matrix to 1e-12 relative."""
+    from uuvpid.control.lyapunov import make_P
+
+    rng = np.random.default_rng(12)
+    P = make_P()
+    worst_alpha = worst_kp = 0.0
+    bounded = 0
+    for _ in range(400):
+        eta = np.concatenate([rng.uniform(-5, 5, 3), rng.uniform(-1.2, 1.2, 3)])
+        action = np.abs(rng.normal(0, 1, 19)) * np.exp(rng.normal(0, 2, 19))
+        action[18] = rng.normal(0, 0.5)
+        ref, g = _alpha_lapack(rexrov2, eta, action, P)
+        worst_alpha = max(worst_alpha, abs(float(g.alpha) / ref - 1))
+        bounded += ref < np.exp(-min(max(action[18], -30.0), 10.0))
+        kp_ref = g.kd + (2.0 / ref) * g.ki + g.M3
+        worst_kp = max(worst_kp, np.max(np.abs(g.kp - kp_ref)) / np.max(np.abs(kp_ref)))
+    assert bounded > 100  # the eigenvalue decided alpha in many of the draws
+    assert worst_alpha < 1e-12
+    assert worst_kp < 1e-12
 
 
 def test_one_specialisation_per_kernel_in_a_rollout(rexrov2):

@@ -92,8 +92,18 @@ def parallel_batch(batch: int, minimum: int) -> bool:
     return batch >= minimum and int(numba.config.NUMBA_NUM_THREADS) > 1  # type: ignore[attr-defined]
 
 
-def njit(func: Callable[..., Any] | None = None, **options: Any) -> Any:
-    """``numba.njit`` with the on-disk cache on; use as ``@njit`` or ``@njit(parallel=True)``."""
+def njit(func: Callable[..., Any] | None = None, *, nrt: bool = True, **options: Any) -> Any:
+    """``numba.njit`` with the on-disk cache on; use as ``@njit`` or ``@njit(parallel=True)``.
+
+    ``nrt=False`` compiles a kernel without numba's reference counting, for kernels that allocate
+    nothing (they only read and write the arrays they are given, or views of them). Every array
+    argument, attribute of a tuple argument and view of a reference-counted kernel costs a pair of
+    out-of-line incref/decref calls per use; in the small 6x6 kernels of the closed loop these
+    calls cost more than the arithmetic (docs/architecture.md §7). Such a kernel cannot create
+    arrays (numba refuses to compile it) and must not return one.
+    """
+    if not nrt:
+        options["_nrt"] = False
     options.setdefault("cache", True)
     options.setdefault("error_model", "numpy")
     if func is None:

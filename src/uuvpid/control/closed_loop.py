@@ -48,7 +48,24 @@ from ..physics.kernels import thruster_wrench as _wrench
 from ..physics.kernels import wrap_angle as _wrap
 from ..physics.scenarios import Episodes
 from .controllers import KIND_FIXED_GAINS, _control
-from .lyapunov import _V, GW_JINV, GW_KD, GW_KI, GW_KP, GW_M_ETA, N_GW, _margins, _V_dot
+from .eig import _eigvalsh_extreme
+from .lyapunov import (
+    _V,
+    GW_J,
+    GW_JINV,
+    GW_KD,
+    GW_KI,
+    GW_KP,
+    GW_M_ETA,
+    GW_TMP,
+    GW_X,
+    N_GW,
+    _cholesky,
+    _margins,
+    _mm,
+    _mtm,
+    _V_dot,
+)
 
 __all__ = [
     "ANGLE_MAX",
@@ -69,7 +86,7 @@ PITCH_MAX = 0.5 * np.pi - 1.0e-3  # rad, |theta| (cos(theta) >= ~1e-3)
 ANGLE_MAX = 1.0e4  # rad, unwrapped |phi| and |psi|
 
 
-@njit
+@njit(nrt=False)
 def _state_ok(eta, nu):
     """Whether (eta, nu) (6,) is finite and within the divergence bounds (NaN compares False)."""
     for i in range(6):
@@ -97,31 +114,60 @@ def state_within_bounds(eta, nu) -> np.ndarray:
         )
 
 
-@njit
-def _lmin_P_Q(model, nu, gw, alpha, diag):
+@njit(nrt=False)
+def _spd_inverse(A, L, out):
+    """out = sym(A)^-1 for a symmetric positive definite A (6, 6) by its Cholesky factor L
+    (scratch); False (out untouched) if sym(A) is not positive definite."""
+    if not _cholesky(A, L):
+        return False
+    for j in range(6):  # column j of L^-1 into out[:, j] (lower triangular)
+        for i in range(6):
+            if i < j:
+                out[i, j] = 0.0
+                continue
+            t = 1.0 if i == j else 0.0
+            for k in range(j, i):
+                t -= L[i, k] * out[k, j]
+            out[i, j] = t / L[i, i]
+    for i in range(6):  # A^-1 = L^-T L^-1 into L (the factor is no longer needed)
+        for j in range(6):
+            t = 0.0
+            for k in range(max(i, j), 6):
+                t += out[k, i] * out[k, j]
+            L[i, j] = t
+    for i in range(6):
+        for j in range(6):
+            out[i, j] = L[i, j]
+    return True
+
+
+@njit(nrt=False)
+def _lmin_P_Q(model, nu, gw, alpha, diag, P, Q, wP, wQ):
     """lmin sym(P) (18x18, the V matrix) and lmin(Q) (12x12, the local V_dot form) into diag (2,).
 
     Q = [[sym(kd + D_eta) - alpha M_eta, alpha/2 (kd + D_eta)^T + skw(kp)/2], [., alpha sym(kp) - sym(ki)]]
     with D_eta = J^-T D(nu) J^-1 of the controller's model (docs/lyapunov.md §4.3); reads J^-1 of
-    the pose (GW_JINV) and the step's gains (GW_M_ETA, GW_KD, GW_KI, GW_KP) from gw.
+    the pose (GW_JINV) and the step's gains (GW_M_ETA, GW_KD, GW_KI, GW_KP) from gw and
+    overwrites GW_TMP, GW_X, GW_J. P (18, 18), Q (12, 12), wP (4, 18) and wQ (4, 12) are scratch.
     """
     Ji, Me, kd, ki, kp = gw[GW_JINV], gw[GW_M_ETA], gw[GW_KD], gw[GW_KI], gw[GW_KP]
-    Minv_eta = np.linalg.inv(Me)
-    P = np.zeros((18, 18))
-    for i in range(6):
-        for j in range(6):
-            P[i, j] = 0.5 * (Minv_eta[i, j] + Minv_eta[j, i])
-            P[6 + i, 6 + j] = 0.5 * (kp[i, j] + kp[j, i])
-            P[6 + i, 12 + j] = P[12 + j, 6 + i] = 0.5 * (ki[i, j] + ki[j, i])
-            P[12 + i, 12 + j] = alpha * 0.5 * (ki[i, j] + ki[j, i])
-        P[i, 6 + i] = P[6 + i, i] = alpha
-    diag[0] = np.linalg.eigvalsh(P)[0]
+    Minv_eta, D, De = gw[GW_X], gw[GW_TMP], gw[GW_J]
+    if not _spd_inverse(Me, D, Minv_eta):
+        diag[0] = np.nan
+    else:
+        for i in range(6):
+            for j in range(6):
+                P[i, j] = 0.5 * (Minv_eta[i, j] + Minv_eta[j, i])
+                P[6 + i, 6 + j] = 0.5 * (kp[i, j] + kp[j, i])
+                P[6 + i, 12 + j] = P[12 + j, 6 + i] = 0.5 * (ki[i, j] + ki[j, i])
+                P[12 + i, 12 + j] = alpha * 0.5 * (ki[i, j] + ki[j, i])
+                P[i, 6 + j] = P[6 + j, i] = alpha if i == j else 0.0
+                P[i, 12 + j] = P[12 + j, i] = 0.0
+        diag[0] = _eigvalsh_extreme(P, False, wP)
     # D_eta = Ji^T D(nu) Ji, D(nu) = D_lin + diag(D_quad |nu|)
-    D = np.empty((6, 6))
     _damping(model, nu, D)
-    DJ = D @ Ji
-    De = Ji.T @ DJ
-    Q = np.empty((12, 12))
+    _mm(D, Ji, Minv_eta)  # D Ji (the inverse is no longer needed)
+    _mtm(Ji, Minv_eta, De)
     for i in range(6):
         for j in range(6):
             A = kd[i, j] + De[i, j]
@@ -131,12 +177,12 @@ def _lmin_P_Q(model, nu, gw, alpha, diag):
             c = 0.5 * alpha * At + 0.25 * (kp[i, j] - kp[j, i])  # (alpha/2)(kd + D)^T + skw(kp)/2
             Q[i, 6 + j] = c
             Q[6 + j, i] = c
-    diag[1] = np.linalg.eigvalsh(Q)[0]
+    diag[1] = _eigvalsh_extreme(Q, False, wQ)
 
 
-@njit
+@njit(nrt=False)
 def _metrics_now(
-    plant, model, gw, dJi, alpha, eta, nu, omega, integral, v_c, ws, R, v6, J6, z, nud, tau_thr, marg, diag
+    plant, model, gw, dJi, alpha, eta, nu, omega, integral, v_c, ws, R, v6, J6, z, nud, tau_thr, marg, diag, ev
 ):
     """V(x_k; g_k), the frozen-gain V_dot, the margins (into marg) and lmin(P), lmin(Q) (into
     diag) on the true state.
@@ -145,19 +191,26 @@ def _metrics_now(
     pose, GW_TMP and GW_X are scratch. nu_dot is the plant's at t_k: the
     thrust of the rotor speeds at t_k (continuous through the lag, so command k acts from t_k on)
     and the current of the step: V_dot is the Lie derivative at the sampling instant.
+    ``ev`` = (P, Q, wP, wQ) is the scratch of `_lmin_P_Q` (`_new_eval_workspace`).
     """
     _margins(gw, alpha, marg)
     for i in range(6):
         z[i] = -integral[i]
     _jacobian_inv(eta, gw[GW_JINV])
     V = _V(model.M, eta, nu, z, gw, alpha, v6)
-    _lmin_P_Q(model, nu, gw, alpha, diag)
+    _lmin_P_Q(model, nu, gw, alpha, diag, ev[0], ev[1], ev[2], ev[3])
     _wrench(plant, omega, omega, 0.0, tau_thr)  # thrust now depends on the rotor state only
     _nu_dot(plant, eta, nu, tau_thr, v_c, nud, ws[12:16], R)
     return V, _V_dot(model.M, eta, nu, nud, z, gw, dJi, alpha, v6, J6)
 
 
 @njit
+def _new_eval_workspace():
+    """Scratch of the per-step metrics: P (18, 18), Q (12, 12) and their eigensolver work."""
+    return np.empty((18, 18)), np.empty((12, 12)), np.empty((4, 18)), np.empty((4, 12))
+
+
+@njit(nrt=False)
 def _V_next(model, eta, nu, integral, sensor_next, dt, gw, alpha, v6, z):
     """V(x_{k+1}; g_k): z advances as the controller's integral would at step k + 1.
 
@@ -170,7 +223,7 @@ def _V_next(model, eta, nu, integral, sensor_next, dt, gw, alpha, v6, z):
     return _V(model.M, eta, nu, z, gw, alpha, v6)
 
 
-@njit
+@njit(nrt=False)
 def _sq_error(eta):
     """1/6 sum_i e_i^2 of the true pose (angles wrapped)."""
     e2 = 0.0
@@ -210,34 +263,124 @@ def _rollout_one(
     cost,
     o_diverged,
 ):
-    """Episode b of `_rollout` (the loop body shared by its parallel and its serial entry point)."""
-    T = current.shape[1]
+    """Episode b of `_rollout` (the loop body shared by its parallel and its serial entry point).
+
+    Allocates the episode's scratch, then runs `_episode`, which allocates nothing and is
+    compiled without reference counting (docs/architecture.md §7).
+    """
     n_thr = actuator.shape[2]
-    lyap = ck.kind >= KIND_FIXED_GAINS
     ws, J, R = _new_workspace()
-    gw = np.zeros((N_GW, 6, 6))
-    dJi = np.empty((3, 6, 6))
-    cw = np.zeros((6, 32))
-    v6 = np.empty((4, 6))
-    eta, nu = eta0[b].copy(), nu0[b].copy()
-    eta_m, nu_m = np.empty(6), np.empty(6)
-    integral = np.zeros(6)
-    omega = np.zeros(n_thr)
-    omega_cmd = np.empty(n_thr)
-    action = np.zeros(N_ACTION)
-    tau = np.empty(6)
-    tau_thr = np.empty(6)
-    nud = np.empty(6)
-    marg = np.empty(5)
-    z = np.empty(6)
-    J6 = np.empty((6, 6))
+    scratch = (
+        ws,
+        J,
+        R,
+        np.zeros((N_GW, 6, 6)),  # gw
+        np.empty((3, 6, 6)),  # dJi
+        np.zeros((6, 32)),  # cw
+        np.empty((4, 6)),  # v6
+        eta0[b].copy(),  # eta
+        nu0[b].copy(),  # nu
+        np.zeros(6),  # integral
+        np.zeros(n_thr),  # omega
+        np.empty(n_thr),  # omega_cmd
+        np.zeros(N_ACTION),  # action
+        np.empty((6, 6)),  # 6-vectors: eta_m, nu_m, tau, tau_thr, nud, z
+        np.empty(5),  # margins
+        np.empty((6, 6)),  # J6
+    )
+    ev = _new_eval_workspace()
+    c, d = _episode(
+        b,
+        plant,
+        model,
+        ck,
+        sensor,
+        sensor_nu,
+        actuator,
+        current,
+        action_noise,
+        dt,
+        n_sub,
+        log,
+        o_eta,
+        o_nu,
+        o_tau,
+        o_action,
+        o_alpha,
+        o_V,
+        o_Vdot,
+        o_Vnext,
+        o_margins,
+        o_diag,
+        o_paper,
+        scratch,
+        ev,
+    )
+    o_diverged[b] = d
+    if d < 0:
+        cost[b] = c
+    else:
+        cost[b] = np.inf
+        _fill_diverged(
+            d,
+            log,
+            o_eta,
+            o_nu,
+            o_tau,
+            o_action,
+            o_alpha,
+            o_V,
+            o_Vdot,
+            o_Vnext,
+            o_margins,
+            o_diag,
+            o_paper,
+            b,
+        )
+
+
+@njit(nrt=False)
+def _episode(
+    b,
+    plant,
+    model,
+    ck,
+    sensor,
+    sensor_nu,
+    actuator,
+    current,
+    action_noise,
+    dt,
+    n_sub,
+    log,
+    o_eta,
+    o_nu,
+    o_tau,
+    o_action,
+    o_alpha,
+    o_V,
+    o_Vdot,
+    o_Vnext,
+    o_margins,
+    o_diag,
+    o_paper,
+    scratch,
+    ev,
+):
+    """The T control steps of episode b from the initial state in ``scratch``; returns
+    (cost, diverged state index d or -1). Writes the logs of episode b up to d."""
+    ws, J, R, gw, dJi, cw, v6, eta, nu, integral, omega, omega_cmd, action, vec, marg, J6 = scratch
+    eta_m, nu_m, tau, tau_thr, nud, z = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5]
+    T = current.shape[1]
+    lyap = ck.kind >= KIND_FIXED_GAINS
     c = 0.0
     d = -1  # index in eta of the first state outside the bounds
     if not _state_ok(eta, nu):
         d = 0
     elif log >= 1:
-        o_eta[b, 0] = eta
-        o_nu[b, 0] = nu
+        for i in range(6):
+            o_eta[b, 0, i] = eta[i]
+            o_nu[b, 0, i] = nu[i]
     for k in range(T if d < 0 else 0):
         for i in range(6):
             eta_m[i] = eta[i] + sensor[b, k, i]
@@ -267,6 +410,7 @@ def _rollout_one(
                     tau_thr,
                     marg,
                     o_diag[b, k],
+                    ev,
                 )
                 o_paper[b, k] = ok
                 for i in range(5):
@@ -295,8 +439,9 @@ def _rollout_one(
             break
         c += _sq_error(eta)
         if log >= 1:
-            o_eta[b, k + 1] = eta
-            o_nu[b, k + 1] = nu
+            for i in range(6):
+                o_eta[b, k + 1, i] = eta[i]
+                o_nu[b, k + 1, i] = nu[i]
             o_alpha[b, k] = alpha
             for i in range(6):
                 o_tau[b, k, i] = tau[i]
@@ -304,27 +449,7 @@ def _rollout_one(
                 o_action[b, k, i] = action[i]
         if log >= 2 and lyap:
             o_Vnext[b, k] = _V_next(model, eta, nu, integral, sensor[b, k + 1], dt, gw, alpha, v6, z)
-    o_diverged[b] = d
-    if d < 0:
-        cost[b] = c
-    else:
-        cost[b] = np.inf
-        _fill_diverged(
-            d,
-            log,
-            o_eta,
-            o_nu,
-            o_tau,
-            o_action,
-            o_alpha,
-            o_V,
-            o_Vdot,
-            o_Vnext,
-            o_margins,
-            o_diag,
-            o_paper,
-            b,
-        )
+    return c, d
 
 
 @njit(parallel=True)
@@ -732,6 +857,7 @@ def _loop_step_one(
                 np.empty(6),
                 margins_out[b],
                 diag_out[b],
+                _new_eval_workspace(),
             )
         omega_cmd = np.empty(omega.shape[1])
         for i in range(6):

@@ -341,7 +341,7 @@ class ActionPID:
 # The compiled control law (one vehicle, one step)
 
 
-@njit
+@njit(nrt=False)
 def _jinv_T_M_nu(M, eta, nu, gw, out):
     """p = J^-T M nu into out[:6]; writes J^-1 into gw[GW_JINV]."""
     Ji = gw[GW_JINV]
@@ -356,7 +356,7 @@ def _jinv_T_M_nu(M, eta, nu, gw, out):
         out[i] = s
 
 
-@njit
+@njit(nrt=False)
 def _control(ck, vm, b, eta, nu, integral, xi, dt, gw, dJi, cw, action, tau):
     """Body wrench command tau (6,) from the measured eta, nu (6,); updates ``integral`` in place.
 
@@ -387,7 +387,10 @@ def _control(ck, vm, b, eta, nu, integral, xi, dt, gw, dJi, cw, action, tau):
             u[i] = ck.kp_diag[i] * e[i] - ck.kd_diag[i] * ed[i]
     else:
         if ck.kind == KIND_FIXED_GAINS:
-            gw[GW_M1 : GW_M3 + 1] = ck.M_fixed
+            for k in range(3):  # element by element: an array copy would allocate
+                for i in range(6):
+                    for j in range(6):
+                        gw[GW_M1 + k, i, j] = ck.M_fixed[k, i, j]
             eps = ck.eps
             ok = ck.fixed_params_positive
             for i in range(N_ACTION):

@@ -49,6 +49,7 @@ from ..physics.kernels import jacobian_inv_derivatives as _jacobian_inv_derivati
 from ..physics.kernels import wrap_angle as _wrap
 from ..physics.kinematics import as_batch
 from ..physics.vehicle import load_vehicle
+from .eig import _eigvalsh_extreme
 
 __all__ = [
     "Gains",
@@ -131,31 +132,44 @@ def certified_raw(action) -> np.ndarray:
 # Small dense helpers (6x6, no allocation)
 
 
-@njit
+# The 6x6 products below form one row of the result at a time in six accumulators: six
+# independent chains of adds, where one dot product after another would wait on each add. Each
+# entry still sums k = 0, 1, ..., 5 in order from 0.0, so the rounding is that of a plain loop.
+
+
+@njit(nrt=False)
 def _mm(A, B, out):
-    """out = A @ B."""
-    n, m, p = A.shape[0], A.shape[1], B.shape[1]
-    for i in range(n):
-        for j in range(p):
-            s = 0.0
-            for k in range(m):
-                s += A[i, k] * B[k, j]
-            out[i, j] = s
+    """out = A @ B for 6x6 A, B."""
+    for i in range(6):
+        s0 = s1 = s2 = s3 = s4 = s5 = 0.0
+        for k in range(6):
+            a = A[i, k]
+            s0 += a * B[k, 0]
+            s1 += a * B[k, 1]
+            s2 += a * B[k, 2]
+            s3 += a * B[k, 3]
+            s4 += a * B[k, 4]
+            s5 += a * B[k, 5]
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4], out[i, 5] = s0, s1, s2, s3, s4, s5
 
 
-@njit
+@njit(nrt=False)
 def _mtm(A, B, out):
-    """out = A^T @ B."""
-    n, m, p = A.shape[1], A.shape[0], B.shape[1]
-    for i in range(n):
-        for j in range(p):
-            s = 0.0
-            for k in range(m):
-                s += A[k, i] * B[k, j]
-            out[i, j] = s
+    """out = A^T @ B for 6x6 A, B."""
+    for i in range(6):
+        s0 = s1 = s2 = s3 = s4 = s5 = 0.0
+        for k in range(6):
+            a = A[k, i]
+            s0 += a * B[k, 0]
+            s1 += a * B[k, 1]
+            s2 += a * B[k, 2]
+            s3 += a * B[k, 3]
+            s4 += a * B[k, 4]
+            s5 += a * B[k, 5]
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4], out[i, 5] = s0, s1, s2, s3, s4, s5
 
 
-@njit
+@njit(nrt=False)
 def _quad(x, A, y):
     """x^T A y."""
     s = 0.0
@@ -167,13 +181,13 @@ def _quad(x, A, y):
     return s
 
 
-@njit
+@njit(nrt=False)
 def _sym_quad(x, A, y):
     """x^T sym(A) y."""
     return 0.5 * (_quad(x, A, y) + _quad(y, A, x))
 
 
-@njit
+@njit(nrt=False)
 def _cholesky(A, L):
     """Lower Cholesky factor of the symmetric part of A into L; False if not positive definite."""
     n = A.shape[0]
@@ -194,14 +208,14 @@ def _cholesky(A, L):
     return True
 
 
-@njit
-def _lmin_sym(A, tmp):
-    """Smallest eigenvalue of sym(A)."""
+@njit(nrt=False)
+def _lmin_sym(A, tmp, w):
+    """Smallest eigenvalue of sym(A); tmp (6, 6) and w (4, 6) are scratch."""
     n = A.shape[0]
     for i in range(n):
         for j in range(n):
             tmp[i, j] = 0.5 * (A[i, j] + A[j, i])
-    return np.linalg.eigvalsh(tmp)[0]
+    return _eigvalsh_extreme(tmp, False, w)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -222,13 +236,14 @@ GW_TMP = 9  # scratch: M J^-1 (_mass_ned, _dM_many), the Cholesky factor L (_alp
 GW_X = 10  # scratch: dJ^-1/deta_a^T M J^-1 (_mass_ned, _dM_many), the pencil matrix C (_alpha),
 #            the c4 matrix (_margins)
 GW_J = 11  # J(eta) of the control law; _alpha overwrites it (its B), so _control forms J after _gains
-N_GW = 12
+GW_VEC = 12  # scratch rows: the eigensolver's work (rows 0-3)
+N_GW = 13
 # gw[GW_M_ETA:GW_M3 + 1] is one step's gains in this order: what _gains_many returns and
 # _V_many, _margins_many take back. dJi (3, 6, 6), dJ^-1/deta_a, is a separate array.
 _GAIN_FIELDS = ("M_eta", "S", "kd", "ki", "kp", "M1", "M2", "M3")
 
 
-@njit
+@njit(nrt=False)
 def _mass_ned(M, eta, gw, dJi, with_S):
     """M_eta and, if with_S, S at eta; writes GW_JINV, GW_M_ETA, GW_TMP and (with_S) GW_S, GW_X."""
     Ji, Me, S, tmp, X = gw[GW_JINV], gw[GW_M_ETA], gw[GW_S], gw[GW_TMP], gw[GW_X]
@@ -246,11 +261,11 @@ def _mass_ned(M, eta, gw, dJi, with_S):
                     S[i, j] += w * (X[i, j] + X[j, i])
 
 
-@njit
+@njit(nrt=False)
 def _alpha(gw, eps, mode):
     """alpha by the corrected or the paper formula.
 
-    Reads GW_KD, GW_M_ETA, GW_S; the corrected formula overwrites GW_TMP, GW_X and GW_J.
+    Reads GW_KD, GW_M_ETA, GW_S; the corrected formula overwrites GW_TMP, GW_X, GW_J and GW_VEC.
     """
     Me, S, kd, L, C = gw[GW_M_ETA], gw[GW_S], gw[GW_KD], gw[GW_TMP], gw[GW_X]
     if mode == 1:  # paper: elementwise ratio, max-abs, + eps
@@ -291,24 +306,31 @@ def _alpha(gw, eps, mode):
         for i in range(6):
             for j in range(6):
                 C[i, j] = 0.5 * (Bm[i, j] + Bm[j, i])
-        lmax = np.linalg.eigvalsh(C)[5]
+        lmax = _eigvalsh_extreme(C, True, gw[GW_VEC, :4])
+        if lmax != lmax:  # non-finite gains: alpha NaN, and so the command
+            return np.nan
         if lmax > 1.0:
             amax = 1.0 / lmax
     return amax * math.exp(-e)
 
 
-@njit
+@njit(nrt=False)
 def _fill_from_lambda(P, Pinv, lam, out):
-    """out = P diag(lam) P^-1."""
+    """out = P diag(lam) P^-1 (6x6; row by row in six accumulators, as `_mm`)."""
     for i in range(6):
-        for j in range(6):
-            s = 0.0
-            for k in range(6):
-                s += P[i, k] * lam[k] * Pinv[k, j]
-            out[i, j] = s
+        s0 = s1 = s2 = s3 = s4 = s5 = 0.0
+        for k in range(6):
+            a = P[i, k] * lam[k]
+            s0 += a * Pinv[k, 0]
+            s1 += a * Pinv[k, 1]
+            s2 += a * Pinv[k, 2]
+            s3 += a * Pinv[k, 3]
+            s4 += a * Pinv[k, 4]
+            s5 += a * Pinv[k, 5]
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4], out[i, 5] = s0, s1, s2, s3, s4, s5
 
 
-@njit
+@njit(nrt=False)
 def _gains(M, eta, gw, dJi, eps, mode):
     """The gains at eta from GW_M1..GW_M3; returns alpha.
 
@@ -328,24 +350,24 @@ def _gains(M, eta, gw, dJi, eps, mode):
     return alpha
 
 
-@njit
+@njit(nrt=False)
 def _margins(gw, alpha, out):
     """The five constraint margins c1..c5 into out (5,).
 
-    Reads GW_M1..GW_M3, GW_KD, GW_M_ETA, GW_S; overwrites GW_TMP, GW_X.
+    Reads GW_M1..GW_M3, GW_KD, GW_M_ETA, GW_S; overwrites GW_TMP, GW_X, GW_VEC.
     """
-    Me, S, kd, tmp, X = gw[GW_M_ETA], gw[GW_S], gw[GW_KD], gw[GW_TMP], gw[GW_X]
-    out[0] = _lmin_sym(gw[GW_M1], tmp)
-    out[1] = _lmin_sym(gw[GW_M2], tmp)
-    out[2] = _lmin_sym(gw[GW_M3], tmp)
+    Me, S, kd, tmp, X, w = gw[GW_M_ETA], gw[GW_S], gw[GW_KD], gw[GW_TMP], gw[GW_X], gw[GW_VEC]
+    out[0] = _lmin_sym(gw[GW_M1], tmp, w)
+    out[1] = _lmin_sym(gw[GW_M2], tmp, w)
+    out[2] = _lmin_sym(gw[GW_M3], tmp, w)
     for i in range(6):
         for j in range(6):
             X[i, j] = 0.5 * (1.0 - alpha) * kd[i, j] - alpha * Me[i, j] + 0.5 * alpha * S[i, j]
-    out[3] = _lmin_sym(X, tmp)
+    out[3] = _lmin_sym(X, tmp, w)
     out[4] = alpha
 
 
-@njit
+@njit(nrt=False)
 def _error_state(eta, out):
     """eta_tilde = eta - eta_d with eta_d = 0 and the angles wrapped."""
     for i in range(3):
@@ -353,7 +375,7 @@ def _error_state(eta, out):
         out[3 + i] = _wrap(eta[3 + i])
 
 
-@njit
+@njit(nrt=False)
 def _V(M, eta, nu, z, gw, alpha, v6):
     """V(x_L; gains); reads GW_KP, GW_KI and GW_JINV (which must hold J^-1 of this eta)."""
     et, Mn = v6[0], v6[1]
@@ -378,7 +400,7 @@ def _V(M, eta, nu, z, gw, alpha, v6):
     )
 
 
-@njit
+@njit(nrt=False)
 def _V_dot(M, eta, nu, nu_dot, z, gw, dJi, alpha, v6, J):
     """Frozen-gain Lie derivative of V (docs/lyapunov.md §4.1).
 

@@ -61,44 +61,69 @@ def flatten(params: list[np.ndarray]) -> np.ndarray:
     return np.concatenate([np.ravel(p) for p in params])
 
 
-@njit
+@njit(nrt=False)
 def _sigmoid(x):
-    if x >= 0.0:
-        return 1.0 / (1.0 + math.exp(-x))
-    e = math.exp(x)
-    return e / (1.0 + e)
+    # 1 / (1 + e^-x) for x >= 0, e^x / (1 + e^x) below (no overflow), as a select, not a branch
+    e = math.exp(-abs(x))
+    return (1.0 if x >= 0.0 else e) / (1.0 + e)
 
 
-@njit
+@njit(nrt=False)
 def _softplus(x):
     return math.log1p(math.exp(-abs(x))) + max(x, 0.0)
 
 
-@njit
+@njit(nrt=False)
+def _affine(w, o, n_in, n_out, x, y):
+    """y = W x + b (n_out,) for W (n_out, n_in) row-major at w[o:], then b (n_out,).
+
+    Eight outputs at a time, each in its own accumulator: eight independent chains of adds keep
+    the core busy where one dot product after another waits on each add. Each y_i still sums
+    b_i + W_i0 x_0 + W_i1 x_1 + ... in this order, so the rounding is that of a plain dot product.
+    """
+    ob = o + n_in * n_out
+    i0 = 0
+    while i0 + 8 <= n_out:
+        r0 = o + i0 * n_in
+        s0, s1, s2, s3 = w[ob + i0], w[ob + i0 + 1], w[ob + i0 + 2], w[ob + i0 + 3]
+        s4, s5, s6, s7 = w[ob + i0 + 4], w[ob + i0 + 5], w[ob + i0 + 6], w[ob + i0 + 7]
+        for j in range(n_in):
+            xj = x[j]
+            r = r0 + j
+            s0 += w[r] * xj
+            s1 += w[r + n_in] * xj
+            s2 += w[r + 2 * n_in] * xj
+            s3 += w[r + 3 * n_in] * xj
+            s4 += w[r + 4 * n_in] * xj
+            s5 += w[r + 5 * n_in] * xj
+            s6 += w[r + 6 * n_in] * xj
+            s7 += w[r + 7 * n_in] * xj
+        y[i0], y[i0 + 1], y[i0 + 2], y[i0 + 3] = s0, s1, s2, s3
+        y[i0 + 4], y[i0 + 5], y[i0 + 6], y[i0 + 7] = s4, s5, s6, s7
+        i0 += 8
+    for i in range(i0, n_out):
+        s = w[ob + i]
+        for j in range(n_in):
+            s += w[o + i * n_in + j] * x[j]
+        y[i] = s
+
+
+@njit(nrt=False)
 def _forward(w, x, mu, sigma, h):
     """Policy heads mu, sigma (19,) for input x (18,) and flat weights w; h (2, 32) is scratch."""
-    o = 0
-    for i in range(N_HIDDEN):  # layer 1
-        s = w[N_HIDDEN * N_IN + i]
-        for j in range(N_IN):
-            s += w[o + i * N_IN + j] * x[j]
-        h[0, i] = _sigmoid(s)
+    h1, h2 = h[0], h[1]
+    _affine(w, 0, N_IN, N_HIDDEN, x, h1)
+    for i in range(N_HIDDEN):
+        h1[i] = _sigmoid(h1[i])
     o = N_HIDDEN * N_IN + N_HIDDEN
-    for i in range(N_HIDDEN):  # layer 2
-        s = w[o + N_HIDDEN * N_HIDDEN + i]
-        for j in range(N_HIDDEN):
-            s += w[o + i * N_HIDDEN + j] * h[0, j]
-        h[1, i] = _sigmoid(s)
+    _affine(w, o, N_HIDDEN, N_HIDDEN, h1, h2)
+    for i in range(N_HIDDEN):
+        h2[i] = _sigmoid(h2[i])
     o += N_HIDDEN * N_HIDDEN + N_HIDDEN
-    o2 = o + N_OUT * N_HIDDEN + N_OUT
-    for i in range(N_OUT):  # the two linear heads
-        s = w[o + N_OUT * N_HIDDEN + i]
-        t = w[o2 + N_OUT * N_HIDDEN + i]
-        for j in range(N_HIDDEN):
-            s += w[o + i * N_HIDDEN + j] * h[1, j]
-            t += w[o2 + i * N_HIDDEN + j] * h[1, j]
-        mu[i] = s
-        sigma[i] = _softplus(t) + SIGMA_MIN
+    _affine(w, o, N_HIDDEN, N_OUT, h2, mu)
+    _affine(w, o + N_OUT * N_HIDDEN + N_OUT, N_HIDDEN, N_OUT, h2, sigma)
+    for i in range(N_OUT):
+        sigma[i] = _softplus(sigma[i]) + SIGMA_MIN
 
 
 @njit

@@ -29,7 +29,7 @@ from .vehicle import VehicleLike, load_vehicle
 __all__ = ["coriolis_matrix", "damping_matrix", "restoring_forces", "state_derivative"]
 
 
-@njit
+@njit(nrt=False)
 def _put_neg_skew(C, r0, c0, x, y, z):
     """C[r0:r0+3, c0:c0+3] = -S([x, y, z])."""
     C[r0 + 0, c0 + 1] = z
@@ -50,7 +50,7 @@ def _coriolis(A, nu, C):
     _put_neg_skew(C, 3, 3, a[3], a[4], a[5])
 
 
-@njit
+@njit(nrt=False)
 def _coriolis_times(A, nu, out):
     """out = C(nu) nu = [nu2 x a1; nu1 x a1 + nu2 x a2] with [a1; a2] = A nu (no matrix formed)."""
     a0 = a1 = a2 = a3 = a4 = a5 = 0.0
@@ -70,7 +70,7 @@ def _coriolis_times(A, nu, out):
     out[5] = (u * a1 - v * a0) + (p * a4 - q * a3)
 
 
-@njit
+@njit(nrt=False)
 def _damping(vk, nu_r, D):
     """D(nu_r) = D_l + diag(D_q |nu_r|) (6, 6) into D for the relative velocity nu_r (6,)."""
     for i in range(6):
@@ -79,14 +79,14 @@ def _damping(vk, nu_r, D):
         D[i, i] += vk.D_quad[i] * abs(nu_r[i])
 
 
-@njit
+@njit(nrt=False)
 def _restoring(W, B, r_g, r_b, phi, theta, g):
     """Restoring forces g(eta) (Fossen 2011, eq. 4.6) into g (6,)."""
     ct = math.cos(theta)
     _restoring_trig(W, B, r_g, r_b, math.sin(theta), ct * math.sin(phi), ct * math.cos(phi), g)
 
 
-@njit
+@njit(nrt=False)
 def _restoring_trig(W, B, r_g, r_b, st, ctsf, ctcf, g):
     """g(eta) from sin(theta), cos(theta) sin(phi), cos(theta) cos(phi) (R's last row gives them)."""
     WB = W - B
@@ -99,7 +99,7 @@ def _restoring_trig(W, B, r_g, r_b, st, ctsf, ctcf, g):
     g[5] = -gx * ctsf - gy * st
 
 
-@njit
+@njit(nrt=False)
 def _nu_dot(vk, eta, nu, tau, v_c, out, work, R):
     """Body acceleration nu_dot (6,) into out for true plant ``vk`` (a VehicleKernel).
 
@@ -109,7 +109,7 @@ def _nu_dot(vk, eta, nu, tau, v_c, out, work, R):
     _nu_dot_R(vk, R, eta, nu, tau, v_c, out, work)
 
 
-@njit
+@njit(nrt=False)
 def _nu_dot_R(vk, R, eta, nu, tau, v_c, out, work):
     """As `_nu_dot`, with R(eta) (3, 3) already computed."""
     nu_r = work[0]
@@ -150,7 +150,7 @@ def _nu_dot_R(vk, R, eta, nu, tau, v_c, out, work):
         out[i] = s
 
 
-@njit
+@njit(nrt=False)
 def _rhs(vk, eta, nu, tau, v_c, deta, dnu, work, R):
     """Both halves of the state derivative, sharing R: deta = J(eta) nu, dnu = nu_dot."""
     cf, sf = math.cos(eta[3]), math.sin(eta[3])
@@ -168,7 +168,7 @@ def _rhs(vk, eta, nu, tau, v_c, deta, dnu, work, R):
     _nu_dot_R(vk, R, eta, nu, tau, v_c, dnu, work)
 
 
-@njit
+@njit(nrt=False)
 def _eta_dot(eta, nu, out, J):
     """eta_dot = J(eta) nu into out (6,); J (6, 6) is scratch."""
     _jacobian(eta, J)

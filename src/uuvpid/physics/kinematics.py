@@ -36,13 +36,13 @@ _TWO_PI = TWO_PI
 _COS_MIN = 1e-9  # guards 1/cos(theta) at theta = +-90 deg, where T is singular
 
 
-@njit
+@njit(nrt=False)
 def _wrap(a):
     """Wrap an angle to (-pi, pi]."""
     return a - _TWO_PI * math.ceil((a - math.pi) / _TWO_PI)
 
 
-@njit
+@njit(nrt=False)
 def _rotation(phi, theta, psi, R):
     """R(phi, theta, psi) body -> NED into R (3, 3)."""
     _rotation_trig(
@@ -50,7 +50,7 @@ def _rotation(phi, theta, psi, R):
     )
 
 
-@njit
+@njit(nrt=False)
 def _rotation_trig(cf, sf, ct, st, cp, sp, R):
     """R from the cosines and sines of phi, theta, psi (shared with callers that need them too)."""
     R[0, 0] = cp * ct
@@ -64,7 +64,7 @@ def _rotation_trig(cf, sf, ct, st, cp, sp, R):
     R[2, 2] = ct * cf
 
 
-@njit
+@njit(nrt=False)
 def _safe_cos(theta):
     c = math.cos(theta)
     if abs(c) < _COS_MIN:
@@ -72,7 +72,7 @@ def _safe_cos(theta):
     return c
 
 
-@njit
+@njit(nrt=False)
 def _euler_rate(phi, theta, T):
     """T(phi, theta) into T (3, 3): Theta_dot = T omega."""
     cf, sf = math.cos(phi), math.sin(phi)
@@ -89,7 +89,7 @@ def _euler_rate(phi, theta, T):
     T[2, 2] = cf / ct
 
 
-@njit
+@njit(nrt=False)
 def _euler_rate_inv(phi, theta, Ti):
     """T^-1(phi, theta) into Ti (3, 3): omega = T^-1 Theta_dot."""
     cf, sf = math.cos(phi), math.sin(phi)
@@ -105,7 +105,7 @@ def _euler_rate_inv(phi, theta, Ti):
     Ti[2, 2] = ct * cf
 
 
-@njit
+@njit(nrt=False)
 def _jacobian(eta, J):
     """J(eta) = blockdiag(R, T) into J (6, 6)."""
     J[:, :] = 0.0
@@ -113,7 +113,7 @@ def _jacobian(eta, J):
     _euler_rate(eta[3], eta[4], J[3:, 3:])
 
 
-@njit
+@njit(nrt=False)
 def _jacobian_inv(eta, Ji):
     """J^-1(eta) = blockdiag(R^T, T^-1) into Ji (6, 6)."""
     Ji[:, :] = 0.0
@@ -124,7 +124,7 @@ def _jacobian_inv(eta, Ji):
     _euler_rate_inv(eta[3], eta[4], Ji[3:, 3:])
 
 
-@njit
+@njit(nrt=False)
 def _jacobian_inv_derivatives(eta, dJi):
     """dJ^-1/d eta_i for i = phi, theta, psi into dJi (3, 6, 6) (zero for x, y, z).
 

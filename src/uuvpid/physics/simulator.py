@@ -48,7 +48,7 @@ def _new_workspace():
     return np.empty((17, 6)), np.empty((6, 6)), np.empty((3, 3))
 
 
-@njit
+@njit(nrt=False)
 def _rk4(vk, eta, nu, tau0, tauh, tau1, v_c, h, ws, J, R):
     """One classical RK4 step of (eta, nu) in place; tau0, tauh, tau1 at t, t + h/2, t + h."""
     ke, kn, et, nt, wk = ws[0:4], ws[4:8], ws[8], ws[9], ws[12:16]
@@ -64,7 +64,7 @@ def _rk4(vk, eta, nu, tau0, tauh, tau1, v_c, h, ws, J, R):
         nu[i] += h / 6.0 * (kn[0, i] + 2.0 * kn[1, i] + 2.0 * kn[2, i] + kn[3, i])
 
 
-@njit
+@njit(nrt=False)
 def _thruster_period(vk, eta, nu, omega, omega_cmd, v_c, dt, n_sub, ws, J, R):
     """Advance (eta, nu, omega) in place over one control period with rotor set-points omega_cmd."""
     h = dt / n_sub
