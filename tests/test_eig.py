@@ -9,13 +9,18 @@ import numba
 import numpy as np
 import pytest
 
-from uuvpid.control.eig import _eigvalsh_extreme, _eigvalsh_lapack, eigvalsh
+from uuvpid.control.eig import _eigvalsh_lapack, _eigvalsh_max, eigvalsh
 
 
 @numba.njit(cache=False)
-def _extreme(A, largest):
+def _lmax(A):
     work = np.empty((4, A.shape[0]))
-    return _eigvalsh_extreme(A.copy(), largest, work)
+    return _eigvalsh_max(A.copy(), work)
+
+
+def _extreme(A, largest):
+    """The largest eigenvalue, or the smallest as minus the largest of -A (as the kernels do)."""
+    return _lmax(A) if largest else -_lmax(-A)
 
 
 @numba.njit(cache=False)

@@ -21,6 +21,7 @@ import os
 import shutil
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -84,6 +85,38 @@ if not os.environ.get("NUMBA_THREADING_LAYER"):
 # as it saves until several vehicles share a thread (measured: benchmarks/env_processes.py).
 ROLLOUT_PARALLEL_MIN = 2
 STEP_PARALLEL_MIN = 8
+
+
+_POOL: tuple[int, int, ThreadPoolExecutor] | None = None  # (pid, threads, pool)
+CHUNKS_PER_THREAD = 1  # slices per thread (more even out episodes of unequal cost, but each call costs ~0.3 ms)
+
+
+def _thread_pool(threads: int) -> ThreadPoolExecutor:
+    """The process's pool of ``threads`` workers (a new one after a fork or a change of count:
+    a forked child inherits the pool object but not its threads)."""
+    global _POOL
+    if _POOL is None or _POOL[0] != os.getpid() or _POOL[1] != threads:
+        _POOL = (os.getpid(), threads, ThreadPoolExecutor(threads, thread_name_prefix="uuvpid-kernel"))
+    return _POOL[2]
+
+
+def run_in_threads(run: Callable[[int, int], None], batch: int, minimum: int) -> None:
+    """Call ``run(lo, hi)`` on contiguous slices covering range(batch), in threads.
+
+    For kernels compiled with ``nogil=True`` that treat each row independently (the split
+    changes no bit): up to ``NUMBA_NUM_THREADS`` threads, `CHUNKS_PER_THREAD` slices each, from
+    ``minimum`` rows on (`parallel_batch`); below, one call on the calling thread. Exceptions
+    propagate. Threads from Python rather than numba's ``prange`` spare the parallel
+    compilation (about 10 s of a cold start) and numba's threading layer.
+    """
+    threads = min(int(numba.config.NUMBA_NUM_THREADS), batch)  # type: ignore[attr-defined]
+    if batch < minimum or threads <= 1:
+        run(0, batch)
+        return
+    n = min(batch, threads * CHUNKS_PER_THREAD)
+    edges = [round(i * batch / n) for i in range(n + 1)]
+    for f in [_thread_pool(threads).submit(run, lo, hi) for lo, hi in zip(edges[:-1], edges[1:])]:
+        f.result()
 
 
 def parallel_batch(batch: int, minimum: int) -> bool:

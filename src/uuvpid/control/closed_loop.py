@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import prange
 
-from .._jit import ROLLOUT_PARALLEL_MIN, STEP_PARALLEL_MIN, njit, parallel_batch
+from .._jit import ROLLOUT_PARALLEL_MIN, STEP_PARALLEL_MIN, njit, parallel_batch, run_in_threads
 from ..constants import CONTROL_DT, DEFAULT_SUBSTEPS, N_ACTION
 from ..physics.kernels import damping as _damping
 from ..physics.kernels import jacobian_inv as _jacobian_inv
@@ -48,7 +48,7 @@ from ..physics.kernels import thruster_wrench as _wrench
 from ..physics.kernels import wrap_angle as _wrap
 from ..physics.scenarios import Episodes
 from .controllers import KIND_FIXED_GAINS, _control
-from .eig import _eigvalsh_extreme
+from .eig import _eigvalsh_max
 from .lyapunov import (
     _V,
     GW_J,
@@ -163,7 +163,10 @@ def _lmin_P_Q(model, nu, gw, alpha, diag, P, Q, wP, wQ):
                 P[12 + i, 12 + j] = alpha * 0.5 * (ki[i, j] + ki[j, i])
                 P[i, 6 + j] = P[6 + j, i] = alpha if i == j else 0.0
                 P[i, 12 + j] = P[12 + j, i] = 0.0
-        diag[0] = _eigvalsh_extreme(P, False, wP)
+        for i in range(18):
+            for j in range(18):
+                P[i, j] = -P[i, j]
+        diag[0] = -_eigvalsh_max(P, wP)  # lmin(P) = -lmax(-P)
     # D_eta = Ji^T D(nu) Ji, D(nu) = D_lin + diag(D_quad |nu|)
     _damping(model, nu, D)
     _mm(D, Ji, Minv_eta)  # D Ji (the inverse is no longer needed)
@@ -177,7 +180,10 @@ def _lmin_P_Q(model, nu, gw, alpha, diag, P, Q, wP, wQ):
             c = 0.5 * alpha * At + 0.25 * (kp[i, j] - kp[j, i])  # (alpha/2)(kd + D)^T + skw(kp)/2
             Q[i, 6 + j] = c
             Q[6 + j, i] = c
-    diag[1] = _eigvalsh_extreme(Q, False, wQ)
+    for i in range(12):
+        for j in range(12):
+            Q[i, j] = -Q[i, j]
+    diag[1] = -_eigvalsh_max(Q, wQ)
 
 
 @njit(nrt=False)
@@ -263,7 +269,7 @@ def _rollout_one(
     cost,
     o_diverged,
 ):
-    """Episode b of `_rollout` (the loop body shared by its parallel and its serial entry point).
+    """Episode b of `_rollout`.
 
     Allocates the episode's scratch, then runs `_episode`, which allocates nothing and is
     compiled without reference counting (docs/architecture.md §7).
@@ -452,7 +458,7 @@ def _episode(
     return c, d
 
 
-@njit(parallel=True)
+@njit(nogil=True)
 def _rollout(
     plant,
     model,
@@ -481,69 +487,11 @@ def _rollout(
     cost,
     o_diverged,
 ):
-    """B episodes (B = eta0.shape[0]) of the closed loop, one vehicle per thread iteration."""
-    for b in prange(eta0.shape[0]):
-        _rollout_one(
-            b,
-            plant,
-            model,
-            ck,
-            eta0,
-            nu0,
-            sensor,
-            sensor_nu,
-            actuator,
-            current,
-            action_noise,
-            dt,
-            n_sub,
-            log,
-            o_eta,
-            o_nu,
-            o_tau,
-            o_action,
-            o_alpha,
-            o_V,
-            o_Vdot,
-            o_Vnext,
-            o_margins,
-            o_diag,
-            o_paper,
-            cost,
-            o_diverged,
-        )
+    """B episodes (B = eta0.shape[0]) of the closed loop, one after another, without the GIL.
 
-
-@njit
-def _rollout_serial(
-    plant,
-    model,
-    ck,
-    eta0,
-    nu0,
-    sensor,
-    sensor_nu,
-    actuator,
-    current,
-    action_noise,
-    dt,
-    n_sub,
-    log,
-    o_eta,
-    o_nu,
-    o_tau,
-    o_action,
-    o_alpha,
-    o_V,
-    o_Vdot,
-    o_Vnext,
-    o_margins,
-    o_diag,
-    o_paper,
-    cost,
-    o_diverged,
-):
-    """`_rollout` on the calling thread, for a batch of one (docs/architecture.md §7)."""
+    `rollout` runs contiguous slices of a batch in several threads at once (docs/architecture.md
+    §7); each episode is independent, so the split changes no bit.
+    """
     for b in range(eta0.shape[0]):
         _rollout_one(
             b,
@@ -582,18 +530,27 @@ def _fill_diverged(
 ):
     """NaN (flags False) in the logs of episode b from the diverged state d on."""
     if log >= 1:
-        o_eta[b, d:] = np.nan
-        o_nu[b, d:] = np.nan
-        o_tau[b, d:] = np.nan
-        o_action[b, d:] = np.nan
-        o_alpha[b, d:] = np.nan
+        for k in range(d, o_eta.shape[1]):
+            for i in range(6):
+                o_eta[b, k, i] = np.nan
+                o_nu[b, k, i] = np.nan
+        for k in range(d, o_tau.shape[1]):
+            o_alpha[b, k] = np.nan
+            for i in range(6):
+                o_tau[b, k, i] = np.nan
+            for i in range(o_action.shape[2]):
+                o_action[b, k, i] = np.nan
     if log >= 2:
-        o_V[b, d:] = np.nan
-        o_Vdot[b, d:] = np.nan
-        o_Vnext[b, max(d - 1, 0) :] = np.nan
-        o_margins[b, d:] = np.nan
-        o_diag[b, d:] = np.nan
-        o_paper[b, d:] = False
+        for k in range(max(d - 1, 0), o_Vnext.shape[1]):
+            o_Vnext[b, k] = np.nan
+        for k in range(d, o_V.shape[1]):
+            o_V[b, k] = np.nan
+            o_Vdot[b, k] = np.nan
+            o_paper[b, k] = False
+            for i in range(o_margins.shape[2]):
+                o_margins[b, k, i] = np.nan
+            for i in range(o_diag.shape[2]):
+                o_diag[b, k, i] = np.nan
 
 
 @dataclass
@@ -744,36 +701,18 @@ def rollout(
     cost = np.empty(B)
     diverged_step = np.empty(B, np.int64)
     c = np.ascontiguousarray
-    # one parallel region per call (docs/architecture.md §6, §7): threads pay from two episodes on
-    kernel = _rollout if parallel_batch(B, ROLLOUT_PARALLEL_MIN) else _rollout_serial
-    kernel(
-        plant.kernel(),
-        model.kernel(),
-        controller_kernel,
-        c(episodes.eta0),
-        c(episodes.nu0),
-        c(episodes.sensor),
-        c(episodes.sensor_nu),
-        c(episodes.actuator),
-        c(episodes.current),
-        c(episodes.action_noise),
-        float(dt),
-        int(substeps),
-        int(log),
-        out["eta"],
-        out["nu"],
-        out["tau_cmd"],
-        out["action"],
-        out["alpha"],
-        out["V"],
-        out["V_dot"],
-        out["V_next"],
-        out["margins"],
-        out["lmin_PQ"],
-        out["paper_ok"],
-        cost,
-        diverged_step,
-    )
+    inputs = [c(getattr(episodes, f)) for f in ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current")]
+    inputs.append(c(episodes.action_noise))
+    per_row = [*inputs, *out.values(), cost, diverged_step]  # arrays indexed by episode first
+    pk, mk = plant.kernel(), model.kernel()
+
+    def run(lo: int, hi: int) -> None:
+        rows = [a[lo:hi] if a.shape[0] else a for a in per_row]  # unlogged fields are (0, ...)
+        ck = controller_kernel._replace(member=controller_kernel.member[lo:hi])
+        _rollout(pk, mk, ck, *rows[:7], float(dt), int(substeps), int(log), *rows[7:])
+
+    # contiguous slices of the batch in threads (docs/architecture.md §6, §7)
+    run_in_threads(run, B, ROLLOUT_PARALLEL_MIN)
     return RolloutLog(
         cost=cost, dt=dt, diverged_step=diverged_step, **{k: v for k, v in out.items() if v.size}
     )

@@ -167,16 +167,16 @@ def _eigvalsh(A, w, work):
 
 
 @njit(nrt=False)
-def _tridiag_extreme(d, e, largest):
-    """The largest (or smallest) eigenvalue of the symmetric tridiagonal (d, e[:n-1]) by Newton's
-    method on its characteristic polynomial, started outside the spectrum.
+def _tridiag_max(d, e):
+    """The largest eigenvalue of the symmetric tridiagonal (d, e[:n-1]) by Newton's method on its
+    characteristic polynomial, started above the spectrum.
 
     p(x) = det(x I - T) has only real roots, so Newton's iteration started above the largest root
-    (a Gershgorin bound) decreases monotonically to it, and from below the smallest increases to
-    it; p and p' come from the three-term recurrence p_k = (x - d_{k-1}) p_{k-1} - e_{k-2}^2 p_{k-2}
-    on T scaled to unit norm (no overflow). The iteration stops when a step no longer moves x
-    inwards, i.e. at rounding level. Returns NaN if it has not stopped after 4 MAX_QL_SWEEPS
-    steps (a near-multiple extreme eigenvalue converges linearly), for the caller's fallback.
+    (a Gershgorin bound) decreases monotonically to it; p and p' come from the three-term
+    recurrence p_k = (x - d_{k-1}) p_{k-1} - e_{k-2}^2 p_{k-2} on T scaled to unit norm (no
+    overflow). The iteration stops when a step no longer decreases x, i.e. at rounding level.
+    Returns NaN if it has not stopped after 4 MAX_QL_SWEEPS steps (a near-multiple largest
+    eigenvalue converges linearly), for the caller's fallback.
     """
     n = d.shape[0]
     scale = 0.0  # a Gershgorin radius about 0: |lambda| <= scale
@@ -186,14 +186,11 @@ def _tridiag_extreme(d, e, largest):
     if scale == 0.0:
         return 0.0
     inv = 1.0 / scale
-    x = -math.inf if largest else math.inf
+    x = -math.inf
     for i in range(n):  # the Gershgorin bound of the scaled matrix, nudged outwards
         r = (abs(e[i - 1]) if i > 0 else 0.0) + (abs(e[i]) if i < n - 1 else 0.0)
-        if largest:
-            x = max(x, (d[i] + r) * inv)
-        else:
-            x = min(x, (d[i] - r) * inv)
-    x += (8.0 * _U) if largest else (-8.0 * _U)
+        x = max(x, (d[i] + r) * inv)
+    x += 8.0 * _U
     for _ in range(4 * MAX_QL_SWEEPS):
         p0, p1 = 1.0, x - d[0] * inv
         q0, q1 = 0.0, 1.0
@@ -206,17 +203,18 @@ def _tridiag_extreme(d, e, largest):
         if p1 == 0.0 or q1 == 0.0:  # on the root (or a double root)
             return x * scale
         x_new = x - p1 / q1
-        if (x_new >= x) if largest else (x_new <= x):  # no longer moving inwards: converged
+        if x_new >= x:  # no longer decreasing: converged
             return x * scale
         x = x_new
     return np.nan
 
 
 @njit(nrt=False)
-def _eigvalsh_extreme(A, largest, work):
-    """The largest (or smallest) eigenvalue of the symmetric A (n, n) (lower triangle read; A
-    destroyed); ``work`` (4, n) is scratch. Newton on the tridiagonal form, with the QL iteration as
-    the fallback; NaN for a non-finite A."""
+def _eigvalsh_max(A, work):
+    """The largest eigenvalue of the symmetric A (n, n) (lower triangle read; A destroyed);
+    ``work`` (4, n) is scratch. Newton on the tridiagonal form, with the QL iteration as the
+    fallback; NaN for a non-finite A. (The smallest eigenvalue of A is minus the largest of -A:
+    negation is exact, so that costs no accuracy.)"""
     n = A.shape[0]
     for i in range(n):
         for j in range(i + 1):
@@ -224,14 +222,14 @@ def _eigvalsh_extreme(A, largest, work):
                 return np.nan
     d, e = work[0], work[1]
     _tridiagonalize(A, d, e, work[2], work[3])
-    lam = _tridiag_extreme(d, e, largest)
+    lam = _tridiag_max(d, e)
     if lam == lam:
         return lam
     if not _ql_implicit(d, e):
         return np.nan
     lam = d[0]
     for i in range(1, n):
-        lam = max(lam, d[i]) if largest else min(lam, d[i])
+        lam = max(lam, d[i])
     return lam
 
 

@@ -49,7 +49,7 @@ from ..physics.kernels import jacobian_inv_derivatives as _jacobian_inv_derivati
 from ..physics.kernels import wrap_angle as _wrap
 from ..physics.kinematics import as_batch
 from ..physics.vehicle import load_vehicle
-from .eig import _eigvalsh_extreme
+from .eig import _eigvalsh_max
 
 __all__ = [
     "Gains",
@@ -214,8 +214,8 @@ def _lmin_sym(A, tmp, w):
     n = A.shape[0]
     for i in range(n):
         for j in range(n):
-            tmp[i, j] = 0.5 * (A[i, j] + A[j, i])
-    return _eigvalsh_extreme(tmp, False, w)
+            tmp[i, j] = -0.5 * (A[i, j] + A[j, i])
+    return -_eigvalsh_max(tmp, w)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -306,7 +306,7 @@ def _alpha(gw, eps, mode):
         for i in range(6):
             for j in range(6):
                 C[i, j] = 0.5 * (Bm[i, j] + Bm[j, i])
-        lmax = _eigvalsh_extreme(C, True, gw[GW_VEC, :4])
+        lmax = _eigvalsh_max(C, gw[GW_VEC, :4])
         if lmax != lmax:  # non-finite gains: alpha NaN, and so the command
             return np.nan
         if lmax > 1.0:

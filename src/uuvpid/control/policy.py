@@ -74,14 +74,18 @@ def _softplus(x):
 
 
 @njit(nrt=False)
-def _affine(w, o, n_in, n_out, x, y):
-    """y = W x + b (n_out,) for W (n_out, n_in) row-major at w[o:], then b (n_out,).
+def _affine(w, x, y):
+    """y = W x + b (n_out,) for x (n_in,), W (n_out, n_in) row-major at w[0:], then b (n_out,).
 
     Eight outputs at a time, each in its own accumulator: eight independent chains of adds keep
     the core busy where one dot product after another waits on each add. Each y_i still sums
     b_i + W_i0 x_0 + W_i1 x_1 + ... in this order, so the rounding is that of a plain dot product.
     """
-    ob = o + n_in * n_out
+    # sizes from the arrays, offsets relative to w: integer constants in the call would compile
+    # one specialisation per layer
+    n_in, n_out = x.shape[0], y.shape[0]
+    o = 0
+    ob = n_in * n_out
     i0 = 0
     while i0 + 8 <= n_out:
         r0 = o + i0 * n_in
@@ -112,16 +116,16 @@ def _affine(w, o, n_in, n_out, x, y):
 def _forward(w, x, mu, sigma, h):
     """Policy heads mu, sigma (19,) for input x (18,) and flat weights w; h (2, 32) is scratch."""
     h1, h2 = h[0], h[1]
-    _affine(w, 0, N_IN, N_HIDDEN, x, h1)
+    _affine(w, x, h1)
     for i in range(N_HIDDEN):
         h1[i] = _sigmoid(h1[i])
     o = N_HIDDEN * N_IN + N_HIDDEN
-    _affine(w, o, N_HIDDEN, N_HIDDEN, h1, h2)
+    _affine(w[o:], h1, h2)
     for i in range(N_HIDDEN):
         h2[i] = _sigmoid(h2[i])
     o += N_HIDDEN * N_HIDDEN + N_HIDDEN
-    _affine(w, o, N_HIDDEN, N_OUT, h2, mu)
-    _affine(w, o + N_OUT * N_HIDDEN + N_OUT, N_HIDDEN, N_OUT, h2, sigma)
+    _affine(w[o:], h2, mu)
+    _affine(w[o + N_OUT * N_HIDDEN + N_OUT :], h2, sigma)
     for i in range(N_OUT):
         sigma[i] = _softplus(sigma[i]) + SIGMA_MIN
 
