@@ -3,7 +3,8 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: test test-all lint format typecheck check reproduce bench clean
+.PHONY: test test-all lint format typecheck check reproduce bench clean \
+	install-rl install-gym install-export install-control install-distributed install-html install-video
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -52,6 +53,16 @@ bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/throughput.py --json runs/bench/throughput.json
 	$(BIN)/python benchmarks/train_speed.py --json runs/bench/train_speed.json
 	$(BIN)/python benchmarks/tuned_study.py --json runs/bench/tuned_study.json
+
+# the optional extras, into .venv (`make install-rl` etc.). torch comes from PyTorch's CPU index
+# first: from PyPI alone, pip picks the CUDA build (several GB) on Linux x86_64.
+TORCH_CPU_INDEX := https://download.pytorch.org/whl/cpu
+install-rl: $(VENV)/.installed
+	$(BIN)/python -m pip install torch --index-url $(TORCH_CPU_INDEX)
+	$(BIN)/python -m pip install -e '.[rl]'
+
+install-gym install-export install-control install-distributed install-html install-video: $(VENV)/.installed
+	$(BIN)/python -m pip install -e '.[$(patsubst install-%,%,$@)]'
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

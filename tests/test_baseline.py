@@ -51,6 +51,9 @@ def test_baseline_trains_and_is_evaluated_like_evaluate(tmp_path, algo):
             ts[f"{s}__drl_{algo}"]["eta"][:, 0], ref.timeseries[f"{s}__naive"]["eta"][:, 0]
         )
     assert main(["plot", str(out), "--quiet"]) == 0
+    report = (out / "report.md").read_text()  # it describes what ran: no CEM training
+    assert f"**Training (DRL baseline only)**: {algo.upper()} for 300 environment steps" in report
+    assert "Training (CEM)" not in report and "Reproduction of" not in report
 
 
 def test_baseline_refuses_an_existing_directory(tmp_path, capsys):
@@ -102,3 +105,29 @@ def test_the_baseline_extra_checks_its_arguments_when_built():
     with pytest.raises(ValueError, match="--steps"):
         DRLBaseline("sac", 0)
     assert DRLBaseline("sac", 10).name == "drl_sac"
+
+
+def test_evaluate_takes_a_saved_agent_and_scores_it_as_the_baseline_did(tmp_path, capsys):
+    """`uuvpid evaluate --policy ppo=AGENT.zip`: the same agent on the same episodes gives the
+    baseline run's numbers; a foreign file is one error naming it (exit code 2, nothing written)."""
+    base = tmp_path / "bl"
+    args = ["--config", "quick", "--episodes", "2", "--quiet"]
+    assert main(["baseline", "ppo", "--steps", "128", "--out", str(base), *args]) == 0
+    agent = base / "agent" / "ppo_agent.zip"
+    out = tmp_path / "ev"
+    assert main(["evaluate", "--policy", f"ppo={agent}", "--out", str(out), *args]) == 0
+    got = json.loads((out / "metrics.json").read_text())
+    want = json.loads((base / "metrics.json").read_text())
+    for s in want:
+        assert got[s]["ppo"]["mse"] == want[s]["drl_ppo"]["mse"]
+        assert got[s]["naive"]["mse"] == want[s]["naive"]["mse"]
+    # without a name, the algorithm comes from the run's baseline.json
+    out2 = tmp_path / "ev2"
+    assert main(["evaluate", "--policy", str(agent), "--out", str(out2), *args]) == 0
+    assert "drl_ppo" in json.loads((out2 / "metrics.json").read_text())["nominal"]
+    bad = tmp_path / "bad.zip"
+    bad.write_text("not a zip")
+    capsys.readouterr()
+    assert main(["evaluate", "--policy", f"ppo={bad}", "--out", str(tmp_path / "ev3"), *args]) == 2
+    assert "bad.zip: not a stable-baselines3 PPO agent" in capsys.readouterr().err
+    assert not (tmp_path / "ev3").exists()

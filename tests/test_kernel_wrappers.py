@@ -228,6 +228,7 @@ def test_workspace_slots_are_named_and_distinct():
         "GW_TMP",
         "GW_X",
         "GW_J",
+        "GW_VEC",
     ]
     slots = [getattr(lyapunov, n) for n in names]
     assert sorted(slots) == list(range(lyapunov.N_GW))

@@ -471,7 +471,8 @@ def test_ray_cluster_two_nodes_bit_identical_to_serial(tmp_path, ray_cluster):
 def test_ray_worker_killed_mid_cell_is_retried(tmp_path, ray_cluster):
     from uuvpid.study.sweep import RayExecutor
 
-    base = TINY.replace("epochs = 2", "epochs = 30").replace("steps = 40\nvalid", "steps = 100\nvalid")
+    # a cell of a few seconds (300 epochs x 25 x 100 steps), so that the kill lands inside it
+    base = TINY.replace("epochs = 2", "epochs = 300").replace("steps = 40\nvalid", "steps = 100\nvalid")
     sw = load_sweep(_write(tmp_path, 'seed = [5]\nvariant = ["lb"]\n', base))
     killed = []
 
@@ -481,7 +482,7 @@ def test_ray_worker_killed_mid_cell_is_retried(tmp_path, ray_cluster):
             for pid in _ray_pids(ray_cluster["tmp"]):
                 with contextlib.suppress(OSError):
                     if Path(f"/proc/{pid}/cmdline").read_bytes().startswith(b"ray::run_cell"):
-                        time.sleep(1.0)  # well into the cell
+                        time.sleep(0.5)  # well into the cell
                         os.kill(pid, signal.SIGKILL)
                         killed.append(pid)
                         return

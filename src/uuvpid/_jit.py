@@ -88,7 +88,9 @@ STEP_PARALLEL_MIN = 8
 
 
 _POOL: tuple[int, int, ThreadPoolExecutor] | None = None  # (pid, threads, pool)
-CHUNKS_PER_THREAD = 1  # slices per thread (more even out episodes of unequal cost, but each call costs ~0.3 ms)
+CHUNKS_PER_THREAD = (
+    1  # slices per thread (more even out episodes of unequal cost, but each call costs ~0.3 ms)
+)
 
 
 def _thread_pool(threads: int) -> ThreadPoolExecutor:

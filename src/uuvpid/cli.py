@@ -269,17 +269,26 @@ def cmd_train(args) -> int:
     return 0
 
 
-def _policies(specs: list[str]) -> dict:
+def _policies(specs: list[str], config=None) -> dict:
     """``--policy [NAME=]PATH`` options -> {name: controller}; a path is a policy file or a run
-    directory (in a reproduce run: its ``train/<NAME>/``), never a controller name."""
+    directory (in a reproduce run: its ``train/<NAME>/``), never a controller name, or a saved
+    DRL agent (``ppo=PATH/ppo_agent.zip``, named ``ppo``; needs the extra ``rl`` and ``config``)."""
     from .control.resolve import resolve_controller
 
     pols = {}
     for spec in specs or []:
         name, _, path = spec.rpartition("=")
         if not Path(path).exists():  # a name such as 'naive' is not a policy
-            raise UsageError(f"--policy: {path!r} not found (expected a policy.npz file or a run directory)")
-        pol = resolve_controller(path, variant=name or "lb", argument="--policy")
+            raise UsageError(
+                f"--policy: {path!r} not found (expected a policy.npz file, a run directory or an agent .zip)"
+            )
+        if path.endswith(".zip") and config is not None:
+            from .interop.baseline import ALGORITHMS, load_agent
+
+            algo = name if name in ALGORITHMS else None
+            pol = load_agent(path, config, algo=algo, name=name or None)
+        else:
+            pol = resolve_controller(path, variant=name or "lb", argument="--policy")
         pols[name or pol.name] = pol
     return pols
 
@@ -294,7 +303,7 @@ def cmd_evaluate(args) -> int:
     for c in args.controllers or []:
         if c not in CONTROLLERS:
             raise UsageError(f"unknown controller {c!r}; choose from {', '.join(CONTROLLERS)}")
-    pols = _policies(args.policy)
+    pols = _policies(args.policy, cfg)
     controllers = args.controllers or (
         [c for c in cfg.evaluate.controllers if c.startswith("naive") or c in pols]
         + [c for c in pols if c not in cfg.evaluate.controllers]
@@ -855,7 +864,10 @@ def _parser() -> argparse.ArgumentParser:
         "--policy",
         action="append",
         metavar="[NAME=]PATH",
-        help="a trained policy (policy.npz or its run directory); repeatable",
+        help=(
+            "a trained policy (policy.npz or its run directory), or a DRL agent saved by 'uuvpid "
+            "baseline' (ppo=DIR/agent/ppo_agent.zip, extra rl); repeatable"
+        ),
     )
     e.add_argument("--controllers", nargs="+", metavar="NAME", help="controllers to compare")
     e.add_argument("--scenario", action="append", metavar="NAME", help="scenario(s) (default: the config's)")

@@ -33,7 +33,6 @@ from .lyapunov import (
     GW_KI,
     GW_KP,
     GW_M1,
-    GW_M3,
     N_ACTION,
     NAIVE_EPS,
     _fill_from_lambda,

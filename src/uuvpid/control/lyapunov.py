@@ -169,7 +169,7 @@ def _mtm(A, B, out):
         out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4], out[i, 5] = s0, s1, s2, s3, s4, s5
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _quad(x, A, y):
     """x^T A y."""
     s = 0.0
@@ -181,7 +181,7 @@ def _quad(x, A, y):
     return s
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _sym_quad(x, A, y):
     """x^T sym(A) y."""
     return 0.5 * (_quad(x, A, y) + _quad(y, A, x))
@@ -367,7 +367,7 @@ def _margins(gw, alpha, out):
     out[4] = alpha
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _error_state(eta, out):
     """eta_tilde = eta - eta_d with eta_d = 0 and the angles wrapped."""
     for i in range(3):

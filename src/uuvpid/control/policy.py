@@ -61,14 +61,14 @@ def flatten(params: list[np.ndarray]) -> np.ndarray:
     return np.concatenate([np.ravel(p) for p in params])
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _sigmoid(x):
     # 1 / (1 + e^-x) for x >= 0, e^x / (1 + e^x) below (no overflow), as a select, not a branch
     e = math.exp(-abs(x))
     return (1.0 if x >= 0.0 else e) / (1.0 + e)
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _softplus(x):
     return math.log1p(math.exp(-abs(x))) + max(x, 0.0)
 

@@ -32,7 +32,15 @@ from ..control.controllers import ActionPID
 from ..control.lyapunov import make_P
 from ..control.policy import DEFAULT_INPUT_SCALE
 
-__all__ = ["ALGORITHMS", "AgentController", "DRLBaseline", "require_sb3", "train_agent", "train_baseline"]
+__all__ = [
+    "ALGORITHMS",
+    "AgentController",
+    "DRLBaseline",
+    "load_agent",
+    "require_sb3",
+    "train_agent",
+    "train_baseline",
+]
 
 ALGORITHMS = ("sac", "ppo")
 ACTION_BOUND = 10.0  # the parameters' range [-10, 10]^19; the agent acts in [-1, 1]^19 (x ACTION_BOUND)
@@ -192,6 +200,46 @@ def train_agent(
         "monitor_csv": MONITOR_CSV,
     }
     return ctrl, info
+
+
+def load_agent(path: str | Path, config: Config, *, algo: str | None = None, name: str | None = None):
+    """A saved agent (``<algo>_agent.zip`` of `train_agent`) as the step controller it was.
+
+    The algorithm is ``algo``, else the run's ``baseline.json`` beside the file, else the file
+    name's prefix (``ppo_agent.zip``); the observation scaling is the one ``baseline.json``
+    records (scaled when there is none, the default of `train_agent`). The gain map is the
+    config's policy settings, as in training. ``name`` defaults to ``drl_<algo>``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such agent file (expected <algo>_agent.zip from uuvpid baseline)")
+    facts_file = path.parent / "baseline.json"
+    facts: dict = {}
+    if facts_file.is_file():
+        from ..fileio import load_json
+
+        facts = load_json(facts_file, "baseline facts file")
+    algo = algo or facts.get("algorithm") or path.name.split("_", 1)[0].lower()
+    if algo not in ALGORITHMS:
+        raise ValueError(
+            f"{path}: which algorithm saved this agent? Say it as ppo=PATH or sac=PATH "
+            f"({', '.join(ALGORITHMS)})"
+        )
+    sb3 = require_sb3()
+    cls = {"sac": sb3.SAC, "ppo": sb3.PPO}[algo]
+    try:
+        agent = cls.load(str(path), device="cpu")
+    except Exception as exc:  # a damaged or foreign zip: one message naming the file
+        raise ValueError(f"{path}: not a stable-baselines3 {algo.upper()} agent ({exc})") from None
+    scaled = bool(facts.get("scaled_observations", True))
+    return AgentController(
+        agent,
+        DEFAULT_INPUT_SCALE if scaled else np.ones(18),
+        1.0,
+        pid=_pid(config),
+        name=name or f"drl_{algo}",
+        action_scale=ACTION_BOUND,
+    )
 
 
 def _write_facts(out: Path, info: dict) -> None:

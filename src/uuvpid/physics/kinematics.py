@@ -36,7 +36,7 @@ _TWO_PI = TWO_PI
 _COS_MIN = 1e-9  # guards 1/cos(theta) at theta = +-90 deg, where T is singular
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _wrap(a):
     """Wrap an angle to (-pi, pi]."""
     return a - _TWO_PI * math.ceil((a - math.pi) / _TWO_PI)
@@ -64,7 +64,7 @@ def _rotation_trig(cf, sf, ct, st, cp, sp, R):
     R[2, 2] = ct * cf
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _safe_cos(theta):
     c = math.cos(theta)
     if abs(c) < _COS_MIN:

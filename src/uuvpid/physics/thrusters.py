@@ -32,7 +32,7 @@ __all__ = ["allocate", "rotor_speed", "thrust"]
 # Compiled kernels (one vehicle ``vk``, a VehicleKernel; thruster i of its n)
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _force_command(vk, tau_cmd, f_noise, i):
     """Saturated force command of thruster i [N]: B^+_i tau_cmd (6,) + f_noise clipped to
     [-f_max,rev,i, f_max,i]."""
@@ -48,7 +48,7 @@ def _force_command(vk, tau_cmd, f_noise, i):
     return f
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _rotor_speed(vk, i, f):
     """Rotor speed [rad/s] of thruster i with the steady thrust f [N]: sign(f) sqrt(|f| / k_i),
     k_i the forward rotor constant for f >= 0, the reverse one for f < 0."""
@@ -57,14 +57,14 @@ def _rotor_speed(vk, i, f):
     return -math.sqrt(abs(f) / vk.rotor_constant_reverse[i])
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _thrust(vk, i, w):
     """Thrust [N] of thruster i at rotor speed w [rad/s]: k_i |w| w (forward k for w >= 0)."""
     k = vk.rotor_constant[i] if w >= 0.0 else vk.rotor_constant_reverse[i]
     return k * abs(w) * w
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _lagged(vk, i, w0, w_cmd, t):
     """Rotor speed of thruster i t seconds after the set-point w_cmd was applied at speed w0."""
     return w_cmd + (w0 - w_cmd) * math.exp(-t / vk.time_constant[i])

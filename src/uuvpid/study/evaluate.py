@@ -205,8 +205,8 @@ def step_rollout(
                 log[key][b, d[b] :] = np.nan
             log["V_next"][b, max(d[b] - 1, 0) :] = np.nan
             log["paper_ok"][b, d[b] :] = False
-    with np.errstate(invalid="ignore"):
-        cost = np.sum(squared_error(log["eta"][:, 1:]), axis=1)
+    with np.errstate(invalid="ignore"):  # summed step after step, in the compiled loop's order
+        cost = np.cumsum(squared_error(log["eta"][:, 1:]), axis=1)[:, -1]
     cost[bad] = np.inf
     return RolloutLog(cost=cost, dt=float(dt), diverged_step=d, **log)
 

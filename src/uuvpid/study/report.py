@@ -569,8 +569,48 @@ def _fmt_wall(v) -> str:
     return str(v)
 
 
+_BASELINE_INTRO = (
+    "A deep-RL baseline ({algo}, stable-baselines3) for the gain map of Kohler, Clement, Chaffre and "
+    "Le Chenadec, *PID Tuning using Cross-Entropy Deep Learning: a Lyapunov Stability Analysis*: "
+    "the agent chooses the 19 parameters of the Lyapunov-based PID at every step, on the fast "
+    "batched simulator of uuvpid. "
+)
+
+
+def _baseline_facts(run: Path) -> dict:
+    """The facts of a baseline-only run (`uuvpid baseline`: ``agent/baseline.json`` and no
+    ``train/``), else {}."""
+    facts = run / "agent" / "baseline.json"
+    if (run / "train").is_dir() or not facts.is_file():
+        return {}
+    try:
+        data = json.loads(facts.read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _baseline_training(facts: dict, tr) -> list[str]:
+    """The training bullet of a baseline-only run: what ran, and that no CEM training did."""
+    algo = str(facts.get("algorithm", "?")).upper()
+    steps = facts.get("steps")
+    wall = facts.get("train_wall_s")
+    return [
+        f"- **Training (DRL baseline only)**: {algo} for "
+        f"{f'{steps:,}' if isinstance(steps, int) else '?'} environment steps (one control step "
+        f"each) on `{tr.scenario}` episodes of {tr.steps} steps"
+        + (f", {wall:g} s" if isinstance(wall, (int, float)) else "")
+        + "; observations "
+        + ("scaled" if facts.get("scaled_observations", True) else "raw SI")
+        + ", actions normalised to [-1, 1]^19 (`agent/baseline.json`; the training episodes are in "
+        "`agent/train.monitor.csv`). No CEM training ran in this run: `zero_action` (the gain "
+        "map of an all-zero action) and the naive PID are its reference rows."
+    ]
+
+
 def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
     cfg, src = _load_run_config(run)
+    baseline = _baseline_facts(run)
     L = ["## Set-up", ""]
     if cfg is None:
         L += ["No `config.toml` in the run directory: the set-up below comes from `metrics.json` only.", ""]
@@ -599,10 +639,17 @@ def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
             "18 -> 32 -> 32 (sigmoid) -> 19 means + 19 standard deviations (2918 weights), actions "
             f"sampled every step (input scaling {'on' if pc.input_scaling else 'off'}, "
             f"{'mean action' if pc.deterministic else 'stochastic'} at evaluation).",
-            f"- **Training (CEM)**: population {cem.popsize}, {cem.n_elites} elites, noise variance "
-            f"{cem.noise_var:g}, {cem.covariance} covariance; {tr.epochs} epochs x {cem.popsize} "
-            f"candidates x {tr.steps} steps = {total:,} control steps on `{tr.scenario}`; the final mean "
-            f"and the best candidate are compared on {tr.validation_episodes} validation episodes.",
+            *(
+                _baseline_training(baseline, tr)
+                if baseline
+                else [
+                    f"- **Training (CEM)**: population {cem.popsize}, {cem.n_elites} elites, noise "
+                    f"variance {cem.noise_var:g}, {cem.covariance} covariance; {tr.epochs} epochs x "
+                    f"{cem.popsize} candidates x {tr.steps} steps = {total:,} control steps on "
+                    f"`{tr.scenario}`; the final mean and the best candidate are compared on "
+                    f"{tr.validation_episodes} validation episodes."
+                ]
+            ),
             f"- **Evaluation**: {ev.episodes} episodes x {ev.steps} steps ({ev.steps * cfg.sim.dt:g} s) "
             "per scenario, the same initial states and noise draws for every controller; metrics on the "
             "true state.",
@@ -628,7 +675,9 @@ def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
                 f"{vc.train.validation_every} generations on {vc.train.validation_episodes} validation "
                 "episodes, the best one kept."
             ]
-        if total < 10**6 or ev.steps < 2000 or ev.episodes < 20:
+        if baseline:
+            L += [""]
+        elif total < 10**6 or ev.steps < 2000 or ev.episodes < 20:
             L += [
                 "- **Budget**: reduced (the paper trains for 10^6 control steps and evaluates 2000-step "
                 "episodes); the numbers below are a smoke test, not the reproduction.",
@@ -802,10 +851,11 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
     cfg, _ = _load_run_config(run)
 
     ctrls = _order({c for p in metrics.values() for c in controllers_of(p)})
+    baseline = _baseline_facts(run)
     L = [
         _TITLE,
         "",
-        _PAPER
+        (_BASELINE_INTRO.format(algo=str(baseline.get("algorithm", "?")).upper()) if baseline else _PAPER)
         + "Controllers: "
         + ", ".join(map(_c, ctrls))
         + ". Scenarios: "
