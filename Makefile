@@ -53,6 +53,7 @@ bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/throughput.py --json runs/bench/throughput.json
 	$(BIN)/python benchmarks/train_speed.py --json runs/bench/train_speed.json
 	$(BIN)/python benchmarks/tuned_study.py --json runs/bench/tuned_study.json
+	$(BIN)/python benchmarks/cold_start.py --json runs/bench/cold_start.json
 
 # the optional extras, into .venv (`make install-rl` etc.). torch comes from PyTorch's CPU index
 # first: from PyPI alone, pip picks the CUDA build (several GB) on Linux x86_64.
