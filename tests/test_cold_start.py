@@ -28,8 +28,10 @@ state_derivative(v, np.zeros((2, 6)), np.zeros(6), np.zeros(6), current=np.zeros
 print(json.dumps({"cost": r.cost.tolist(), "V": r.V[:, -1].tolist(), "lmin": r.lmin_PQ[:, -1].tolist()}))
 """
 
-# kernels that one rollout legitimately compiles for two layouts (a C matrix and a 3x3 block of J)
-TWO_LAYOUTS = {"kinematics._rotation", "kinematics._rotation_trig"}
+# kernels legitimately compiled twice: for a C matrix and a 3x3 block of J (the rotation), and for
+# writable and read-only rows (the plant's acceleration: the loop's arrays and the broadcast inputs
+# of the floor's `state_derivative`)
+TWO_LAYOUTS = {"kinematics._rotation", "kinematics._rotation_trig", "dynamics._nu_dot", "dynamics._nu_dot_R"}
 
 
 def _run(cache: Path, parallel: bool) -> dict:
