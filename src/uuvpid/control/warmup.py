@@ -98,13 +98,6 @@ def _compile_control_and_plant() -> None:
     thruster_period(
         vk, a["eta"], a["nu"], a["omega"], a["omega_cmd"], a["current"], 0.05, 2, a["ws"], a["J"], a["R"]
     )
-    # the episode loop's own helpers (and numba's np.empty / np.zeros, compiled once per process)
-    from .closed_loop import _fill_diverged
-
-    logs = [np.zeros((1, 2, 6)), np.zeros((1, 2, 6)), np.zeros((1, 1, 6)), np.zeros((1, 1, 19))]
-    logs += [np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1))]
-    logs += [np.zeros((1, 1, 5)), np.zeros((1, 1, 2)), np.zeros((1, 1), np.bool_)]
-    _fill_diverged(1, 2, *logs, 0)
     # the plant's state derivative on a batch, as the floor calls it (one nu and tau broadcast
     # over the batch: read-only arrays, which numba compiles separately)
     from ..physics.dynamics import state_derivative
