@@ -8,8 +8,26 @@ from __future__ import annotations
 import numba
 import numpy as np
 import pytest
+from numba import types
+from numba.np.linalg import _LAPACK
 
-from uuvpid.control.eig import _eigvalsh_lapack, _eigvalsh_max, eigvalsh
+from uuvpid.control.eig import _eigvalsh_max, eigvalsh
+
+# LAPACK's symmetric eigenvalue driver (?syevd, through numba's helper), callable from compiled
+# code: the reference the compiled solver is held to (the path the kernels took before it)
+_XXXEVD = _LAPACK().numba_ez_xxxevd(types.float64)
+_KIND_D, _JOBZ_N, _UPLO_L = ord("d"), ord("N"), ord("L")
+
+
+@numba.njit(cache=False)
+def _eigvalsh_lapack(A, w):
+    """Eigenvalues of the exactly symmetric A (destroyed) into w; False for a non-finite A or a
+    failed LAPACK call (then w is NaN)."""
+    n = A.shape[0]
+    if not np.all(np.isfinite(A)) or _XXXEVD(_KIND_D, _JOBZ_N, _UPLO_L, n, A.ctypes, n, w.ctypes) != 0:
+        w[:] = np.nan
+        return False
+    return True
 
 
 @numba.njit(cache=False)

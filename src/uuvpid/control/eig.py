@@ -13,9 +13,8 @@ steps written out here take a fraction of that:
 
 Both are backward stable: each eigenvalue is that of A + E with ||E|| of order n u ||A||
 (u = 2^-53), the accuracy of LAPACK's ?syevd; the two differ by rounding only
-(tests/test_eig.py checks them against each other and against numpy on random, graded,
-clustered and degenerate matrices). `_eigvalsh_lapack` keeps LAPACK's driver callable from
-compiled code as the reference.
+(tests/test_eig.py checks them against LAPACK, called from compiled code as the kernels'
+reference, and against numpy, on random, graded, clustered and degenerate matrices).
 
 Every kernel here writes into the arrays it is given and allocates nothing.
 """
@@ -25,8 +24,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import types
-from numba.np.linalg import _LAPACK
 
 from .._jit import njit
 
@@ -255,26 +252,3 @@ def eigvalsh(a) -> np.ndarray:
     if n:
         _eigvalsh_many(flat, w)
     return w.reshape(lead + (n,))
-
-
-# LAPACK's symmetric eigenvalue driver (?syevd, through numba's helper), callable from compiled
-# code without the allocations of np.linalg.eigvalsh: the reference the tests hold the solver to.
-_XXXEVD = _LAPACK().numba_ez_xxxevd(types.float64)
-_KIND_D, _JOBZ_N, _UPLO_L = ord("d"), ord("N"), ord("L")
-
-
-@njit(nrt=False)
-def _eigvalsh_lapack(A, w):
-    """As `_eigvalsh`, by LAPACK (A must be exactly symmetric; destroyed); False on failure."""
-    n = A.shape[0]
-    for i in range(n):
-        for j in range(n):
-            if not math.isfinite(A[i, j]):
-                for k in range(n):
-                    w[k] = np.nan
-                return False
-    if _XXXEVD(_KIND_D, _JOBZ_N, _UPLO_L, n, A.ctypes, n, w.ctypes) != 0:
-        for k in range(n):
-            w[k] = np.nan
-        return False
-    return True
