@@ -39,6 +39,7 @@ from numba import prange
 from .._jit import ROLLOUT_PARALLEL_MIN, STEP_PARALLEL_MIN, njit, parallel_batch, run_in_threads
 from ..constants import CONTROL_DT, DEFAULT_SUBSTEPS, N_ACTION
 from ..physics.kernels import new_workspace as _new_workspace
+from ..physics.kernels import period_decays as _period_decays
 from ..physics.kernels import thruster_command as _command
 from ..physics.kernels import thruster_period as _thruster_period
 from ..physics.kernels import wrap_angle as _wrap
@@ -135,7 +136,7 @@ def _episode(
 ):
     """The T control steps of episode b from the initial state in ``scratch``; returns
     (cost, diverged state index d or -1). Writes the logs of episode b up to d."""
-    ws, J, R, gw, dJi, cw, v6, eta, nu, integral, omega, omega_cmd, action, vec, marg, J6 = scratch
+    ws, J, R, gw, dJi, cw, v6, eta, nu, integral, omega, omega_cmd, action, vec, marg, J6, decays = scratch
     eta_m, nu_m, tau, tau_thr, nud, z = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5]
     T = current.shape[1]
     lyap = ck.kind >= KIND_FIXED_GAINS
@@ -191,7 +192,7 @@ def _episode(
                 o_diag[b, k, 0] = np.nan
                 o_diag[b, k, 1] = np.nan
         _command(plant, tau, actuator[b, k], omega_cmd)
-        _thruster_period(plant, eta, nu, omega, omega_cmd, current[b, k], dt, n_sub, ws, J, R)
+        _thruster_period(plant, eta, nu, omega, omega_cmd, current[b, k], dt, n_sub, ws, J, R, decays)
         if not _state_ok(eta, nu):
             d = k + 1
             if log >= 1:  # this step's control came from a valid state
@@ -272,7 +273,9 @@ def _rollout(
             np.empty((6, 6)),  # 6-vectors: eta_m, nu_m, tau, tau_thr, nud, z
             np.empty(5),  # margins
             np.empty((6, 6)),  # J6
+            np.empty((2 * n_sub + 2, n_thr)),  # decays, below
         )
+        _period_decays(plant, dt, n_sub, scratch[16])
         ev = _new_eval_workspace()
         c, d = _episode(
             b,
@@ -603,7 +606,9 @@ def _loop_step_one(
         for i in range(6):
             tau_out[b, i] = tau[i]
         _command(plant, tau, actuator[b], omega_cmd)
-        _thruster_period(plant, eta[b], nu[b], omega[b], omega_cmd, current[b], dt, n_sub, ws, J, R)
+        decays = np.empty((2 * n_sub + 2, omega.shape[1]))
+        _period_decays(plant, dt, n_sub, decays)
+        _thruster_period(plant, eta[b], nu[b], omega[b], omega_cmd, current[b], dt, n_sub, ws, J, R, decays)
         if not _state_ok(eta[b], nu[b]):
             dstep[b] = k + 1
             for i in range(6):

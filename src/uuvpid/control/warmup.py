@@ -55,6 +55,7 @@ def _dummy_loop_state(n_thr: int) -> dict:
         action=np.zeros(N_ACTION),
         marg=np.zeros(5),
         J6=np.zeros((6, 6)),
+        decays=np.zeros((6, n_thr)),
         diag=np.zeros((1, 1, 2))[0, 0],
         sensor_next=sensor[0, 1],
         actuator=np.zeros((1, 1, n_thr))[0, 0],
@@ -82,7 +83,7 @@ def compile_metrics() -> None:
 def _compile_control_and_plant() -> None:
     """Compile the control law and the plant's period for the closed loop's signatures (this
     process's half)."""
-    from ..physics.kernels import thruster_command, thruster_period
+    from ..physics.kernels import period_decays, thruster_command, thruster_period
     from ..physics.vehicle import load_vehicle
     from .controllers import LyapunovPID, _control
 
@@ -95,9 +96,11 @@ def _compile_control_and_plant() -> None:
         vec[2],
     )  # fmt: skip
     thruster_command(vk, vec[2], a["actuator"], a["omega_cmd"])
+    period_decays(vk, 0.05, 2, a["decays"])
     thruster_period(
-        vk, a["eta"], a["nu"], a["omega"], a["omega_cmd"], a["current"], 0.05, 2, a["ws"], a["J"], a["R"]
-    )
+        vk, a["eta"], a["nu"], a["omega"], a["omega_cmd"], a["current"], 0.05, 2, a["ws"], a["J"], a["R"],
+        a["decays"],
+    )  # fmt: skip
     # the plant's state derivative on a batch, as the floor calls it (one nu and tau broadcast
     # over the batch: read-only arrays, which numba compiles separately)
     from ..physics.dynamics import state_derivative

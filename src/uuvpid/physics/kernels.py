@@ -20,9 +20,12 @@ thruster_command(vk, tau,  rotor set-points (n,) from a commanded wrench, alloca
 thruster_wrench(vk, w0,    body wrench of the thrusters t seconds after the set-point
   w_cmd, t, tau)
 new_workspace()            scratch arrays (17, 6), (6, 6), (3, 3) for thruster_period
+period_decays(vk, dt,      the rotor lag's decay exp(-t/T_i) (2 n_sub + 2, n) at the times a
+  n_sub, out)                control period evaluates it, into out (once per episode)
 thruster_period(vk, eta,   advance (eta, nu, omega) in place over one control period (RK4 substeps,
-  nu, omega, omega_cmd,      docs/vehicle_model.md §10)
-  v_c, dt, n_sub, ws, J, R)
+  nu, omega, omega_cmd,      docs/vehicle_model.md §10); decays from period_decays
+  v_c, dt, n_sub, ws, J,
+  R, decays)
 =========================  ========================================================================
 """
 
@@ -36,6 +39,7 @@ from .kinematics import _jacobian_inv as jacobian_inv
 from .kinematics import _jacobian_inv_derivatives as jacobian_inv_derivatives
 from .kinematics import _wrap as wrap_angle
 from .simulator import _new_workspace as new_workspace
+from .simulator import _period_decays as period_decays
 from .simulator import _thruster_period as thruster_period
 from .thrusters import _command as thruster_command
 from .thrusters import _wrench as thruster_wrench
@@ -47,6 +51,7 @@ __all__ = [
     "jacobian_inv_derivatives",
     "new_workspace",
     "nu_dot",
+    "period_decays",
     "restoring",
     "thruster_command",
     "thruster_period",

@@ -26,7 +26,7 @@ from ..constants import CONTROL_DT, DEFAULT_SUBSTEPS
 from .dynamics import _rhs
 from .kinematics import as_batch, broadcast, check_pose
 from .scenarios import Episodes, Scenario
-from .thrusters import _command, _lag, _wrench
+from .thrusters import _command, _decay, _lag_decayed, _wrench_decayed
 from .vehicle import VehicleLike, load_vehicle
 
 __all__ = [
@@ -65,41 +65,67 @@ def _rk4(vk, eta, nu, tau0, tauh, tau1, v_c, h, ws, J, R):
 
 
 @njit(nrt=False)
-def _thruster_period(vk, eta, nu, omega, omega_cmd, v_c, dt, n_sub, ws, J, R):
-    """Advance (eta, nu, omega) in place over one control period with rotor set-points omega_cmd."""
+def _period_decays(vk, dt, n_sub, out):
+    """The rotor lag's decay exp(-t / T_i) into out (2 n_sub + 2, n) at every time a control
+    period evaluates it: t = 0, then (s + 1/2) h and (s + 1) h for each RK4 substep s, then dt
+    (h = dt / n_sub). They depend on the vehicle and the period only: computed once per episode,
+    they spare 2 n_sub + 2 exponentials per thruster at every step."""
     h = dt / n_sub
-    tau0, tauh, t0 = ws[10], ws[11], ws[16]  # rows _rk4 leaves alone
-    _wrench(vk, omega, omega_cmd, 0.0, t0)
-    for s in range(n_sub):
-        for i in range(6):
-            tau0[i] = t0[i]
-        _wrench(vk, omega, omega_cmd, (s + 0.5) * h, tauh)
-        _wrench(vk, omega, omega_cmd, (s + 1.0) * h, t0)
-        _rk4(vk, eta, nu, tau0, tauh, t0, v_c, h, ws, J, R)
-    _lag(vk, omega, omega_cmd, dt)
+    for i in range(out.shape[1]):
+        out[0, i] = _decay(vk, i, 0.0)
+        for s in range(n_sub):
+            out[1 + 2 * s, i] = _decay(vk, i, (s + 0.5) * h)
+            out[2 + 2 * s, i] = _decay(vk, i, (s + 1.0) * h)
+        out[2 * n_sub + 1, i] = _decay(vk, i, dt)
 
 
 @njit
-def _step_one(b, vk, eta, nu, omega, tau_cmd, f_noise, v_c, dt, n_sub):
+def _new_decays(vk, dt, n_sub):
+    """`_period_decays` in a new array."""
+    out = np.empty((2 * n_sub + 2, vk.allocation.shape[1]))
+    _period_decays(vk, dt, n_sub, out)
+    return out
+
+
+@njit(nrt=False)
+def _thruster_period(vk, eta, nu, omega, omega_cmd, v_c, dt, n_sub, ws, J, R, decays):
+    """Advance (eta, nu, omega) in place over one control period with rotor set-points omega_cmd;
+    ``decays`` is `_period_decays` of (vk, dt, n_sub)."""
+    h = dt / n_sub
+    tau0, tauh, t0 = ws[10], ws[11], ws[16]  # rows _rk4 leaves alone
+    _wrench_decayed(vk, omega, omega_cmd, decays[0], t0)
+    for s in range(n_sub):
+        for i in range(6):
+            tau0[i] = t0[i]
+        _wrench_decayed(vk, omega, omega_cmd, decays[1 + 2 * s], tauh)
+        _wrench_decayed(vk, omega, omega_cmd, decays[2 + 2 * s], t0)
+        _rk4(vk, eta, nu, tau0, tauh, t0, v_c, h, ws, J, R)
+    _lag_decayed(omega, omega_cmd, decays[2 * n_sub + 1])
+
+
+@njit
+def _step_one(b, vk, eta, nu, omega, tau_cmd, f_noise, v_c, dt, n_sub, decays):
     """Vehicle b of `_step_batch` (the body shared by its parallel and its serial entry point)."""
     ws, J, R = _new_workspace()
     omega_cmd = np.empty(omega.shape[1])
     _command(vk, tau_cmd[b], f_noise[b], omega_cmd)
-    _thruster_period(vk, eta[b], nu[b], omega[b], omega_cmd, v_c[b], dt, n_sub, ws, J, R)
+    _thruster_period(vk, eta[b], nu[b], omega[b], omega_cmd, v_c[b], dt, n_sub, ws, J, R, decays)
 
 
 @njit(parallel=True)
 def _step_batch(vk, eta, nu, omega, tau_cmd, f_noise, v_c, dt, n_sub):
     """Allocate, saturate and integrate one control period for each of B vehicles (in place)."""
+    decays = _new_decays(vk, dt, n_sub)
     for b in prange(eta.shape[0]):
-        _step_one(b, vk, eta, nu, omega, tau_cmd, f_noise, v_c, dt, n_sub)
+        _step_one(b, vk, eta, nu, omega, tau_cmd, f_noise, v_c, dt, n_sub, decays)
 
 
 @njit
 def _step_batch_serial(vk, eta, nu, omega, tau_cmd, f_noise, v_c, dt, n_sub):
     """`_step_batch` on the calling thread, for small batches (docs/architecture.md §7)."""
+    decays = _new_decays(vk, dt, n_sub)
     for b in range(eta.shape[0]):
-        _step_one(b, vk, eta, nu, omega, tau_cmd, f_noise, v_c, dt, n_sub)
+        _step_one(b, vk, eta, nu, omega, tau_cmd, f_noise, v_c, dt, n_sub, decays)
 
 
 @njit

@@ -65,9 +65,15 @@ def _thrust(vk, i, w):
 
 
 @njit(nrt=False, inline="always")
-def _lagged(vk, i, w0, w_cmd, t):
-    """Rotor speed of thruster i t seconds after the set-point w_cmd was applied at speed w0."""
-    return w_cmd + (w0 - w_cmd) * math.exp(-t / vk.time_constant[i])
+def _lagged_by(w0, w_cmd, decay):
+    """Rotor speed from w0 towards the set-point w_cmd once the lag has decayed to ``decay``."""
+    return w_cmd + (w0 - w_cmd) * decay
+
+
+@njit(nrt=False, inline="always")
+def _decay(vk, i, t):
+    """exp(-t / T_i): what remains of thruster i's speed error t seconds after a set-point."""
+    return math.exp(-t / vk.time_constant[i])
 
 
 @njit(nrt=False)
@@ -77,22 +83,37 @@ def _command(vk, tau_cmd, f_noise, omega_cmd):
         omega_cmd[i] = _rotor_speed(vk, i, _force_command(vk, tau_cmd, f_noise[i], i))
 
 
+@njit(nrt=False, inline="always")
+def _add_thrust(vk, i, w, tau):
+    """tau (6,) += the body wrench of thruster i at rotor speed w."""
+    f = _thrust(vk, i, w)
+    for j in range(6):
+        tau[j] += vk.allocation[j, i] * f
+
+
 @njit(nrt=False)
 def _wrench(vk, omega0, omega_cmd, t, tau):
     """Thruster body wrench (6,) into tau at time t after the set-point omega_cmd was applied."""
     for j in range(6):
         tau[j] = 0.0
     for i in range(omega0.shape[0]):
-        f = _thrust(vk, i, _lagged(vk, i, omega0[i], omega_cmd[i], t))
-        for j in range(6):
-            tau[j] += vk.allocation[j, i] * f
+        _add_thrust(vk, i, _lagged_by(omega0[i], omega_cmd[i], _decay(vk, i, t)), tau)
 
 
 @njit(nrt=False)
-def _lag(vk, omega, omega_cmd, t):
-    """Advance the rotor speeds (n,) in place by t seconds of first-order lag (exact)."""
+def _wrench_decayed(vk, omega0, omega_cmd, decay, tau):
+    """As `_wrench`, with the lag's decay exp(-t / T_i) (n,) at that time given."""
+    for j in range(6):
+        tau[j] = 0.0
+    for i in range(omega0.shape[0]):
+        _add_thrust(vk, i, _lagged_by(omega0[i], omega_cmd[i], decay[i]), tau)
+
+
+@njit(nrt=False)
+def _lag_decayed(omega, omega_cmd, decay):
+    """Advance the rotor speeds (n,) in place by a lag whose decay (n,) is given (exact)."""
     for i in range(omega.shape[0]):
-        omega[i] = _lagged(vk, i, omega[i], omega_cmd[i], t)
+        omega[i] = _lagged_by(omega[i], omega_cmd[i], decay[i])
 
 
 # ---------------------------------------------------------------------------------------------
