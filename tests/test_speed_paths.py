@@ -8,7 +8,11 @@
   largest eigenvalue comes from the compiled eigensolver instead of LAPACK (docs/lyapunov.md
   §10); LAPACK's path is kept here as the reference, and the gains and alpha agree with it to
   1e-12 relative;
-- the kernels the closed loop runs are compiled for one signature each in a rollout.
+- the kernels the closed loop runs are compiled for one signature each in a rollout;
+- two bit-identical rewrites keep their former code here as the reference: the network's layers
+  on transposed weights (the plain row-major product in Python floats) and the rotor lag's decays
+  computed once per episode (the per-stage exponentials);
+- the guided slices that balance a rollout's threads cover the batch.
 """
 
 from __future__ import annotations
@@ -152,3 +156,116 @@ def test_rollout_is_deterministic_across_thread_counts(rexrov2, log):
     if log == 2:
         assert np.array_equal(a.margins, b.margins, equal_nan=True)
         assert np.array_equal(a.lmin_PQ, b.lmin_PQ, equal_nan=True)
+
+
+def _plain_mlp(w, x):
+    """The policy network in plain Python floats, each output summed b_i + W_i0 x_0 + ... in
+    order (the rounding the compiled layers must reproduce bit for bit)."""
+    import math
+
+    from uuvpid.control.policy import unflatten
+
+    W1, b1, W2, b2, Wm, bm, Ws, bs = (np.asarray(p).tolist() for p in unflatten(w))
+
+    def layer(W, b, v):
+        out = []
+        for i in range(len(b)):
+            s = b[i]
+            for j in range(len(v)):
+                s += W[i][j] * v[j]
+            out.append(s)
+        return out
+
+    def sigmoid(z):
+        e = math.exp(-abs(z))
+        return (1.0 if z >= 0.0 else e) / (1.0 + e)
+
+    h1 = [sigmoid(z) for z in layer(W1, b1, list(x))]
+    h2 = [sigmoid(z) for z in layer(W2, b2, h1)]
+    mu = layer(Wm, bm, h2)
+    sigma = [math.log1p(math.exp(-abs(z))) + max(z, 0.0) + 1e-6 for z in layer(Ws, bs, h2)]
+    return np.array(mu), np.array(sigma)
+
+
+def test_compiled_layers_round_as_the_plain_row_major_product():
+    """The compiled network reads transposed weights (`policy.kernel_weights`) so that a layer
+    vectorises across outputs; the sums keep their order, so mu and sigma are bit for bit those
+    of the plain product."""
+    from uuvpid.control.policy import _KERNEL_ORDER, N_WEIGHTS, forward, kernel_weights
+
+    assert np.array_equal(np.sort(_KERNEL_ORDER), np.arange(N_WEIGHTS))  # a permutation
+    rng = np.random.default_rng(7)
+    w = rng.standard_normal(N_WEIGHTS)
+    kw = kernel_weights(w)
+    assert kw[0] == w[0] and kw[1] == w[18]  # W1[0, 0], then W1[1, 0]: column 0 first
+    for _ in range(20):
+        x = rng.normal(0.0, 3.0, 18)
+        mu, sigma = forward(w, x)
+        mu_ref, sigma_ref = _plain_mlp(w, x)
+        assert np.array_equal(mu, mu_ref)
+        assert np.array_equal(sigma, sigma_ref)
+
+
+def test_precomputed_rotor_decays_give_the_per_stage_exponentials():
+    """`_thruster_period` takes exp(-t/T_i) at a period's stage times from `_period_decays`
+    (once per episode) instead of computing them at every stage: the reference below is the
+    former per-stage code (`_wrench` at t, the lag by exp(-dt/T_i)); states agree bit for bit."""
+    import math
+
+    from uuvpid._jit import njit
+    from uuvpid.physics.simulator import _new_decays, _new_workspace, _rk4, _thruster_period
+    from uuvpid.physics.thrusters import _command, _wrench
+    from uuvpid.physics.vehicle import load_vehicle
+
+    @njit(cache=False)
+    def per_stage_period(vk, eta, nu, omega, omega_cmd, v_c, dt, n_sub):
+        ws, J, R = _new_workspace()
+        h = dt / n_sub
+        tau0, tauh, t0 = ws[10], ws[11], ws[16]
+        _wrench(vk, omega, omega_cmd, 0.0, t0)
+        for s in range(n_sub):
+            for i in range(6):
+                tau0[i] = t0[i]
+            _wrench(vk, omega, omega_cmd, (s + 0.5) * h, tauh)
+            _wrench(vk, omega, omega_cmd, (s + 1.0) * h, t0)
+            _rk4(vk, eta, nu, tau0, tauh, t0, v_c, h, ws, J, R)
+        for i in range(omega.shape[0]):
+            omega[i] = omega_cmd[i] + (omega[i] - omega_cmd[i]) * math.exp(-dt / vk.time_constant[i])
+
+    @njit(cache=False)
+    def decayed_period(vk, eta, nu, omega, omega_cmd, v_c, dt, n_sub):
+        ws, J, R = _new_workspace()
+        _thruster_period(vk, eta, nu, omega, omega_cmd, v_c, dt, n_sub, ws, J, R, _new_decays(vk, dt, n_sub))
+
+    rng = np.random.default_rng(11)
+    for name in ("rexrov2", "bluerov2-heavy"):
+        vk = load_vehicle(name).kernel()
+        n = vk.allocation.shape[1]
+        for trial in range(30):
+            dt, n_sub = (0.05, 2) if trial < 20 else (float(rng.uniform(0.01, 0.2)), int(rng.integers(1, 6)))
+            eta = np.concatenate([rng.normal(0, 2, 3), rng.normal(0, 0.3, 3)])
+            nu = rng.normal(0, 0.5, 6)
+            omega = rng.normal(0, 50, n)
+            omega_cmd = np.empty(n)
+            _command(vk, rng.normal(0, 300, 6), np.zeros(n), omega_cmd)
+            v_c = rng.normal(0, 0.3, 3)
+            a = (eta.copy(), nu.copy(), omega.copy())
+            b = (eta.copy(), nu.copy(), omega.copy())
+            per_stage_period(vk, *a, omega_cmd, v_c, dt, n_sub)
+            decayed_period(vk, *b, omega_cmd, v_c, dt, n_sub)
+            for x, y in zip(a, b):
+                assert np.array_equal(x, y)
+
+
+def test_guided_slices_cover_the_batch_and_end_in_single_rows():
+    from uuvpid._jit import guided_slices
+
+    for batch in (1, 2, 3, 7, 25, 26, 100, 1000):
+        for threads in (1, 2, 3, 8):
+            s = guided_slices(batch, threads)
+            assert s[0][0] == 0 and s[-1][1] == batch
+            assert all(a[1] == b[0] for a, b in zip(s, s[1:]))  # contiguous, in order
+            sizes = [hi - lo for lo, hi in s]
+            assert min(sizes) >= 1 and sizes == sorted(sizes, reverse=True)
+            assert sizes[-1] == 1
+    assert [hi - lo for lo, hi in guided_slices(25, 2)] == [7, 5, 4, 3, 2, 1, 1, 1, 1]

@@ -88,9 +88,7 @@ STEP_PARALLEL_MIN = 8
 
 
 _POOL: tuple[int, int, ThreadPoolExecutor] | None = None  # (pid, threads, pool)
-CHUNKS_PER_THREAD = (
-    1  # slices per thread (more even out episodes of unequal cost, but each call costs ~0.3 ms)
-)
+GUIDED_DIVISOR = 2  # a slice takes 1 / (GUIDED_DIVISOR x threads) of the rows still to hand out
 
 
 def _thread_pool(threads: int) -> ThreadPoolExecutor:
@@ -102,22 +100,35 @@ def _thread_pool(threads: int) -> ThreadPoolExecutor:
     return _POOL[2]
 
 
+def guided_slices(batch: int, threads: int) -> list[tuple[int, int]]:
+    """Contiguous slices (lo, hi) covering range(batch), shrinking towards one row.
+
+    Each takes ceil(remaining / (GUIDED_DIVISOR threads)) rows: the first slices are large (few
+    calls), the last single rows, so the threads finish within about one row of each other even
+    when rows cost unequal time (an episode that diverges stops early)."""
+    out, lo = [], 0
+    while lo < batch:
+        n = max(1, -(-(batch - lo) // (GUIDED_DIVISOR * threads)))
+        out.append((lo, lo + n))
+        lo += n
+    return out
+
+
 def run_in_threads(run: Callable[[int, int], None], batch: int, minimum: int) -> None:
     """Call ``run(lo, hi)`` on contiguous slices covering range(batch), in threads.
 
     For kernels compiled with ``nogil=True`` that treat each row independently (the split
-    changes no bit): up to ``NUMBA_NUM_THREADS`` threads, `CHUNKS_PER_THREAD` slices each, from
-    ``minimum`` rows on (`parallel_batch`); below, one call on the calling thread. Exceptions
-    propagate. Threads from Python rather than numba's ``prange`` spare the parallel
-    compilation (about 10 s of a cold start) and numba's threading layer.
+    changes no bit): up to ``NUMBA_NUM_THREADS`` threads take the `guided_slices` in order as
+    they become free, from ``minimum`` rows on (`parallel_batch`); below, one call on the calling
+    thread. Exceptions propagate. Threads from Python rather than numba's ``prange`` spare the
+    parallel compilation (about 10 s of a cold start) and numba's threading layer.
     """
     threads = min(int(numba.config.NUMBA_NUM_THREADS), batch)  # type: ignore[attr-defined]
     if batch < minimum or threads <= 1:
         run(0, batch)
         return
-    n = min(batch, threads * CHUNKS_PER_THREAD)
-    edges = [round(i * batch / n) for i in range(n + 1)]
-    for f in [_thread_pool(threads).submit(run, lo, hi) for lo, hi in zip(edges[:-1], edges[1:])]:
+    pool = _thread_pool(threads)
+    for f in [pool.submit(run, lo, hi) for lo, hi in guided_slices(batch, threads)]:
         f.result()
 
 

@@ -39,7 +39,7 @@ from .lyapunov import (
     _gains,
     naive_matrices,
 )
-from .policy import DEFAULT_INPUT_SCALE, N_IN, N_WEIGHTS, _forward, _softplus
+from .policy import DEFAULT_INPUT_SCALE, N_IN, N_WEIGHTS, _forward, _softplus, kernel_weights
 
 __all__ = [
     "ActionPID",
@@ -67,7 +67,7 @@ class ControllerKernel(NamedTuple):
     fixed_params_positive: bool  # the paper check for fixed M_i: eig(M_i) > 0 and eps > 0
     P: np.ndarray  # (6, 6)
     P_inv: np.ndarray
-    weights: np.ndarray  # (n_policies, 2918)
+    weights: np.ndarray  # (n_policies, 2918) in `policy.kernel_weights` order; constant: (n, 19)
     member: np.ndarray  # (B,) int64: the policy row each vehicle uses
     alpha_mode: int
     positive_actions: bool
@@ -233,7 +233,7 @@ class LBPolicy:
             batch,
             P=P,
             P_inv=np.linalg.inv(P),
-            weights=w,
+            weights=kernel_weights(w),  # the compiled network's order
             member=m,
             alpha_mode=ALPHA_MODES[self.alpha_mode],
             positive_actions=bool(self.positive_actions or self.certified),

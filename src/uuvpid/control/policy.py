@@ -8,6 +8,11 @@ docs/training_and_evaluation.md §1).
 
 Flat order (2918 weights): W1 (32x18, row-major), b1, W2 (32x32), b2, W_mu (19x32), b_mu,
 W_sigma (19x32), b_sigma. The action a = [Lambda1 (kd), Lambda2 (ki), Lambda3 (kp), eps].
+
+The compiled network reads the weights in its own order (`kernel_weights`): each W transposed, so
+that the weights one input feeds to all outputs are contiguous and the layer vectorises across
+outputs; each output still sums b_i + W_i0 x_0 + W_i1 x_1 + ... in that order, so the rounding is
+that of the plain row-major product, bit for bit.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ __all__ = [
     "forward",
     "unflatten",
     "flatten",
+    "kernel_weights",
     "sample_actions",
 ]
 
@@ -73,48 +79,49 @@ def _softplus(x):
     return math.log1p(math.exp(-abs(x))) + max(x, 0.0)
 
 
+def _kernel_order() -> np.ndarray:
+    """Indices (2918,) into the flat order giving the kernel's order (module docstring)."""
+    idx, i = [], 0
+    for shape in _SHAPES:
+        n = int(np.prod(shape))
+        block = np.arange(i, i + n)
+        idx.append(block.reshape(shape).T.ravel() if len(shape) == 2 else block)
+        i += n
+    return np.concatenate(idx)
+
+
+_KERNEL_ORDER = _kernel_order()
+
+
+def kernel_weights(w) -> np.ndarray:
+    """Flat weights (..., 2918) in the order the compiled network reads (module docstring)."""
+    return np.ascontiguousarray(np.asarray(w, dtype=float)[..., _KERNEL_ORDER])
+
+
 @njit(nrt=False)
 def _affine(w, x, y):
-    """y = W x + b (n_out,) for x (n_in,), W (n_out, n_in) row-major at w[0:], then b (n_out,).
+    """y = W x + b (n_out,) for x (n_in,), W^T (n_in, n_out) row-major at w[0:], then b (n_out,).
 
-    Eight outputs at a time, each in its own accumulator: eight independent chains of adds keep
-    the core busy where one dot product after another waits on each add. Each y_i still sums
-    b_i + W_i0 x_0 + W_i1 x_1 + ... in this order, so the rounding is that of a plain dot product.
+    Column by column: y += W[:, j] x_j over contiguous weights, a loop LLVM vectorises across
+    the outputs; each y_i sums b_i + W_i0 x_0 + W_i1 x_1 + ... in this order (no reassociation).
     """
     # sizes from the arrays, offsets relative to w: integer constants in the call would compile
     # one specialisation per layer
     n_in, n_out = x.shape[0], y.shape[0]
-    o = 0
     ob = n_in * n_out
-    i0 = 0
-    while i0 + 8 <= n_out:
-        r0 = o + i0 * n_in
-        s0, s1, s2, s3 = w[ob + i0], w[ob + i0 + 1], w[ob + i0 + 2], w[ob + i0 + 3]
-        s4, s5, s6, s7 = w[ob + i0 + 4], w[ob + i0 + 5], w[ob + i0 + 6], w[ob + i0 + 7]
-        for j in range(n_in):
-            xj = x[j]
-            r = r0 + j
-            s0 += w[r] * xj
-            s1 += w[r + n_in] * xj
-            s2 += w[r + 2 * n_in] * xj
-            s3 += w[r + 3 * n_in] * xj
-            s4 += w[r + 4 * n_in] * xj
-            s5 += w[r + 5 * n_in] * xj
-            s6 += w[r + 6 * n_in] * xj
-            s7 += w[r + 7 * n_in] * xj
-        y[i0], y[i0 + 1], y[i0 + 2], y[i0 + 3] = s0, s1, s2, s3
-        y[i0 + 4], y[i0 + 5], y[i0 + 6], y[i0 + 7] = s4, s5, s6, s7
-        i0 += 8
-    for i in range(i0, n_out):
-        s = w[ob + i]
-        for j in range(n_in):
-            s += w[o + i * n_in + j] * x[j]
-        y[i] = s
+    for i in range(n_out):
+        y[i] = w[ob + i]
+    for j in range(n_in):
+        xj = x[j]
+        r = j * n_out
+        for i in range(n_out):
+            y[i] += w[r + i] * xj
 
 
 @njit(nrt=False)
 def _forward(w, x, mu, sigma, h):
-    """Policy heads mu, sigma (19,) for input x (18,) and flat weights w; h (2, 32) is scratch."""
+    """Policy heads mu, sigma (19,) for input x (18,) and flat weights w in the kernel's order
+    (`kernel_weights`); h (2, 32) is scratch."""
     h1, h2 = h[0], h[1]
     _affine(w, x, h1)
     for i in range(N_HIDDEN):
@@ -155,7 +162,7 @@ def forward(weights, x) -> tuple[np.ndarray, np.ndarray]:
     w = np.asarray(weights, dtype=float)
     if w.shape[-1] != N_WEIGHTS:
         raise ValueError(f"weights: expected shape (..., {N_WEIGHTS}), got {w.shape}")
-    wb = np.ascontiguousarray(np.broadcast_to(w, lead + (N_WEIGHTS,)).reshape(-1, N_WEIGHTS))
+    wb = kernel_weights(np.broadcast_to(w, lead + (N_WEIGHTS,)).reshape(-1, N_WEIGHTS))
     mu = np.empty((xb.shape[0], N_OUT))
     sigma = np.empty_like(mu)
     _forward_many(wb, xb, mu, sigma)

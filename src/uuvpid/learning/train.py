@@ -36,6 +36,7 @@ import json
 import math
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -425,54 +426,63 @@ def train(
         unit="epoch",
         leave=False,
     )
-    for epoch in range(len(rows) + 1, epochs + 1):
-        if opt.stop():
-            break
-        X = opt.ask()
+
+    def episodes(epoch: int) -> Episodes:
         rng = _episode_rng(ep_ss, 0 if tr.fixed_episodes else epoch)
         if tr.common_random_numbers:  # one draw of K episodes, shared by every candidate
             # N copies of the K episodes one after another: candidate n (member = row // K) runs
             # rows n K .. n K + K - 1, i.e. exactly the K episodes, in the same order as every other
-            ep = _stack_episodes(draw_episodes(config, K, rng, plant), N)
-        else:
-            ep = draw_episodes(config, N * K, rng, plant, per_candidate=K)
-        res = rollout(
-            plant,
-            space.build(X, variant).kernel(N * K, member),
-            ep,
-            model=model,
-            log=0,
-            dt=config.sim.dt,
-            substeps=config.sim.substeps,
-        )
-        c = np.where(np.isfinite(res.cost), res.cost, np.inf)
-        cost = c if K == 1 else c.reshape(N, K).mean(axis=1)
-        if not np.any(np.isfinite(cost)):  # nothing to rank: the set-up, not the search, is broken
-            raise ValueError(
-                f"training {variant}: every candidate of epoch {epoch} failed (cost inf "
-                "or NaN): the closed loop diverges for all of them; check [sim], the "
-                "scenarios and the vehicles"
+            return _stack_episodes(draw_episodes(config, K, rng, plant), N)
+        return draw_episodes(config, N * K, rng, plant, per_candidate=K)
+
+    # The next epoch's episodes are drawn in a thread while this one ranks its candidates and
+    # asks for the next ones: both cores run the kernels during a rollout, one core the optimiser
+    # between rollouts. Each epoch has its own stream, so the order of the draws changes no bit.
+    drawer = ThreadPoolExecutor(1, thread_name_prefix="uuvpid-episodes")
+    first = len(rows) + 1
+    next_episodes = drawer.submit(episodes, first) if first <= epochs else None
+    try:
+        for epoch in range(first, epochs + 1):
+            if opt.stop():
+                break
+            X = opt.ask()
+            kernel = space.build(X, variant).kernel(N * K, member)
+            assert next_episodes is not None
+            ep = next_episodes.result()
+            res = rollout(
+                plant, kernel, ep, model=model, log=0, dt=config.sim.dt, substeps=config.sim.substeps
             )
-        opt.tell(X, cost)
-        elite = np.sort(cost)[:n_elites]
-        vcost = None  # an empty cell: not scored at this epoch
-        if every and (epoch % every == 0 or epoch == tr.epochs):  # an interruption scores nothing extra
-            best, vcost = score(epoch, best)
-        rows.append(
-            {
-                "epoch": epoch,
-                "best_cost": float(cost.min()),
-                "elite_mean_cost": float(elite.mean()),
-                "population_mean_cost": float(np.mean(cost)),
-                "validation_cost": vcost,
-                "wall_s": round(time.perf_counter() - t0, 4),
-            }
-        )
-        if out is not None:
-            _write_log(out / "train_log.csv", rows)
-            _save_checkpoint(out / "checkpoint.npz", opt, key, rows[-1]["wall_s"], rows, best)
-        bar.update(1)
-        bar.set_postfix(best=f"{rows[-1]['best_cost']:.3g}", elite=f"{rows[-1]['elite_mean_cost']:.3g}")
+            next_episodes = drawer.submit(episodes, epoch + 1) if epoch < epochs else None
+            c = np.where(np.isfinite(res.cost), res.cost, np.inf)
+            cost = c if K == 1 else c.reshape(N, K).mean(axis=1)
+            if not np.any(np.isfinite(cost)):  # nothing to rank: the set-up, not the search, is broken
+                raise ValueError(
+                    f"training {variant}: every candidate of epoch {epoch} failed (cost inf "
+                    "or NaN): the closed loop diverges for all of them; check [sim], the "
+                    "scenarios and the vehicles"
+                )
+            opt.tell(X, cost)
+            elite = np.sort(cost)[:n_elites]
+            vcost = None  # an empty cell: not scored at this epoch
+            if every and (epoch % every == 0 or epoch == tr.epochs):  # an interruption scores nothing extra
+                best, vcost = score(epoch, best)
+            rows.append(
+                {
+                    "epoch": epoch,
+                    "best_cost": float(cost.min()),
+                    "elite_mean_cost": float(elite.mean()),
+                    "population_mean_cost": float(np.mean(cost)),
+                    "validation_cost": vcost,
+                    "wall_s": round(time.perf_counter() - t0, 4),
+                }
+            )
+            if out is not None:
+                _write_log(out / "train_log.csv", rows)
+                _save_checkpoint(out / "checkpoint.npz", opt, key, rows[-1]["wall_s"], rows, best)
+            bar.update(1)
+            bar.set_postfix(best=f"{rows[-1]['best_cost']:.3g}", elite=f"{rows[-1]['elite_mean_cost']:.3g}")
+    finally:
+        drawer.shutdown(wait=True, cancel_futures=True)
     bar.close()
     if every:
         if rows and rows[-1]["validation_cost"] is None:  # stopped early: score the last mean
