@@ -229,6 +229,7 @@ def test_workspace_slots_are_named_and_distinct():
         "GW_X",
         "GW_J",
         "GW_VEC",
+        "GW_B",
     ]
     slots = [getattr(lyapunov, n) for n in names]
     assert sorted(slots) == list(range(lyapunov.N_GW))

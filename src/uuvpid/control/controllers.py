@@ -341,17 +341,17 @@ class ActionPID:
 
 
 @njit(nrt=False)
-def _jinv_T_M_nu(M, eta, nu, gw, out):
-    """p = J^-T M nu into out[:6]; writes J^-1 into gw[GW_JINV]."""
-    Ji = gw[GW_JINV]
-    _jacobian_inv(eta, Ji)
+def _jinv_T_M_nu(M, nu, Ji, mn, out):
+    """p = J^-T M nu into out[:6] from Ji = J^-1(eta) (6, 6); mn (6,) is scratch (M nu)."""
+    for j in range(6):
+        s = 0.0
+        for k in range(6):
+            s += M[j, k] * nu[k]
+        mn[j] = s
     for i in range(6):
         s = 0.0
         for j in range(6):
-            mn = 0.0
-            for k in range(6):
-                mn += M[j, k] * nu[k]
-            s += Ji[j, i] * mn
+            s += Ji[j, i] * mn[j]
         out[i] = s
 
 
@@ -385,6 +385,7 @@ def _control(ck, vm, b, eta, nu, integral, xi, dt, gw, dJi, cw, action, tau):
         for i in range(6):
             u[i] = ck.kp_diag[i] * e[i] - ck.kd_diag[i] * ed[i]
     else:
+        _jacobian_inv(eta, gw[GW_JINV])  # once: the policy's input and the gain map use it
         if ck.kind == KIND_FIXED_GAINS:
             for k in range(3):  # element by element: an array copy would allocate
                 for i in range(6):
@@ -398,7 +399,7 @@ def _control(ck, vm, b, eta, nu, integral, xi, dt, gw, dJi, cw, action, tau):
             if ck.kind == KIND_POLICY:
                 # policy input x = [p, eta, I], p = J^-T M nu
                 x, mu, sig = cw[1, :N_IN], cw[2, :N_ACTION], cw[3, :N_ACTION]
-                _jinv_T_M_nu(vm.M, eta, nu, gw, x)
+                _jinv_T_M_nu(vm.M, nu, gw[GW_JINV], cw[4, :6], x)
                 for i in range(6):
                     x[6 + i] = eta[i]
                     x[12 + i] = integral[i]
@@ -420,14 +421,13 @@ def _control(ck, vm, b, eta, nu, integral, xi, dt, gw, dJi, cw, action, tau):
             for k in range(3):
                 _fill_from_lambda(ck.P, ck.P_inv, action[6 * k : 6 * k + 6], gw[GW_M1 + k])
             eps = action[N_ACTION - 1]
-        alpha = _gains(vm.M, eta, gw, dJi, eps, ck.alpha_mode)
+        alpha = _gains(vm.M, eta, gw, dJi, eps, ck.alpha_mode, True)
         kd, ki, kp = gw[GW_KD], gw[GW_KI], gw[GW_KP]
         for i in range(6):
             s = 0.0
             for j in range(6):
                 s += kp[i, j] * e[j] + ki[i, j] * integral[j] - kd[i, j] * ed[j]
             u[i] = s
-        _jacobian(eta, J)  # gw[GW_J] was scratch in the gain map
     _restoring(vm.W, vm.B, vm.r_g, vm.r_b, eta[3], eta[4], tau)
     for i in range(6):  # tau = g + J^T u
         s = 0.0

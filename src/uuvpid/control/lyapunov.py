@@ -235,19 +235,22 @@ GW_TMP = 9  # scratch: M J^-1 (_mass_ned, _dM_many), the Cholesky factor L (_alp
 #             symmetrised copy for eigvalsh (_lmin_sym in _margins), dJ^-1/dt (_V_dot)
 GW_X = 10  # scratch: dJ^-1/deta_a^T M J^-1 (_mass_ned, _dM_many), the pencil matrix C (_alpha),
 #            the c4 matrix (_margins)
-GW_J = 11  # J(eta) of the control law; _alpha overwrites it (its B), so _control forms J after _gains
+GW_J = 11  # J(eta) of the control law (the metrics use it as scratch once the command is formed)
 GW_VEC = 12  # scratch rows: the eigensolver's work (rows 0-3)
-N_GW = 13
+GW_B = 13  # scratch: the pencil's second matrix B (_alpha)
+N_GW = 14
 # gw[GW_M_ETA:GW_M3 + 1] is one step's gains in this order: what _gains_many returns and
 # _V_many, _margins_many take back. dJi (3, 6, 6), dJ^-1/deta_a, is a separate array.
 _GAIN_FIELDS = ("M_eta", "S", "kd", "ki", "kp", "M1", "M2", "M3")
 
 
 @njit(nrt=False)
-def _mass_ned(M, eta, gw, dJi, with_S):
-    """M_eta and, if with_S, S at eta; writes GW_JINV, GW_M_ETA, GW_TMP and (with_S) GW_S, GW_X."""
+def _mass_ned(M, eta, gw, dJi, with_S, jinv_ready):
+    """M_eta and, if with_S, S at eta; writes GW_JINV (unless ``jinv_ready``: it holds J^-1(eta)
+    already), GW_M_ETA, GW_TMP and (with_S) GW_S, GW_X."""
     Ji, Me, S, tmp, X = gw[GW_JINV], gw[GW_M_ETA], gw[GW_S], gw[GW_TMP], gw[GW_X]
-    _jacobian_inv(eta, Ji)
+    if not jinv_ready:
+        _jacobian_inv(eta, Ji)
     _mm(M, Ji, tmp)
     _mtm(Ji, tmp, Me)
     if with_S:
@@ -265,7 +268,7 @@ def _mass_ned(M, eta, gw, dJi, with_S):
 def _alpha(gw, eps, mode):
     """alpha by the corrected or the paper formula.
 
-    Reads GW_KD, GW_M_ETA, GW_S; the corrected formula overwrites GW_TMP, GW_X, GW_J and GW_VEC.
+    Reads GW_KD, GW_M_ETA, GW_S; the corrected formula overwrites GW_TMP, GW_X, GW_B and GW_VEC.
     """
     Me, S, kd, L, C = gw[GW_M_ETA], gw[GW_S], gw[GW_KD], gw[GW_TMP], gw[GW_X]
     if mode == 1:  # paper: elementwise ratio, max-abs, + eps
@@ -280,7 +283,7 @@ def _alpha(gw, eps, mode):
             a = 1e-12 if a >= 0.0 else -1e-12
         return a
     e = min(max(eps, EPS_MIN), EPS_MAX)
-    Bm = gw[GW_J]
+    Bm = gw[GW_B]
     for i in range(6):
         for j in range(6):
             Bm[i, j] = 0.25 * (kd[i, j] + kd[j, i]) + 0.5 * (Me[i, j] + Me[j, i]) - 0.25 * (S[i, j] + S[j, i])
@@ -331,12 +334,13 @@ def _fill_from_lambda(P, Pinv, lam, out):
 
 
 @njit(nrt=False)
-def _gains(M, eta, gw, dJi, eps, mode):
+def _gains(M, eta, gw, dJi, eps, mode, jinv_ready):
     """The gains at eta from GW_M1..GW_M3; returns alpha.
 
-    Writes GW_JINV, GW_M_ETA, GW_S, GW_KD, GW_KI, GW_KP (the gains) and GW_TMP, GW_X, GW_J (scratch).
+    Writes GW_JINV (unless ``jinv_ready``: the caller put J^-1(eta) there), GW_M_ETA, GW_S,
+    GW_KD, GW_KI, GW_KP (the gains) and GW_TMP, GW_X, GW_B (scratch).
     """
-    _mass_ned(M, eta, gw, dJi, True)
+    _mass_ned(M, eta, gw, dJi, True, jinv_ready)
     Me, kd, ki, kp = gw[GW_M_ETA], gw[GW_KD], gw[GW_KI], gw[GW_KP]
     M1, M2, M3 = gw[GW_M1], gw[GW_M2], gw[GW_M3]
     for i in range(6):
@@ -475,7 +479,7 @@ def _gains_many(M, eta, Ms, eps, mode, out, alpha):
     dJi = np.empty((3, 6, 6))
     for n in range(eta.shape[0]):
         gw[GW_M1 : GW_M3 + 1] = Ms[n]
-        alpha[n] = _gains(M, eta[n], gw, dJi, eps[n], mode)
+        alpha[n] = _gains(M, eta[n], gw, dJi, eps[n], mode, False)
         out[n] = gw[GW_M_ETA : GW_M3 + 1]
 
 
@@ -545,7 +549,7 @@ def _dM_many(M, eta, out):
     dJi = np.empty((3, 6, 6))
     MJi, X = gw[GW_TMP], gw[GW_X]
     for n in range(eta.shape[0]):
-        _mass_ned(M, eta[n], gw, dJi, False)
+        _mass_ned(M, eta[n], gw, dJi, False, False)
         _mm(M, gw[GW_JINV], MJi)
         _jacobian_inv_derivatives(eta[n], dJi)
         for a in range(3):
