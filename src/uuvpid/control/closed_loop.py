@@ -219,7 +219,7 @@ def _episode(
     return c, d
 
 
-@njit(nogil=True)
+@njit(nrt=False, nogil=True)
 def _rollout(
     plant,
     model,
@@ -247,36 +247,40 @@ def _rollout(
     o_paper,
     cost,
     o_diverged,
+    scratch,
+    ev,
+    lo,
+    hi,
 ):
-    """B episodes (B = eta0.shape[0]) of the closed loop, one after another, without the GIL.
+    """Episodes lo .. hi - 1 of the closed loop, one after another, without the GIL.
 
-    `rollout` runs contiguous slices of a batch in several threads at once (docs/architecture.md
-    §7); each episode is independent, so the split changes no bit.
+    ``scratch`` and ``ev`` are one thread's work arrays (`_new_scratch`), set up again for each
+    episode. `rollout` runs contiguous slices of a batch in several threads at once
+    (docs/architecture.md §7); each episode is independent, so the split changes no bit.
     """
-    for b in range(eta0.shape[0]):  # each episode allocates its scratch, then runs `_episode`
-        n_thr = actuator.shape[2]
-        ws, J, R = _new_workspace()
-        scratch = (
-            ws,
-            J,
-            R,
-            np.zeros((N_GW, 6, 6)),  # gw
-            np.empty((3, 6, 6)),  # dJi
-            np.zeros((6, 32)),  # cw
-            np.empty((4, 6)),  # v6
-            eta0[b].copy(),  # eta
-            nu0[b].copy(),  # nu
-            np.zeros(6),  # integral
-            np.zeros(n_thr),  # omega
-            np.empty(n_thr),  # omega_cmd
-            np.zeros(N_ACTION),  # action
-            np.empty((6, 6)),  # 6-vectors: eta_m, nu_m, tau, tau_thr, nud, z
-            np.empty(5),  # margins
-            np.empty((6, 6)),  # J6
-            np.empty((2 * n_sub + 2, n_thr)),  # decays, below
-        )
-        _period_decays(plant, dt, n_sub, scratch[16])
-        ev = _new_eval_workspace()
+    gw, cw, eta, nu, integral, omega, action, decays = (
+        scratch[3],
+        scratch[5],
+        scratch[7],
+        scratch[8],
+        scratch[9],
+        scratch[10],
+        scratch[12],
+        scratch[16],
+    )
+    _period_decays(plant, dt, n_sub, decays)
+    for b in range(lo, hi):  # the state and the zero-started scratch of episode b
+        for k in range(gw.shape[0]):
+            for i in range(6):
+                _zero(gw[k, i])
+        for i in range(cw.shape[0]):
+            _zero(cw[i])
+        _zero(integral)
+        _zero(omega)
+        _zero(action)
+        for i in range(6):
+            eta[i] = eta0[b, i]
+            nu[i] = nu0[b, i]
         c, d = _episode(
             b,
             plant,
@@ -327,7 +331,40 @@ def _rollout(
             )
 
 
-@njit
+@njit(nrt=False, inline="always")
+def _zero(a):
+    """a[:] = 0 for a 1-D array (a loop: slice assignment would need the NRT)."""
+    for i in range(a.shape[0]):
+        a[i] = 0.0
+
+
+def _new_scratch(n_thr: int, n_sub: int) -> tuple:
+    """One thread's work arrays for `_rollout`: the scratch tuple `_episode` unpacks, and the
+    metrics' workspace."""
+    e = np.empty
+    scratch = (
+        e((17, 6)),  # ws
+        e((6, 6)),  # J
+        e((3, 3)),  # R
+        e((N_GW, 6, 6)),  # gw
+        e((3, 6, 6)),  # dJi
+        e((6, 32)),  # cw
+        e((4, 6)),  # v6
+        e(6),  # eta
+        e(6),  # nu
+        e(6),  # integral
+        e(n_thr),  # omega
+        e(n_thr),  # omega_cmd
+        e(N_ACTION),  # action
+        e((6, 6)),  # 6-vectors: eta_m, nu_m, tau, tau_thr, nud, z
+        e(5),  # margins
+        e((6, 6)),  # J6
+        e((2 * n_sub + 2, n_thr)),  # the rotor lag's decays (`period_decays`)
+    )
+    return scratch, (e((18, 18)), e((12, 12)), e((4, 18)), e((4, 12)))
+
+
+@njit(nrt=False)
 def _fill_diverged(
     d, log, o_eta, o_nu, o_tau, o_action, o_alpha, o_V, o_Vdot, o_Vnext, o_margins, o_diag, o_paper, b
 ):
@@ -506,13 +543,15 @@ def rollout(
     c = np.ascontiguousarray
     inputs = [c(getattr(episodes, f)) for f in ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current")]
     inputs.append(c(episodes.action_noise))
-    per_row = [*inputs, *out.values(), cost, diverged_step]  # arrays indexed by episode first
+    outputs = [*out.values(), cost, diverged_step]
     pk, mk = plant.kernel(), model.kernel()
+    n_thr, n_sub = plant.n_thrusters, int(substeps)
 
     def run(lo: int, hi: int) -> None:
-        rows = [a[lo:hi] if a.shape[0] else a for a in per_row]  # unlogged fields are (0, ...)
-        ck = controller_kernel._replace(member=controller_kernel.member[lo:hi])
-        _rollout(pk, mk, ck, *rows[:7], float(dt), int(substeps), int(log), *rows[7:])
+        scratch, ev = _new_scratch(n_thr, n_sub)
+        _rollout(
+            pk, mk, controller_kernel, *inputs, float(dt), n_sub, int(log), *outputs, scratch, ev, lo, hi
+        )
 
     compile_closed_loop()  # on a cold cache, on two cores (docs/architecture.md §8)
     # contiguous slices of the batch in threads (docs/architecture.md §6, §7)
