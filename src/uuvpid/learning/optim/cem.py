@@ -314,8 +314,14 @@ class CEM:
         if cfg.covariance == "full":
             xi = self._rng.standard_normal((P, k))
             zeta = self._rng.standard_normal((P, D))
-            # (P, k) @ (k, D): each row is Delta xi / sqrt(k-1) for one sample.
-            return self._mean + (xi @ self._deltas.T) / math.sqrt(k - 1) + math.sqrt(cfg.noise_var) * zeta
+            # (P, k) @ (k, D): each row is Delta xi / sqrt(k-1) for one sample; then
+            # mean + that + sqrt(noise_var) zeta, evaluated in this order, in place
+            w = xi @ self._deltas.T
+            w /= math.sqrt(k - 1)
+            np.add(self._mean, w, out=w)
+            zeta *= math.sqrt(cfg.noise_var)
+            w += zeta
+            return w
         # diag
         var = np.sum(self._deltas**2, axis=1) / (k - 1)  # (D,)
         zeta = self._rng.standard_normal((P, D))
@@ -349,7 +355,7 @@ class CEM:
             raise ValueError(f"solutions must have shape (P, {self._dim}), got {X.shape}")
         if not (np.issubdtype(X.dtype, np.floating) or np.issubdtype(X.dtype, np.integer)):
             raise ValueError(f"solutions must be real-valued, got dtype {X.dtype}")
-        X = X.astype(float)
+        X = np.asarray(X, dtype=float)  # no copy of a float array: the elites are copied below
         k = self._config.n_elites
         P = X.shape[0]
         if P < k:
@@ -365,7 +371,8 @@ class CEM:
             or np.issubdtype(c.dtype, np.bool_)
         ):
             raise ValueError(f"costs must be real-valued, got dtype {c.dtype}")
-        c = np.where(np.isnan(c.astype(float)), np.inf, c.astype(float))
+        c = np.asarray(c, dtype=float)
+        c = np.where(np.isnan(c), np.inf, c)
 
         order = np.argsort(c, kind="stable")
         elite_idx = order[:k]
