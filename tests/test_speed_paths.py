@@ -198,6 +198,8 @@ def test_compiled_layers_round_as_the_plain_row_major_product():
     w = rng.standard_normal(N_WEIGHTS)
     kw = kernel_weights(w)
     assert kw[0] == w[0] and kw[1] == w[18]  # W1[0, 0], then W1[1, 0]: column 0 first
+    population = rng.standard_normal((5, N_WEIGHTS))
+    assert np.array_equal(kernel_weights(population), population[:, _KERNEL_ORDER])
     for _ in range(20):
         x = rng.normal(0.0, 3.0, 18)
         mu, sigma = forward(w, x)

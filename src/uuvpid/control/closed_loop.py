@@ -31,6 +31,7 @@ the bad state; the flags are False) and the cost is +inf. The other episodes of 
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -338,6 +339,19 @@ def _zero(a):
         a[i] = 0.0
 
 
+_SCRATCH = threading.local()  # each thread's work arrays, by (thrusters, substeps)
+
+
+def _thread_scratch(n_thr: int, n_sub: int) -> tuple:
+    """This thread's `_new_scratch` (made once per thread and shape; `_rollout` sets up what an
+    episode needs at its start, so reuse changes no bit)."""
+    cache = _SCRATCH.__dict__.setdefault("by_shape", {})
+    key = (n_thr, n_sub)
+    if key not in cache:
+        cache[key] = _new_scratch(n_thr, n_sub)
+    return cache[key]
+
+
 def _new_scratch(n_thr: int, n_sub: int) -> tuple:
     """One thread's work arrays for `_rollout`: the scratch tuple `_episode` unpacks, and the
     metrics' workspace."""
@@ -548,7 +562,7 @@ def rollout(
     n_thr, n_sub = plant.n_thrusters, int(substeps)
 
     def run(lo: int, hi: int) -> None:
-        scratch, ev = _new_scratch(n_thr, n_sub)
+        scratch, ev = _thread_scratch(n_thr, n_sub)
         _rollout(
             pk, mk, controller_kernel, *inputs, float(dt), n_sub, int(log), *outputs, scratch, ev, lo, hi
         )

@@ -94,8 +94,26 @@ _KERNEL_ORDER = _kernel_order()
 
 
 def kernel_weights(w) -> np.ndarray:
-    """Flat weights (..., 2918) in the order the compiled network reads (module docstring)."""
-    return np.ascontiguousarray(np.asarray(w, dtype=float)[..., _KERNEL_ORDER])
+    """Flat weights (..., 2918) in the order the compiled network reads (module docstring):
+    ``w[..., _KERNEL_ORDER]``, formed one layer at a time (a transposed copy of each matrix is
+    several times faster than the gather)."""
+    w = np.asarray(w, dtype=float)
+    if w.shape[-1] != N_WEIGHTS:
+        raise ValueError(f"weights: expected shape (..., {N_WEIGHTS}), got {w.shape}")
+    lead = w.shape[:-1]
+    flat = w.reshape(-1, N_WEIGHTS)
+    out = np.empty_like(flat)
+    i = 0
+    for shape in _SHAPES:
+        n = int(np.prod(shape))
+        if len(shape) == 2:
+            out[:, i : i + n].reshape(-1, shape[1], shape[0])[...] = (
+                flat[:, i : i + n].reshape(-1, *shape).transpose(0, 2, 1)
+            )
+        else:
+            out[:, i : i + n] = flat[:, i : i + n]
+        i += n
+    return out.reshape(lead + (N_WEIGHTS,))
 
 
 @njit(nrt=False)

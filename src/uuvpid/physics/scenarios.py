@@ -380,7 +380,7 @@ def sample_episodes(
     for i, g in enumerate(rng.spawn(n)):
         # fixed draw order per episode, so each stream is reproducible on its own
         e0[i] = g.uniform(-lim, lim)
-        a_noise[i] = g.standard_normal((T, n_action))
+        g.standard_normal(out=a_noise[i])  # (T, n_action), drawn in place
         if sig.any():
             sensor[i] = g.standard_normal((T + 1, 6)) * sig
         if sc.sensor_sigma_velocity > 0:
@@ -390,7 +390,7 @@ def sample_episodes(
         for j, p in enumerate(procs):
             x0[i, j] = g.uniform(*p.init_range) if p.init_range is not None else p.mean
             if p.sigma > 0:
-                xi[i, j] = g.standard_normal(T)
+                g.standard_normal(out=xi[i, j])  # (T,)
     if eta0 is not None:
         e0 = np.broadcast_to(np.asarray(eta0, dtype=float), (n, 6)).copy()
     V, b, gam = (gauss_markov(p, x0[:, j], xi[:, j], dt) for j, p in enumerate(procs))
