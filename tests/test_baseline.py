@@ -131,3 +131,39 @@ def test_evaluate_takes_a_saved_agent_and_scores_it_as_the_baseline_did(tmp_path
     assert main(["evaluate", "--policy", f"ppo={bad}", "--out", str(tmp_path / "ev3"), *args]) == 2
     assert "bad.zip: not a stable-baselines3 PPO agent" in capsys.readouterr().err
     assert not (tmp_path / "ev3").exists()
+
+
+@pytest.mark.parametrize("steps", [1, 64, 300, 1000, 8192, 20000, 1_000_000])
+def test_the_ppo_rollout_splits_into_whole_mini_batches(steps):
+    from uuvpid.interop.baseline import N_ENVS, PPO_BATCH, PPO_N_STEPS, ppo_rollout
+
+    kw = ppo_rollout(steps, N_ENVS["ppo"])
+    rollout = kw["n_steps"] * N_ENVS["ppo"]
+    assert 8 <= kw["n_steps"] <= PPO_N_STEPS and kw["batch_size"] <= PPO_BATCH
+    assert rollout % kw["batch_size"] == 0  # no truncated mini-batch
+    if steps >= PPO_N_STEPS * N_ENVS["ppo"]:
+        assert kw == {"n_steps": PPO_N_STEPS, "batch_size": PPO_BATCH}
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_training_runs_on_the_vector_env_and_logs_its_episodes(tmp_path, algo):
+    """The agent trains on N_ENVS sub-environments of the batched loop; every finished episode is a
+    row of the Monitor CSV; PPO raises no SB3 warning (its mini-batches divide the rollout)."""
+    import csv
+    import warnings
+
+    from uuvpid.interop.baseline import N_ENVS, train_agent
+
+    cfg = load_config("quick")
+    cfg = replace(cfg, train=replace(cfg.train, steps=16))  # 16-step training episodes
+    n = N_ENVS[algo]
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", module="stable_baselines3")
+        ctrl, info = train_agent(algo, cfg, 64 * n, tmp_path)
+    assert info["n_envs"] == n and info["env_steps"] == 64 * n  # PPO: one whole rollout
+    assert ctrl.name == f"drl_{algo}" and (tmp_path / f"{algo}_agent.zip").is_file()
+    lines = (tmp_path / info["monitor_csv"]).read_text().splitlines()
+    assert lines[0].startswith("#")
+    rows = list(csv.DictReader(lines[1:]))
+    assert len(rows) == 4 * n  # each sub-environment finished four 16-step episodes
+    assert all(int(r["l"]) == 16 and np.isfinite(float(r["r"])) and float(r["r"]) < 0 for r in rows)

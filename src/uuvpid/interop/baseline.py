@@ -3,14 +3,22 @@
 The agent (stable-baselines3, optional extra ``rl``) is trained on the gymnasium environment
 `uuvpid.interop.envs.RexROV2SetpointEnv` (gains mode: the action, normalised to [-1, 1]^19, is the
 LB PID's a = [Lambda1..3, eps] / ACTION_BOUND; the reward minus the paper's per-step cost), on the
-training scenario of the config, its episodes logged by SB3's ``Monitor`` to
-``train.monitor.csv``. It is then
+training scenario of the config, N_ENVS[algo] copies stepped at once by the batched loop
+(`uuvpid.interop.envs.sb3.make_sb3_vec_env`: PPO runs about 7000 environment steps per second on
+one core), its episodes logged by SB3's ``VecMonitor`` to ``train.monitor.csv``. It is then
 evaluated by `uuvpid.study.evaluate.evaluate` itself: wrapped as a step controller
 (`AgentController`), it runs on the same scenarios and episodes as the CEM-tuned PID (the
 evaluation's random streams, so its numbers sit beside them in one table), with the same metrics.
 `train_baseline` evaluates two reference rows beside it: ``naive`` (the naive Lyapunov PID) and
 ``zero_action`` (the agent's action 0, i.e. all 19 parameters 0: what an untrained policy that
 outputs the middle of its box does), so a table shows whether the agent learnt anything.
+
+What it learns (measured on the paper config, one core): neither PPO (up to 1e6 steps, initial
+log_std 0 to -4, reward normalisation, gSDE) nor SAC (1e5 steps) beats ``zero_action``. Constant
+gains inside the box do (Lambda = 10, eps = 4: 10-30 % below it), but per-step exploration noise
+of 0.05 (0.5 in the raw parameters) already makes them worse than zero on average: alpha =
+exp(-eps) puts eps in an exponent, and the random P of M_i = P diag(Lambda_i) P^-1 amplifies
+unequal Lambda noise, so the noisy objective is best where eps < 0 and the gains are PD-like.
 
     uuvpid baseline sac --steps 20000 --out runs/sac
 
@@ -34,9 +42,11 @@ from ..control.policy import DEFAULT_INPUT_SCALE
 
 __all__ = [
     "ALGORITHMS",
+    "N_ENVS",
     "AgentController",
     "DRLBaseline",
     "load_agent",
+    "ppo_rollout",
     "require_sb3",
     "train_agent",
     "train_baseline",
@@ -44,7 +54,26 @@ __all__ = [
 
 ALGORITHMS = ("sac", "ppo")
 ACTION_BOUND = 10.0  # the parameters' range [-10, 10]^19; the agent acts in [-1, 1]^19 (x ACTION_BOUND)
-MONITOR_CSV = "train.monitor.csv"  # SB3 Monitor's episode log (reward, length, time), in out_dir
+MONITOR_CSV = "train.monitor.csv"  # SB3 VecMonitor's episode log (reward, length, time), in out_dir
+# sub-environments of the training VecEnv (`make_sb3_vec_env`: one call of the batched loop steps
+# all of them). PPO collects n_steps x 32 per rollout; SAC takes one gradient step per 8 env steps
+N_ENVS = {"ppo": 32, "sac": 8}
+PPO_N_STEPS, PPO_BATCH = 256, 1024  # a full rollout: 256 x 32 = 8192 steps, 8 mini-batches
+
+
+def ppo_rollout(steps: int, n_envs: int) -> dict:
+    """PPO's ``n_steps`` and ``batch_size`` for a budget of ``steps`` on ``n_envs`` environments.
+
+    A rollout of PPO_N_STEPS x n_envs (fewer steps per environment for a small budget, at least
+    8, so a smoke run does not collect far more than it asked for), cut into mini-batches of
+    PPO_BATCH that divide it exactly (no truncated last mini-batch, which SB3 warns about).
+    """
+    n_steps = min(PPO_N_STEPS, max(8, steps // n_envs))
+    rollout = n_steps * n_envs
+    if rollout >= PPO_BATCH:
+        n_steps -= n_steps % max(1, PPO_BATCH // n_envs)  # rollout a multiple of PPO_BATCH
+        rollout = n_steps * n_envs
+    return {"n_steps": n_steps, "batch_size": min(PPO_BATCH, rollout)}
 
 
 def require_sb3():
@@ -142,19 +171,27 @@ def train_agent(
     """Train SAC or PPO for ``steps`` environment steps and save it as ``out_dir/<algo>_agent.zip``.
 
     Returns the agent as an `AgentController` named ``drl_<algo>`` and the facts of the run
-    (``algorithm``, ``steps``, ``train_wall_s``, ``config_hash``, ``scaled_observations``,
-    ``monitor_csv``). Observations are scaled to O(1) by default (raw momenta ~1e3 are hard on a
-    neural-network agent); actions are normalised, [-1, 1]^19 -> [-ACTION_BOUND, ACTION_BOUND]^19.
-    The training episodes are logged to ``out_dir/train.monitor.csv`` (SB3 ``Monitor``).
+    (``algorithm``, ``steps``, ``env_steps``, ``n_envs``, ``train_wall_s``, ``config_hash``,
+    ``scaled_observations``, ``monitor_csv``). Observations are scaled to O(1) by default (raw
+    momenta ~1e3 are hard on a neural-network agent); actions are normalised,
+    [-1, 1]^19 -> [-ACTION_BOUND, ACTION_BOUND]^19. The agent trains on ``N_ENVS[algo]``
+    sub-environments of the batched loop (`make_sb3_vec_env`), seeded config.seed + i, PPO with
+    the rollout of `ppo_rollout`; ``env_steps`` is what SB3 ran (PPO finishes its last rollout,
+    so up to one rollout more than ``steps``). The training episodes are logged to
+    ``out_dir/train.monitor.csv`` (SB3 ``VecMonitor``, the format of ``Monitor``).
     """
     _check(algo, steps)
     sb3 = require_sb3()
-    from .envs import RexROV2SetpointEnv
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from .envs.sb3 import make_sb3_vec_env
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     pc = config.policy
-    env = RexROV2SetpointEnv(
+    n_envs = N_ENVS[algo]
+    env = make_sb3_vec_env(
+        n_envs,
         scenario=config.scenario(config.train.scenario),
         vehicle=config.vehicle.plant,
         model=config.vehicle.model,
@@ -167,15 +204,9 @@ def train_agent(
         action_bound=ACTION_BOUND,
         normalized_actions=True,
     )
-    from stable_baselines3.common.monitor import Monitor
-
-    monitored = Monitor(env, filename=str(out / MONITOR_CSV))
+    monitored = VecMonitor(env, filename=str(out / MONITOR_CSV))  # SB3 seeds it: config.seed + i
     cls = {"sac": sb3.SAC, "ppo": sb3.PPO}[algo]
-    kw = (
-        {"learning_starts": min(1000, max(1, steps // 10))}
-        if algo == "sac"
-        else {"n_steps": min(2048, max(64, steps // 4)), "batch_size": 64}
-    )
+    kw = {"learning_starts": min(1000, max(1, steps // 10))} if algo == "sac" else ppo_rollout(steps, n_envs)
     agent = cls("MlpPolicy", monitored, seed=config.seed, verbose=0, device="cpu", **kw)
     t0 = time.perf_counter()
     agent.learn(total_timesteps=steps, progress_bar=False)
@@ -193,6 +224,8 @@ def train_agent(
     info = {
         "algorithm": algo,
         "steps": int(steps),
+        "env_steps": int(agent.num_timesteps),
+        "n_envs": n_envs,
         "train_wall_s": round(train_wall, 2),
         "config_hash": config.hash(),
         "scaled_observations": scaled_observations,
