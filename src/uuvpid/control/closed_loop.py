@@ -107,7 +107,7 @@ def _sq_error(eta):
     return e2 / 6.0
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _episode(
     b,
     plant,
@@ -136,7 +136,10 @@ def _episode(
     ev,
 ):
     """The T control steps of episode b from the initial state in ``scratch``; returns
-    (cost, diverged state index d or -1). Writes the logs of episode b up to d."""
+    (cost, diverged state index d or -1). Writes the logs of episode b up to d.
+
+    Inlined into `_rollout`: numba links and generates the machine code of every callee again
+    for each compiled caller, so one compiled level fewer is ~1.5 s less of a cold start."""
     ws, J, R, gw, dJi, cw, v6, eta, nu, integral, omega, omega_cmd, action, vec, marg, J6, decays = scratch
     eta_m, nu_m, tau, tau_thr, nud, z = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5]
     T = current.shape[1]

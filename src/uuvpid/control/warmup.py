@@ -29,14 +29,11 @@ HELPER_TIMEOUT_S = 600.0
 def _dummy_loop_state(n_thr: int) -> dict:
     """Arrays of the types `closed_loop._episode` passes to its callees (1-D and 2-D C arrays)."""
     from ..constants import N_ACTION
-    from ..physics.kernels import new_workspace
     from .lyapunov import N_GW
-    from .step_metrics import _new_eval_workspace
 
-    ws, J, R = new_workspace()
-    ws[:] = 0.0
-    J[:] = 0.0
-    R[:] = 0.0
+    # numpy arrays of the shapes of the loop's scratch (`closed_loop._new_scratch`): a compiled
+    # allocator called here would be a kernel the loop itself never compiles
+    ws, J, R = np.zeros((17, 6)), np.zeros((6, 6)), np.zeros((3, 3))
     sensor = np.zeros((1, 2, 6))
     return dict(
         ws=ws,
@@ -61,7 +58,7 @@ def _dummy_loop_state(n_thr: int) -> dict:
         actuator=np.zeros((1, 1, n_thr))[0, 0],
         current=np.zeros((1, 1, 3))[0, 0],
         xi=np.zeros((1, 1, N_ACTION))[0, 0],
-        ev=_new_eval_workspace(),
+        ev=(np.zeros((18, 18)), np.zeros((12, 12)), np.zeros((4, 18)), np.zeros((4, 12))),
     )
 
 
@@ -112,7 +109,7 @@ def _compile_control_and_plant() -> None:
 
 def _cache_is_warm() -> bool:
     cache = Path(str(numba.config.CACHE_DIR or ""))  # type: ignore[attr-defined]
-    return not cache.name or any(cache.glob("**/closed_loop._episode-*.nbi"))
+    return not cache.name or any(cache.glob("**/closed_loop._rollout-*.nbi"))
 
 
 def compile_closed_loop() -> None:

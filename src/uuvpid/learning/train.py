@@ -435,9 +435,9 @@ def train(
             return _stack_episodes(draw_episodes(config, K, rng, plant), N)
         return draw_episodes(config, N * K, rng, plant, per_candidate=K)
 
-    # The next epoch's episodes are drawn in a thread while this one ranks its candidates and
-    # asks for the next ones: both cores run the kernels during a rollout, one core the optimiser
-    # between rollouts. Each epoch has its own stream, so the order of the draws changes no bit.
+    # The next epoch's episodes are drawn in a thread while the optimiser asks for the next
+    # candidates: both cores run the kernels during a rollout, one core the optimiser between
+    # rollouts. Each epoch has its own stream, so the order of the draws changes no bit.
     drawer = ThreadPoolExecutor(1, thread_name_prefix="uuvpid-episodes")
     first = len(rows) + 1
     next_episodes = drawer.submit(episodes, first) if first <= epochs else None
@@ -452,7 +452,6 @@ def train(
             res = rollout(
                 plant, kernel, ep, model=model, log=0, dt=config.sim.dt, substeps=config.sim.substeps
             )
-            next_episodes = drawer.submit(episodes, epoch + 1) if epoch < epochs else None
             c = np.where(np.isfinite(res.cost), res.cost, np.inf)
             cost = c if K == 1 else c.reshape(N, K).mean(axis=1)
             if not np.any(np.isfinite(cost)):  # nothing to rank: the set-up, not the search, is broken
@@ -462,6 +461,8 @@ def train(
                     "scenarios and the vehicles"
                 )
             opt.tell(X, cost)
+            # the draw overlaps the next ask, whose bulk (its normals) runs without the GIL
+            next_episodes = drawer.submit(episodes, epoch + 1) if epoch < epochs else None
             elite = np.sort(cost)[:n_elites]
             vcost = None  # an empty cell: not scored at this epoch
             if every and (epoch % every == 0 or epoch == tr.epochs):  # an interruption scores nothing extra
