@@ -14,15 +14,16 @@ compiled closed loop (`uuvpid.control.closed_loop`) runs.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from .._jit import njit
-from ..physics.kernels import jacobian as _jacobian
-from ..physics.kernels import jacobian_inv as _jacobian_inv
-from ..physics.kernels import restoring as _restoring
+from ..physics.kernels import jacobian_inv_trig as _jacobian_inv_trig
+from ..physics.kernels import jacobian_trig as _jacobian_trig
+from ..physics.kernels import restoring_trig as _restoring_trig
 from ..physics.kernels import wrap_angle as _wrap
 from .lyapunov import (
     ALPHA_MODES,
@@ -373,7 +374,10 @@ def _control(ck, vm, b, eta, nu, integral, xi, dt, gw, dJi, cw, action, tau):
         for i in range(6):
             tau[i] = ck.wrench[i]
         return np.nan, False
-    _jacobian(eta, J)
+    # the angles' cosines and sines once: J, J^-1 and g(eta) below all use them
+    cf, sf, ct, st = math.cos(eta[3]), math.sin(eta[3]), math.cos(eta[4]), math.sin(eta[4])
+    cp, sp = math.cos(eta[5]), math.sin(eta[5])
+    _jacobian_trig(cf, sf, ct, st, cp, sp, J)
     for i in range(6):
         s = 0.0
         for j in range(6):
@@ -385,7 +389,7 @@ def _control(ck, vm, b, eta, nu, integral, xi, dt, gw, dJi, cw, action, tau):
         for i in range(6):
             u[i] = ck.kp_diag[i] * e[i] - ck.kd_diag[i] * ed[i]
     else:
-        _jacobian_inv(eta, gw[GW_JINV])  # once: the policy's input and the gain map use it
+        _jacobian_inv_trig(cf, sf, ct, st, cp, sp, gw[GW_JINV])  # the policy's input, the gain map
         if ck.kind == KIND_FIXED_GAINS:
             for k in range(3):  # element by element: an array copy would allocate
                 for i in range(6):
@@ -428,7 +432,7 @@ def _control(ck, vm, b, eta, nu, integral, xi, dt, gw, dJi, cw, action, tau):
             for j in range(6):
                 s += kp[i, j] * e[j] + ki[i, j] * integral[j] - kd[i, j] * ed[j]
             u[i] = s
-    _restoring(vm.W, vm.B, vm.r_g, vm.r_b, eta[3], eta[4], tau)
+    _restoring_trig(vm.W, vm.B, vm.r_g, vm.r_b, st, ct * sf, ct * cf, tau)  # as `_restoring`
     for i in range(6):  # tau = g + J^T u
         s = 0.0
         for j in range(6):

@@ -8,10 +8,15 @@ allocates nothing. ``vk`` is a `uuvpid.physics.vehicle.VehicleKernel`.
 =========================  ========================================================================
 jacobian(eta, J)           J(eta) = blockdiag(R, T) (6, 6) into J (docs/vehicle_model.md §1)
 jacobian_inv(eta, Ji)      J^-1(eta) = blockdiag(R^T, T^-1) into Ji
+jacobian_trig(cf, sf, ct,  J and J^-1 from the cosines and sines of phi, theta, psi (a caller
+  st, cp, sp, J);            that needs several of these at one pose computes them once)
+  jacobian_inv_trig(...)
 jacobian_inv_derivatives   dJ^-1/d(phi, theta, psi) (3, 6, 6) into dJi (docs/lyapunov.md §2.2)
 wrap_angle(a)              a wrapped to (-pi, pi]
 restoring(W, B, r_g, r_b,  restoring forces g(eta) (6,) into g (Fossen 2011, eq. 4.6)
   phi, theta, g)
+restoring_trig(W, B, r_g,  the same from sin theta, cos theta sin phi, cos theta cos phi
+  r_b, st, ctsf, ctcf, g)
 damping(vk, nu_r, D)       D(nu_r) = D_l + diag(D_q |nu_r|) (6, 6) into D (docs/vehicle_model.md §5)
 nu_dot(vk, eta, nu, tau,   body acceleration (6,) into out (docs/vehicle_model.md §8)
   v_c, out, work, R)
@@ -34,9 +39,12 @@ from __future__ import annotations
 from .dynamics import _damping as damping
 from .dynamics import _nu_dot as nu_dot
 from .dynamics import _restoring as restoring
+from .dynamics import _restoring_trig as restoring_trig
 from .kinematics import _jacobian as jacobian
 from .kinematics import _jacobian_inv as jacobian_inv
 from .kinematics import _jacobian_inv_derivatives as jacobian_inv_derivatives
+from .kinematics import _jacobian_inv_trig as jacobian_inv_trig
+from .kinematics import _jacobian_trig as jacobian_trig
 from .kinematics import _wrap as wrap_angle
 from .simulator import _new_workspace as new_workspace
 from .simulator import _period_decays as period_decays
@@ -49,10 +57,13 @@ __all__ = [
     "jacobian",
     "jacobian_inv",
     "jacobian_inv_derivatives",
+    "jacobian_inv_trig",
+    "jacobian_trig",
     "new_workspace",
     "nu_dot",
     "period_decays",
     "restoring",
+    "restoring_trig",
     "thruster_command",
     "thruster_period",
     "thruster_wrench",

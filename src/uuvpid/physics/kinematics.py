@@ -65,19 +65,22 @@ def _rotation_trig(cf, sf, ct, st, cp, sp, R):
 
 
 @njit(nrt=False, inline="always")
-def _safe_cos(theta):
-    c = math.cos(theta)
+def _clamp_cos(c):
+    """cos theta kept at least _COS_MIN away from 0 (T(eta) divides by it)."""
     if abs(c) < _COS_MIN:
         c = _COS_MIN if c >= 0.0 else -_COS_MIN
     return c
 
 
-@njit(nrt=False)
-def _euler_rate(phi, theta, T):
-    """T(phi, theta) into T (3, 3): Theta_dot = T omega."""
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct = _safe_cos(theta)
-    tt = math.sin(theta) / ct
+@njit(nrt=False, inline="always")
+def _safe_cos(theta):
+    return _clamp_cos(math.cos(theta))
+
+
+@njit(nrt=False, inline="always")
+def _euler_rate_trig(cf, sf, ct, st, T):
+    """T(phi, theta) into T (3, 3) from cos/sin phi, cos theta (clamped away from 0), sin theta."""
+    tt = st / ct
     T[0, 0] = 1.0
     T[0, 1] = sf * tt
     T[0, 2] = cf * tt
@@ -89,11 +92,9 @@ def _euler_rate(phi, theta, T):
     T[2, 2] = cf / ct
 
 
-@njit(nrt=False)
-def _euler_rate_inv(phi, theta, Ti):
-    """T^-1(phi, theta) into Ti (3, 3): omega = T^-1 Theta_dot."""
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
+@njit(nrt=False, inline="always")
+def _euler_rate_inv_trig(cf, sf, ct, st, Ti):
+    """T^-1(phi, theta) into Ti (3, 3) from cos/sin phi and cos/sin theta."""
     Ti[0, 0] = 1.0
     Ti[0, 1] = 0.0
     Ti[0, 2] = -st
@@ -106,22 +107,52 @@ def _euler_rate_inv(phi, theta, Ti):
 
 
 @njit(nrt=False)
+def _euler_rate(phi, theta, T):
+    """T(phi, theta) into T (3, 3): Theta_dot = T omega."""
+    _euler_rate_trig(math.cos(phi), math.sin(phi), _safe_cos(theta), math.sin(theta), T)
+
+
+@njit(nrt=False)
+def _euler_rate_inv(phi, theta, Ti):
+    """T^-1(phi, theta) into Ti (3, 3): omega = T^-1 Theta_dot."""
+    _euler_rate_inv_trig(math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), Ti)
+
+
+@njit(nrt=False)
+def _jacobian_trig(cf, sf, ct, st, cp, sp, J):
+    """J = blockdiag(R, T) (6, 6) from the cosines and sines of phi, theta, psi."""
+    J[:, :] = 0.0
+    _rotation_trig(cf, sf, ct, st, cp, sp, J[:3, :3])
+    _euler_rate_trig(cf, sf, _clamp_cos(ct), st, J[3:, 3:])
+
+
+@njit(nrt=False)
+def _jacobian_inv_trig(cf, sf, ct, st, cp, sp, Ji):
+    """J^-1 = blockdiag(R^T, T^-1) (6, 6) from the cosines and sines of phi, theta, psi."""
+    Ji[:, :] = 0.0
+    _rotation_trig(cf, sf, ct, st, cp, sp, Ji[3:, 3:])  # scratch, overwritten below
+    for i in range(3):
+        for j in range(3):
+            Ji[i, j] = Ji[3 + j, 3 + i]
+    _euler_rate_inv_trig(cf, sf, ct, st, Ji[3:, 3:])
+
+
+@njit(nrt=False)
 def _jacobian(eta, J):
     """J(eta) = blockdiag(R, T) into J (6, 6)."""
-    J[:, :] = 0.0
-    _rotation(eta[3], eta[4], eta[5], J[:3, :3])
-    _euler_rate(eta[3], eta[4], J[3:, 3:])
+    _jacobian_trig(
+        math.cos(eta[3]), math.sin(eta[3]), math.cos(eta[4]), math.sin(eta[4]), math.cos(eta[5]),
+        math.sin(eta[5]), J,
+    )  # fmt: skip
 
 
 @njit(nrt=False)
 def _jacobian_inv(eta, Ji):
     """J^-1(eta) = blockdiag(R^T, T^-1) into Ji (6, 6)."""
-    Ji[:, :] = 0.0
-    _rotation(eta[3], eta[4], eta[5], Ji[3:, 3:])  # scratch, overwritten below
-    for i in range(3):
-        for j in range(3):
-            Ji[i, j] = Ji[3 + j, 3 + i]
-    _euler_rate_inv(eta[3], eta[4], Ji[3:, 3:])
+    _jacobian_inv_trig(
+        math.cos(eta[3]), math.sin(eta[3]), math.cos(eta[4]), math.sin(eta[4]), math.cos(eta[5]),
+        math.sin(eta[5]), Ji,
+    )  # fmt: skip
 
 
 @njit(nrt=False)
