@@ -271,3 +271,35 @@ def test_guided_slices_cover_the_batch_and_end_in_single_rows():
             assert min(sizes) >= 1 and sizes == sorted(sizes, reverse=True)
             assert sizes[-1] == 1
     assert [hi - lo for lo, hi in guided_slices(25, 2)] == [7, 5, 4, 3, 2, 1, 1, 1, 1]
+
+
+def test_run_in_threads_covers_every_row_once_and_propagates_errors(monkeypatch):
+    import threading
+    import time
+
+    import numba
+
+    from uuvpid import _jit
+
+    monkeypatch.setattr(numba.config, "NUMBA_NUM_THREADS", 2)
+    seen, who = [], set()
+
+    def run(lo, hi):
+        seen.extend(range(lo, hi))
+        who.add(threading.current_thread().name)
+        time.sleep(0.005)  # as a kernel would, without the GIL
+
+    _jit.run_in_threads(run, 25, 2)
+    assert sorted(seen) == list(range(25))
+    assert len(who) == 2  # the calling thread works too
+
+    def fail_at(row):
+        def run(lo, hi):
+            if lo <= row < hi:
+                raise RuntimeError(f"row {row}")
+
+        return run
+
+    for row in (0, 24):  # the first slice (taken first) and the last one
+        with pytest.raises(RuntimeError, match=f"row {row}"):
+            _jit.run_in_threads(fail_at(row), 25, 2)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -118,18 +119,40 @@ def run_in_threads(run: Callable[[int, int], None], batch: int, minimum: int) ->
     """Call ``run(lo, hi)`` on contiguous slices covering range(batch), in threads.
 
     For kernels compiled with ``nogil=True`` that treat each row independently (the split
-    changes no bit): up to ``NUMBA_NUM_THREADS`` threads take the `guided_slices` in order as
-    they become free, from ``minimum`` rows on (`parallel_batch`); below, one call on the calling
-    thread. Exceptions propagate. Threads from Python rather than numba's ``prange`` spare the
-    parallel compilation (about 10 s of a cold start) and numba's threading layer.
+    changes no bit): from ``minimum`` rows on (`parallel_batch`), the calling thread and
+    ``NUMBA_NUM_THREADS - 1`` pool threads take the `guided_slices` in order as they become free;
+    below, one call on the calling thread. Exceptions propagate. Threads from Python rather than
+    numba's ``prange`` spare the parallel compilation (about 10 s of a cold start) and numba's
+    threading layer; the calling thread working too spares a thread wake-up per slice.
     """
     threads = min(int(numba.config.NUMBA_NUM_THREADS), batch)  # type: ignore[attr-defined]
     if batch < minimum or threads <= 1:
         run(0, batch)
         return
-    pool = _thread_pool(threads)
-    for f in [pool.submit(run, lo, hi) for lo, hi in guided_slices(batch, threads)]:
-        f.result()
+    slices = iter(guided_slices(batch, threads))
+    lock = threading.Lock()
+    failed: list[BaseException] = []
+
+    def work() -> None:
+        while not failed:
+            with lock:
+                s = next(slices, None)
+            if s is None:
+                return
+            try:
+                run(*s)
+            except BaseException as exc:  # stop the others at their next slice, re-raise below
+                failed.append(exc)
+                raise
+
+    helpers = [_thread_pool(threads - 1).submit(work) for _ in range(threads - 1)]
+    try:
+        work()
+    finally:
+        for f in helpers:
+            f.exception()  # wait for every helper, even when this thread failed
+    if failed:
+        raise failed[0]
 
 
 def parallel_batch(batch: int, minimum: int) -> bool:
