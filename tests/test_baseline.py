@@ -167,3 +167,62 @@ def test_training_runs_on_the_vector_env_and_logs_its_episodes(tmp_path, algo):
     rows = list(csv.DictReader(lines[1:]))
     assert len(rows) == 4 * n  # each sub-environment finished four 16-step episodes
     assert all(int(r["l"]) == 16 and np.isfinite(float(r["r"])) and float(r["r"]) < 0 for r in rows)
+
+
+def test_agent_controller_maps_actions_through_a_function():
+    from uuvpid.interop.baseline import AgentController
+    from uuvpid.interop.envs.setpoint import gain_parameters
+
+    class Const:
+        def predict(self, obs, deterministic=True):
+            return np.tile(np.linspace(-2, 2, 19, dtype=np.float32), (len(obs), 1)), None
+
+    obs = np.zeros((3, 18))
+    u = np.clip(np.linspace(-2, 2, 19), -1, 1)
+    lin = AgentController(Const(), np.ones(18), 1.0, action_scale=10.0)
+    np.testing.assert_allclose(lin.act(obs), np.tile(u * 10.0, (3, 1)), rtol=1e-6)
+    log = AgentController(Const(), np.ones(18), 1.0, action_map=lambda a: gain_parameters(a, "log"))
+    np.testing.assert_allclose(log.act(obs), gain_parameters(np.tile(u, (3, 1)), "log"), rtol=1e-6)
+    with pytest.raises(ValueError, match="action_map"):
+        AgentController(Const(), np.ones(18), 1.0, action_map="log")
+    bad = AgentController(Const(), np.ones(18), 1.0, action_map=lambda a: a[:, :5])
+    with pytest.raises(ValueError, match="action_map"):
+        bad.act(obs)
+
+
+def test_the_log_action_map_trains_reports_its_u0_row_and_reloads(tmp_path):
+    """``--action-map log`` (the default): the agent trains and is evaluated through the map, a ``u0_log`` row
+    (the map's action 0) stands beside ``zero_action``, and the saved agent scores the same again."""
+    from uuvpid.interop.baseline import DRLBaseline
+
+    with pytest.raises(ValueError, match="action map"):
+        DRLBaseline("ppo", 10, action_map="cubic")
+    base = tmp_path / "bl"
+    args = ["--config", "quick", "--episodes", "2", "--quiet"]
+    assert main(["baseline", "ppo", "--steps", "128", "--out", str(base), *args]) == 0
+    facts = json.loads((base / "agent" / "baseline.json").read_text())
+    assert facts["action_map"] == "log" and facts["log_std_init"] == -1.5  # the default map
+    assert DRLBaseline("ppo", 10, action_map="linear").action_map == "linear"  # the old one stays
+    want = json.loads((base / "metrics.json").read_text())
+    for s in want:
+        assert {"naive", "zero_action", "u0_log", "drl_ppo"} <= set(want[s])
+        assert want[s]["u0_log"]["mse"] != want[s]["zero_action"]["mse"]  # a different PID
+    out = tmp_path / "ev"
+    agent = base / "agent" / "ppo_agent.zip"
+    assert main(["evaluate", "--policy", f"ppo={agent}", "--out", str(out), *args]) == 0
+    got = json.loads((out / "metrics.json").read_text())
+    for s in want:
+        assert got[s]["ppo"]["mse"] == want[s]["drl_ppo"]["mse"]
+
+
+def test_the_linear_action_map_is_still_selectable(tmp_path):
+    """``--action-map linear``: the earlier map (x ACTION_BOUND, SB3's log std), no u0 row."""
+    out = tmp_path / "lin"
+    args = ["--config", "quick", "--episodes", "2", "--quiet"]
+    assert (
+        main(["baseline", "ppo", "--steps", "128", "--action-map", "linear", "--out", str(out), *args]) == 0
+    )
+    facts = json.loads((out / "agent" / "baseline.json").read_text())
+    assert facts["action_map"] == "linear" and facts["log_std_init"] is None
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert all(set(m) == {"naive", "zero_action", "drl_ppo"} for m in metrics.values())

@@ -216,6 +216,43 @@ def test_default_spaces_are_the_raw_ones_scaled():
     np.testing.assert_array_equal(big.step(np.full(19, 5.0))[4]["eta"], clip.step(np.full(19, 1.0))[4]["eta"])
 
 
+def test_log_action_map_is_a_bounded_map_around_a_reference_pid():
+    """action_map="log": u = 0 is Lambda = 3, eps = 2; Lambdas by factors, eps in [-1, 5]; the env
+    steps exactly as the raw env given `gain_parameters` of the clipped action."""
+    from uuvpid.interop.envs.setpoint import gain_parameters
+
+    zero = gain_parameters(np.zeros(19), "log")
+    np.testing.assert_allclose(zero, [3.0] * 18 + [2.0])
+    lo, hi = gain_parameters(-np.ones(19), "log"), gain_parameters(np.ones(19), "log")
+    np.testing.assert_allclose(lo, [0.3] * 18 + [-1.0])
+    np.testing.assert_allclose(hi, [30.0] * 18 + [5.0])
+    np.testing.assert_array_equal(gain_parameters(np.full((2, 19), 7.0), "log"), np.stack([hi, hi]))
+    u = np.random.default_rng(1).uniform(-1, 1, (50, 19))
+    lam = gain_parameters(u, "log")[:, :18].reshape(50, 3, 6)
+    assert np.all(lam > 0)  # raw parameters, positive by construction
+    level = np.exp(np.log(lam).mean(-1, keepdims=True))  # the group's level, from the group's mean
+    np.testing.assert_allclose(
+        level[..., 0], 3.0 * np.exp(np.log(10.0) * u[:, :18].reshape(50, 3, 6).mean(-1))
+    )
+    span = 2 * E.setpoint.LOG_DEVIATION_SPAN  # the six within this log-factor of it (0: equal)
+    assert np.all(np.abs(np.log(lam / level)) <= span + 1e-12)
+    np.testing.assert_array_equal(gain_parameters(u, "linear", 10.0), u * 10.0)  # the old map
+    with pytest.raises(ValueError, match="action_map"):
+        gain_parameters(u, "cubic")
+    raw = E.RexROV2SetpointEnv(episode_steps=5, normalized_actions=False, action_bound=np.inf)
+    env = E.RexROV2SetpointEnv(episode_steps=5, action_map="log")
+    raw.reset(seed=3)
+    env.reset(seed=3)
+    for k in range(5):
+        a = np.random.default_rng(k).uniform(-1.5, 1.5, 19).astype(np.float32)
+        *_, i_raw = raw.step(gain_parameters(a, "log"))
+        *_, i = env.step(a)
+        np.testing.assert_array_equal(i["eta"], i_raw["eta"])
+    for kw in ({"positive_actions": True}, {"normalized_actions": False}, {"action_mode": "wrench"}):
+        with pytest.raises(ValueError, match="action_map"):
+            E.RexROV2SetpointEnv(action_map="log", **kw)
+
+
 def test_scaled_observations_and_positive_actions():
     raw = E.RexROV2SetpointEnv(**RAW)
     sc = E.RexROV2SetpointEnv(scaled_observations=True, normalized_actions=False)
@@ -373,6 +410,7 @@ def test_make_and_make_vec():
         ({"action_bound": -1.0}, "action_bound"),
         ({"action_bound": np.inf}, "action_bound"),  # normalised actions need a finite range
         ({"normalized_actions": 1}, "normalized_actions"),
+        ({"action_map": "cubic"}, "action_map"),
         ({"vehicle": "no-such-vehicle"}, "vehicle"),
         ({"model": "no-such-vehicle"}, "vehicle"),
     ],

@@ -510,7 +510,7 @@ def cmd_baseline(args) -> int:
             f"{cfg.train.scenario}, then {cfg.evaluate.episodes} x {cfg.evaluate.steps}-step "
             "episodes per scenario",
         )
-        res = train_baseline(args.algo, cfg, args.steps, out / "agent")
+        res = train_baseline(args.algo, cfg, args.steps, out / "agent", action_map=args.action_map)
         write_results(out, res["metrics"], res["series"])
         atomic_write_text(out / "config.toml", cfg.to_toml())
     _print_table(args, res["metrics"])
@@ -932,6 +932,14 @@ def _parser() -> argparse.ArgumentParser:
     bl.add_argument("--out", required=True, metavar="DIR", help="output directory")
     bl.add_argument("--episodes", type=int, help="override evaluate.episodes")
     bl.add_argument("--overwrite", action="store_true", help="reuse an existing output directory")
+    bl.add_argument(
+        "--action-map",
+        choices=["linear", "log"],
+        default="log",
+        help="how the agent's action in [-1, 1]^19 becomes the 19 parameters: log (default: "
+        "around the PID Lambda = 3, eps = 2, uuvpid.interop.envs.setpoint.gain_parameters) or "
+        "linear (x 10, the earlier map)",
+    )
     bl.set_defaults(func=cmd_baseline)
 
     x = sub.add_parser(

@@ -78,15 +78,27 @@ from ...physics.vehicle import Vehicle, load_vehicle
 from ...study.metrics import squared_error
 
 __all__ = [
+    "ACTION_MAPS",
     "ACTION_MODES",
     "NONFINITE_REWARD",
     "RexROV2SetpointEnv",
     "RexROV2SetpointVectorEnv",
+    "gain_parameters",
     "wrench_limits",
 ]
 
 ACTION_MODES = ("gains", "wrench")
 NONFINITE_REWARD = -1.0e4  # reward of the step on which the state became non-finite
+# How a normalised gains-mode action u in [-1, 1]^19 becomes the raw parameters a (`gain_parameters`)
+ACTION_MAPS = ("linear", "log")
+# the "log" map: Lambda_kj = LOG_LAMBDA0 * exp(LOG_LAMBDA_SPAN * mean_j u_kj
+# + LOG_DEVIATION_SPAN * (u_kj - mean_j u_kj)), eps = LOG_EPS0 + LOG_EPS_SPAN * u_eps
+LOG_LAMBDA0 = 3.0  # u = 0: Lambda = 3 for all 18, eps = 2 (a PID, not the PD of a = 0)
+LOG_LAMBDA_SPAN = float(np.log(10.0))  # a group's common Lambda in [0.3, 30]
+# the six Lambdas of a group within a factor exp(2 LOG_DEVIATION_SPAN) of their common level; 0
+# (measured best, 0.2 and ln 10 worse): Lambda_k = level * ones, M_k = level * I whatever P is
+LOG_DEVIATION_SPAN = 0.0
+LOG_EPS0, LOG_EPS_SPAN = 2.0, 3.0  # eps in [-1, 5]: alpha = amax exp(-eps) never collapses
 _EPISODE_FIELDS = ("eta0", "nu0", "sensor", "sensor_nu", "actuator", "current", "action_noise")
 _METADATA: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": int(round(1.0 / CONTROL_DT))}
 
@@ -131,6 +143,7 @@ class _Settings:
     render_mode: str | None
     dt: float
     substeps: int
+    action_map: str = "linear"
 
     @property
     def action_dim(self) -> int:
@@ -162,6 +175,7 @@ def _settings(
     substeps=DEFAULT_SUBSTEPS,
     P_kind="uniform",
     normalized_actions=True,
+    action_map="linear",
 ) -> _Settings:
     from ...control.lyapunov import make_P
 
@@ -203,6 +217,12 @@ def _settings(
         raise ValueError(
             "action_bound must be finite with normalized_actions=True (a = action_bound * action)"
         )
+    if action_map not in ACTION_MAPS:
+        raise ValueError(f"action_map must be one of {ACTION_MAPS}, got {action_map!r}")
+    if action_map != "linear" and not (action_mode == "gains" and normalized_actions):
+        raise ValueError(f"action_map={action_map!r} needs action_mode='gains' and normalized_actions=True")
+    if action_map == "log" and positive_actions:
+        raise ValueError("action_map='log' gives raw parameters: it needs positive_actions=False")
     plant = load_vehicle(vehicle)
     mdl = plant if model is None else load_vehicle(model)
     if plant.n_thrusters == 0:
@@ -225,6 +245,7 @@ def _settings(
         render_mode=render_mode,
         dt=float(dt),
         substeps=int(substeps),
+        action_map=action_map,
     )
 
 
@@ -408,6 +429,34 @@ def _observations(s: _Settings, loop: _RowStepper) -> np.ndarray:
     return np.clip(np.nan_to_num(x, nan=0.0), -big, big).astype(np.float32)
 
 
+def gain_parameters(u, action_map: str = "linear", action_bound: float = 10.0) -> np.ndarray:
+    """The raw gain-map parameters a (..., 19) of normalised actions u (..., 19), clipped to [-1, 1].
+
+    ``"linear"``: a = action_bound * u. ``"log"``: around a reference PID (u = 0: Lambda = 3,
+    eps = 2) with bounded factors, a = [Lambda1..3, eps] with, for group k (Lambda_k, six
+    entries), Lambda_kj = LOG_LAMBDA0 exp(LOG_LAMBDA_SPAN m_k + LOG_DEVIATION_SPAN (u_kj - m_k)),
+    m_k = mean_j u_kj (the common level spans [0.3, 30]; the six entries stay within a factor
+    exp(2 LOG_DEVIATION_SPAN) of it, by default equal: unequal Lambdas are what the
+    ill-conditioned P of M = P diag(Lambda) P^-1 amplifies, so that per-step exploration noise
+    on them costs more than the gains can win), and eps = LOG_EPS0 + LOG_EPS_SPAN u_eps in
+    [-1, 5] (eps is an exponent of alpha). The map is for raw parameters (``positive_actions=False``).
+    """
+    u = np.clip(np.asarray(u, dtype=float), -1.0, 1.0)
+    if u.shape[-1:] != (N_ACTION,):
+        raise ValueError(f"u: expected shape (..., {N_ACTION}), got {u.shape}")
+    if action_map == "linear":
+        return u * float(action_bound)
+    if action_map != "log":
+        raise ValueError(f"action_map must be one of {ACTION_MAPS}, got {action_map!r}")
+    lam = u[..., : N_ACTION - 1].reshape(u.shape[:-1] + (3, 6))
+    m = lam.mean(axis=-1, keepdims=True)
+    z = LOG_LAMBDA_SPAN * m + LOG_DEVIATION_SPAN * (lam - m)
+    out = np.empty_like(u)
+    out[..., : N_ACTION - 1] = (LOG_LAMBDA0 * np.exp(z)).reshape(u.shape[:-1] + (N_ACTION - 1,))
+    out[..., N_ACTION - 1] = LOG_EPS0 + LOG_EPS_SPAN * u[..., N_ACTION - 1]
+    return out
+
+
 def _clip_actions(s: _Settings, actions, n: int) -> np.ndarray:
     a = np.asarray(actions, dtype=float)
     if a.size != n * s.action_dim:
@@ -416,8 +465,8 @@ def _clip_actions(s: _Settings, actions, n: int) -> np.ndarray:
     a = a.reshape(n, s.action_dim)
     if not np.all(np.isfinite(a)):
         raise ValueError("action: contains NaN or inf")
-    if s.action_mode == "gains" and s.normalized_actions:  # [-1, 1] -> [-action_bound, action_bound]
-        return np.clip(a, -1.0, 1.0) * s.action_bound
+    if s.action_mode == "gains" and s.normalized_actions:  # [-1, 1] -> raw (`gain_parameters`)
+        return gain_parameters(a, s.action_map, s.action_bound)
     lim = s.action_bound if s.action_mode == "gains" else 1.0
     return np.clip(a, -lim, lim)
 
@@ -499,6 +548,10 @@ _KWARGS_DOC = """
     normalized_actions : bool
         Gains mode: the action space is [-1, 1]^19 and the parameters are action_bound * action
         (default); False makes the action space the raw range.
+    action_map : ``"linear"`` or ``"log"``
+        Gains mode with normalised actions: how the action becomes the parameters
+        (`gain_parameters`): ``"linear"`` (default) is action_bound * action, ``"log"`` a bounded
+        map around the PID Lambda = 3, eps = 2 (Lambdas by factors, eps in [-1, 5]).
     render_mode : None or ``"rgb_array"``
     dt, substeps : float, int
         Control period [s] and RK4 steps per period.
@@ -545,6 +598,7 @@ class RexROV2SetpointEnv(_SettingsViews, gym.Env):
         substeps: int = DEFAULT_SUBSTEPS,
         P_kind: str = "uniform",
         normalized_actions: bool = True,
+        action_map: str = "linear",
     ):
         self._s = s = _settings(
             scenario,
@@ -562,6 +616,7 @@ class RexROV2SetpointEnv(_SettingsViews, gym.Env):
             substeps,
             P_kind=P_kind,
             normalized_actions=normalized_actions,
+            action_map=action_map,
         )
         self.observation_space, self.action_space = s.spaces()
         self.render_mode = render_mode
@@ -657,6 +712,7 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
         substeps: int = DEFAULT_SUBSTEPS,
         P_kind: str = "uniform",
         normalized_actions: bool = True,
+        action_map: str = "linear",
         max_episode_steps: int | None = None,
     ):
         if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
@@ -677,6 +733,7 @@ class RexROV2SetpointVectorEnv(_SettingsViews, VectorEnv):
             substeps,
             P_kind=P_kind,
             normalized_actions=normalized_actions,
+            action_map=action_map,
         )
         self.num_envs = int(num_envs)
         if max_episode_steps is not None and (
