@@ -31,7 +31,10 @@ the random P of M_i = P diag(Lambda_i) P^-1 amplifies unequal Lambda noise, so t
 objective is best where eps < 0 and the gains are PD-like. The ``log`` map bounds eps and keeps
 the Lambdas of a group equal, so noise moves gains by factors and P drops out: after 3e6 steps
 (about 4-5 min) PPO is 6-10 % below its u = 0 point on the nominal scenario and 20-23 % below it
-with actuator noise and current (two seeds; zero_action is 2-4 % above u = 0); after 1e6
+with actuator noise and current (two seeds; zero_action is 2-4 % above u = 0). What it learns
+is a constant PID: seed 0 scores what its mean action held constant scores, and what the
+hand-found constant Lambda = 10, eps = 4 scores (within 0.5 %), not a state-dependent schedule
+beyond it. After 1e6
 steps it has barely moved (about 1 %), and a variant with unequal Lambdas (factors up to
 exp(0.4), log std -1 or -2) did not move in 3e5-1e6 steps.
 
