@@ -34,9 +34,8 @@ the Lambdas of a group equal, so noise moves gains by factors and P drops out: a
 with actuator noise and current (two seeds; zero_action is 2-4 % above u = 0). What it learns
 is a constant PID: seed 0 scores what its mean action held constant scores, and what the
 hand-found constant Lambda = 10, eps = 4 scores (within 0.5 %), not a state-dependent schedule
-beyond it. After 1e6
-steps it has barely moved (about 1 %), and a variant with unequal Lambdas (factors up to
-exp(0.4), log std -1 or -2) did not move in 3e5-1e6 steps.
+beyond it. After 1e6 steps it has barely moved (about 1 %), and a variant with unequal Lambdas
+(factors up to exp(0.4), log std -1 or -2) did not move in 3e5-1e6 steps.
 
     uuvpid baseline ppo --steps 3000000 --out runs/ppo   # about 5 min on one core
 
