@@ -499,6 +499,10 @@ def cmd_baseline(args) -> int:
     from .study.evaluate import write_results
 
     _check_flags(args)
+    if args.steps is None:
+        from .interop.baseline import DEFAULT_STEPS
+
+        args.steps = DEFAULT_STEPS[args.algo]
     cfg = _config(args)
     out = Path(args.out)
     _check_out_dir(out, args.overwrite)
@@ -828,9 +832,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--baseline-steps",
         type=int,
-        default=20000,
         metavar="N",
-        help="environment steps for --baseline (default 20000)",
+        help="environment steps for --baseline (default 3,000,000 for PPO, 100,000 for SAC)",
     )
     r.set_defaults(func=cmd_reproduce)
 
@@ -928,7 +931,12 @@ def _parser() -> argparse.ArgumentParser:
     bl = sub.add_parser("baseline", help="DRL baseline: SAC or PPO tunes the same PID (extra 'rl')")
     bl.add_argument("algo", choices=["sac", "ppo"])
     common(bl)
-    bl.add_argument("--steps", type=int, default=20000, help="environment steps of training (default 20000)")
+    bl.add_argument(
+        "--steps",
+        type=int,
+        help="environment steps of training (default 3,000,000 for PPO, about 5 min on one core; "
+        "100,000 for SAC)",
+    )
     bl.add_argument("--out", required=True, metavar="DIR", help="output directory")
     bl.add_argument("--episodes", type=int, help="override evaluate.episodes")
     bl.add_argument("--overwrite", action="store_true", help="reuse an existing output directory")

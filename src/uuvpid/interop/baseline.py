@@ -61,6 +61,7 @@ from ..control.policy import DEFAULT_INPUT_SCALE
 __all__ = [
     "ACTION_MAPS",
     "ALGORITHMS",
+    "DEFAULT_STEPS",
     "N_ENVS",
     "AgentController",
     "DRLBaseline",
@@ -78,6 +79,10 @@ MONITOR_CSV = "train.monitor.csv"  # SB3 VecMonitor's episode log (reward, lengt
 # sub-environments of the training VecEnv (`make_sb3_vec_env`: one call of the batched loop steps
 # all of them). PPO collects n_steps x 32 per rollout; SAC takes one gradient step per 8 env steps
 N_ENVS = {"ppo": 32, "sac": 8}
+# default training budgets (environment steps): PPO learns beyond its starting point from about
+# 3e6 steps with the log map (module docstring; about 5 min on one core); SAC, ~10x slower per
+# step, gets what runs in a similar time
+DEFAULT_STEPS = {"ppo": 3_000_000, "sac": 100_000}
 PPO_N_STEPS, PPO_BATCH = 256, 1024  # a full rollout: 256 x 32 = 8192 steps, 8 mini-batches
 # PPO's initial log std with the "log" action map (exploration noise 0.22 in u: gains by factors
 # of about exp(0.5), eps by 0.67); the "linear" map keeps SB3's default 0
@@ -392,13 +397,16 @@ class DRLBaseline:
     def __init__(
         self,
         algo: str,
-        steps: int = 20000,
+        steps: int | None = None,
         *,
         scaled_observations: bool = True,
         action_map: str = "log",
     ):
+        if steps is None and algo in DEFAULT_STEPS:
+            steps = DEFAULT_STEPS[algo]
         _check(algo, steps, action_map)
         require_sb3()
+        assert steps is not None  # _check refused anything else
         self.algo, self.steps, self.scaled_observations = algo, int(steps), scaled_observations
         self.action_map = action_map
         self.name = f"drl_{algo}"
