@@ -20,6 +20,7 @@ import base64
 import html
 import json
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -160,7 +161,8 @@ def _mse_figure(s: str, ts: dict, ctrls: list[str], dt: float) -> str:
     data = []
     for c in ctrls:
         e2 = squared_error(np.asarray(ts[f"{s}__{c}"]["eta"], dtype=float))
-        with np.errstate(invalid="ignore"):
+        with warnings.catch_warnings():  # a step where every episode has diverged: NaN, a gap
+            warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(e2, axis=0)
         st = _stride(mean.shape[0])
         t = [round(k * dt, 6) for k in range(0, mean.shape[0], st)]
