@@ -226,3 +226,29 @@ def test_the_linear_action_map_is_still_selectable(tmp_path):
     assert facts["action_map"] == "linear" and facts["log_std_init"] is None
     metrics = json.loads((out / "metrics.json").read_text())
     assert all(set(m) == {"naive", "zero_action", "drl_ppo"} for m in metrics.values())
+
+
+@pytest.mark.parametrize("installed", [True, False])
+def test_tensorboard_log_when_tensorboard_is_installed(tmp_path, monkeypatch, installed):
+    """SB3 writes its TensorBoard log into out_dir/tensorboard when the package is there, and
+    nothing is asked of a machine without it."""
+    import importlib.util
+
+    from uuvpid.interop import baseline
+
+    if installed:
+        pytest.importorskip("tensorboard")
+    else:
+        real = importlib.util.find_spec
+        monkeypatch.setattr(
+            importlib.util, "find_spec", lambda name, *a: None if name == "tensorboard" else real(name, *a)
+        )
+    cfg = load_config("quick")
+    cfg = replace(cfg, train=replace(cfg.train, steps=16))
+    _, info = baseline.train_agent("ppo", cfg, 64 * baseline.N_ENVS["ppo"], tmp_path)
+    tb = tmp_path / baseline.TENSORBOARD_DIR
+    if installed:
+        assert info["tensorboard"] == baseline.TENSORBOARD_DIR
+        assert any(tb.rglob("events.out.tfevents.*"))
+    else:
+        assert info["tensorboard"] is None and not tb.exists()

@@ -6,7 +6,8 @@ PID's a = [Lambda1..3, eps] through the environment's ``action_map``; the reward
 per-step cost), on the
 training scenario of the config, N_ENVS[algo] copies stepped at once by the batched loop
 (`uuvpid.interop.envs.sb3.make_sb3_vec_env`: PPO runs about 10000 environment steps per second on
-one core), its episodes logged by SB3's ``VecMonitor`` to ``train.monitor.csv``. It is then
+one core), its episodes logged by SB3's ``VecMonitor`` to ``train.monitor.csv`` (and SB3's
+losses and returns to ``tensorboard/`` when the ``tensorboard`` package is installed). It is then
 evaluated by `uuvpid.study.evaluate.evaluate` itself: wrapped as a step controller
 (`AgentController`), it runs on the same scenarios and episodes as the CEM-tuned PID (the
 evaluation's random streams, so its numbers sit beside them in one table), with the same metrics.
@@ -46,6 +47,7 @@ controller, and never imports this module (docs/architecture.md §1).
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import time
 from collections.abc import Callable
@@ -76,6 +78,7 @@ ALGORITHMS = ("sac", "ppo")
 ACTION_MAPS = ("linear", "log")  # = uuvpid.interop.envs.setpoint.ACTION_MAPS (no gymnasium import here)
 ACTION_BOUND = 10.0  # the parameters' range [-10, 10]^19; the agent acts in [-1, 1]^19 (x ACTION_BOUND)
 MONITOR_CSV = "train.monitor.csv"  # SB3 VecMonitor's episode log (reward, length, time), in out_dir
+TENSORBOARD_DIR = "tensorboard"  # SB3's TensorBoard log in out_dir, when tensorboard is installed
 # sub-environments of the training VecEnv (`make_sb3_vec_env`: one call of the batched loop steps
 # all of them). PPO collects n_steps x 32 per rollout; SAC takes one gradient step per 8 env steps
 N_ENVS = {"ppo": 32, "sac": 8}
@@ -250,7 +253,9 @@ def train_agent(
     sub-environments of the batched loop (`make_sb3_vec_env`), seeded config.seed + i, PPO with
     the rollout of `ppo_rollout`; ``env_steps`` is what SB3 ran (PPO finishes its last rollout,
     so up to one rollout more than ``steps``). The training episodes are logged to
-    ``out_dir/train.monitor.csv`` (SB3 ``VecMonitor``, the format of ``Monitor``).
+    ``out_dir/train.monitor.csv`` (SB3 ``VecMonitor``, the format of ``Monitor``), and to
+    ``out_dir/tensorboard/`` when the ``tensorboard`` package is installed (``tensorboard`` in the
+    facts: that directory, or None).
     """
     _check(algo, steps, action_map)
     sb3 = require_sb3()
@@ -285,6 +290,9 @@ def train_agent(
     log_std_init = PPO_LOG_STD_INIT if algo == "ppo" and action_map == "log" else None
     if log_std_init is not None:
         kw["policy_kwargs"] = {"log_std_init": log_std_init}
+    tb = TENSORBOARD_DIR if importlib.util.find_spec("tensorboard") is not None else None
+    if tb is not None:  # SB3's losses and episode returns, when TensorBoard is installed
+        kw["tensorboard_log"] = str(out / tb)
     agent = cls("MlpPolicy", monitored, seed=config.seed, verbose=0, device="cpu", **kw)
     t0 = time.perf_counter()
     agent.learn(total_timesteps=steps, progress_bar=False)
@@ -296,6 +304,7 @@ def train_agent(
         "algorithm": algo,
         "steps": int(steps),
         "env_steps": int(agent.num_timesteps),
+        "tensorboard": tb,
         "n_envs": n_envs,
         "train_wall_s": round(train_wall, 2),
         "config_hash": config.hash(),
