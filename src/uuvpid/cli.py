@@ -833,7 +833,7 @@ def _parser() -> argparse.ArgumentParser:
         "--baseline-steps",
         type=int,
         metavar="N",
-        help="environment steps for --baseline (default 3,000,000 for PPO, 100,000 for SAC)",
+        help="environment steps for --baseline (default 3,000,000 for PPO, 500,000 for SAC)",
     )
     r.set_defaults(func=cmd_reproduce)
 
@@ -935,7 +935,7 @@ def _parser() -> argparse.ArgumentParser:
         "--steps",
         type=int,
         help="environment steps of training (default 3,000,000 for PPO, about 5 min on one core; "
-        "100,000 for SAC)",
+        "500,000 for SAC, about 17 min)",
     )
     bl.add_argument("--out", required=True, metavar="DIR", help="output directory")
     bl.add_argument("--episodes", type=int, help="override evaluate.episodes")

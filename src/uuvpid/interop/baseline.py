@@ -38,7 +38,11 @@ hand-found constant Lambda = 10, eps = 4 scores (within 0.5 %), not a state-depe
 beyond it. After 1e6 steps it has barely moved (about 1 %), and a variant with unequal Lambdas
 (factors up to exp(0.4), log std -1 or -2) did not move in 3e5-1e6 steps.
 
-    uuvpid baseline ppo --steps 3000000 --out runs/ppo   # about 5 min on one core
+SAC with the log map: after 1e5 steps (225 s) about 1 % below its u = 0 point; after 5e5 steps
+(17 min on one core) 6 % below it on the nominal scenario and with sensor noise, 12 % with
+actuator noise and current (seed 0).
+
+    uuvpid baseline ppo --out runs/ppo   # the default 3e6 steps, about 5 min on one core
 
 `DRLBaseline` is the same training as an extra controller of `uuvpid.study.pipeline.reproduce`
 (``uuvpid reproduce --baseline sac``): the study layer gets an object that trains and returns a
@@ -82,10 +86,9 @@ TENSORBOARD_DIR = "tensorboard"  # SB3's TensorBoard log in out_dir, when tensor
 # sub-environments of the training VecEnv (`make_sb3_vec_env`: one call of the batched loop steps
 # all of them). PPO collects n_steps x 32 per rollout; SAC takes one gradient step per 8 env steps
 N_ENVS = {"ppo": 32, "sac": 8}
-# default training budgets (environment steps): PPO learns beyond its starting point from about
-# 3e6 steps with the log map (module docstring; about 5 min on one core); SAC, ~10x slower per
-# step, gets what runs in a similar time
-DEFAULT_STEPS = {"ppo": 3_000_000, "sac": 100_000}
+# default training budgets (environment steps) at which each learns beyond its starting point
+# with the log map (module docstring): PPO 3e6 (about 5 min on one core), SAC 5e5 (about 17 min)
+DEFAULT_STEPS = {"ppo": 3_000_000, "sac": 500_000}
 PPO_N_STEPS, PPO_BATCH = 256, 1024  # a full rollout: 256 x 32 = 8192 steps, 8 mini-batches
 # PPO's initial log std with the "log" action map (exploration noise 0.22 in u: gains by factors
 # of about exp(0.5), eps by 0.67); the "linear" map keeps SB3's default 0
