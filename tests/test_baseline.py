@@ -162,6 +162,9 @@ def test_training_runs_on_the_vector_env_and_logs_its_episodes(tmp_path, algo):
         ctrl, info = train_agent(algo, cfg, 64 * n, tmp_path)
     assert info["n_envs"] == n and info["env_steps"] == 64 * n  # PPO: one whole rollout
     assert ctrl.name == f"drl_{algo}" and (tmp_path / f"{algo}_agent.zip").is_file()
+    # the facts are beside the agent as soon as it is saved (an interrupted evaluation leaves them)
+    facts = json.loads((tmp_path / "baseline.json").read_text())
+    assert facts["action_map"] == "log" and facts["algorithm"] == algo
     lines = (tmp_path / info["monitor_csv"]).read_text().splitlines()
     assert lines[0].startswith("#")
     rows = list(csv.DictReader(lines[1:]))

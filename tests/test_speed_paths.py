@@ -131,7 +131,7 @@ def test_one_specialisation_per_kernel_in_a_rollout(rexrov2):
 
 
 @pytest.mark.parametrize("log", [0, 2])
-def test_rollout_is_deterministic_across_thread_counts(rexrov2, log):
+def test_rollout_is_deterministic_across_thread_counts(rexrov2, log, monkeypatch):
     import numba
 
     from uuvpid.control.closed_loop import rollout
@@ -145,12 +145,11 @@ def test_rollout_is_deterministic_across_thread_counts(rexrov2, log):
     ctrl = LBPolicy(weights=rng.standard_normal((B, N_WEIGHTS)), P=make_P())
     ep = sample_episodes("sensor_noise", B, 20, rexrov2.n_thrusters, rng)
     k = ctrl.kernel(B, np.arange(B))
-    n0 = numba.get_num_threads()
-    try:
-        numba.set_num_threads(1)
-        a = rollout(rexrov2, k, ep, log=log)
-    finally:
-        numba.set_num_threads(n0)
+    # rollout's threads follow the configured count (numba.config, read without starting numba's
+    # thread pool): one thread, then two (the calling thread and a pool thread, guided slices)
+    monkeypatch.setattr(numba.config, "NUMBA_NUM_THREADS", 1)
+    a = rollout(rexrov2, k, ep, log=log)
+    monkeypatch.setattr(numba.config, "NUMBA_NUM_THREADS", 2)
     b = rollout(rexrov2, k, ep, log=log)
     assert np.array_equal(a.cost, b.cost)
     if log == 2:

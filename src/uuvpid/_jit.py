@@ -145,9 +145,13 @@ def run_in_threads(run: Callable[[int, int], None], batch: int, minimum: int) ->
                 failed.append(exc)
                 raise
 
-    helpers = [_thread_pool(threads - 1).submit(work) for _ in range(threads - 1)]
+    pool = _thread_pool(int(numba.config.NUMBA_NUM_THREADS) - 1)  # type: ignore[attr-defined]
+    helpers = [pool.submit(work) for _ in range(threads - 1)]
     try:
         work()
+    except BaseException as exc:  # e.g. Ctrl-C between two slices: the helpers stop too
+        failed.append(exc)
+        raise
     finally:
         for f in helpers:
             f.exception()  # wait for every helper, even when this thread failed

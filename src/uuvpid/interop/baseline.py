@@ -317,6 +317,9 @@ def train_agent(
         "log_std_init": log_std_init,  # None: SB3's default
         "monitor_csv": MONITOR_CSV,
     }
+    # beside the agent at once: an interrupted evaluation must not leave an agent whose action
+    # map a later `load_agent` would have to guess (the callers rewrite it with their figures)
+    _write_facts(out, info)
     return ctrl, info
 
 
