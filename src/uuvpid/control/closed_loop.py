@@ -348,7 +348,9 @@ _SCRATCH = threading.local()  # each thread's work arrays, by (thrusters, subste
 def _thread_scratch(n_thr: int, n_sub: int) -> tuple:
     """This thread's `_new_scratch` (made once per thread and shape; `_rollout` sets up what an
     episode needs at its start, so reuse changes no bit)."""
-    cache = _SCRATCH.__dict__.setdefault("by_shape", {})
+    if not hasattr(_SCRATCH, "by_shape"):
+        _SCRATCH.by_shape = {}
+    cache = _SCRATCH.by_shape
     key = (n_thr, n_sub)
     if key not in cache:
         cache[key] = _new_scratch(n_thr, n_sub)
@@ -611,8 +613,10 @@ def _loop_step_one(
     diag_out,
     k,
     dstep,
+    decays,
 ):
-    """Row b of `_loop_step` (the body shared by its parallel and its serial entry point)."""
+    """Row b of `_loop_step` (the body shared by its parallel and its serial entry point);
+    ``decays`` is `period_decays` of (plant, dt, n_sub), made once per call for every row."""
     if dstep[b] < 0 and not _state_ok(eta[b], nu[b]):
         dstep[b] = k
     if dstep[b] >= 0:
@@ -662,8 +666,6 @@ def _loop_step_one(
         for i in range(6):
             tau_out[b, i] = tau[i]
         _command(plant, tau, actuator[b], omega_cmd)
-        decays = np.empty((2 * n_sub + 2, omega.shape[1]))
-        _period_decays(plant, dt, n_sub, decays)
         _thruster_period(plant, eta[b], nu[b], omega[b], omega_cmd, current[b], dt, n_sub, ws, J, R, decays)
         if not _state_ok(eta[b], nu[b]):
             dstep[b] = k + 1
@@ -713,6 +715,8 @@ def _loop_step(
     bounds at step k (dstep = k) or after the period (dstep = k + 1) gets a NaN state and is not
     stepped again; the outputs of a row that is not controlled are left as they were.
     """
+    decays = np.empty((2 * n_sub + 2, omega.shape[1]))
+    _period_decays(plant, dt, n_sub, decays)
     for b in prange(eta.shape[0]):
         _loop_step_one(
             b,
@@ -742,6 +746,7 @@ def _loop_step(
             diag_out,
             k,
             dstep,
+            decays,
         )
 
 
@@ -775,6 +780,8 @@ def _loop_step_serial(
     dstep,
 ):
     """`_loop_step` on the calling thread, for small batches (docs/architecture.md §7)."""
+    decays = np.empty((2 * n_sub + 2, omega.shape[1]))
+    _period_decays(plant, dt, n_sub, decays)
     for b in range(eta.shape[0]):
         _loop_step_one(
             b,
@@ -804,6 +811,7 @@ def _loop_step_serial(
             diag_out,
             k,
             dstep,
+            decays,
         )
 
 

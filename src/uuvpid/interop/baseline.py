@@ -440,5 +440,4 @@ class DRLBaseline:
             scaled_observations=self.scaled_observations,
             action_map=self.action_map,
         )
-        _write_facts(Path(out_dir), info)
         return ctrl, info
