@@ -403,3 +403,26 @@ def test_wrench_stepper_stops_a_diverging_row_and_checks_its_input(plant):
     assert out["diverged"].tolist() == [False, True] and out["cost"][1] == np.inf
     assert np.all(np.isnan(out["eta"][1])) and np.all(np.isnan(out["thrust"][1]))
     assert np.isfinite(out["cost"][0]) and ws.diverged_step.tolist() == [-1, 0]
+
+
+def test_the_config_selects_the_models_allocation(tmp_path):
+    """``[vehicle] allocation`` overrides the model file's ``[allocation]`` (the plant's is never
+    used), and its options are checked by name."""
+    from uuvpid.config import load_config
+
+    base = load_config("paper")
+    cfg = load_config("paper", {"vehicle": {"allocation": "bounded_ls", "allocation_torque_weight": 10.0}})
+    spec = cfg.vehicle.load_model().allocation_spec
+    assert (spec.method, spec.force_weight, spec.torque_weight) == ("bounded_ls", 1.0, 10.0)
+    assert base.vehicle.load_model().allocation_spec.method == "pinv_clip"
+    assert cfg.hash() != base.hash()
+    assert load_config("paper", {"vehicle": {"allocation": ""}}).hash() == base.hash()
+    (tmp_path / "c.toml").write_text(cfg.to_toml(base=tmp_path))  # the table round-trips
+    assert load_config(tmp_path / "c.toml").vehicle == cfg.vehicle
+    for over, msg in (
+        ({"allocation": "qp"}, r"vehicle\.allocation: expected 'pinv_clip' or 'bounded_ls'"),
+        ({"allocation_torque_weight": 2.0}, r"vehicle\.allocation_torque_weight is only used"),
+        ({"allocation": "bounded_ls", "allocation_torque_weight": 0.0}, r"vehicle\.allocation_torque_weight"),
+    ):
+        with pytest.raises(ValueError, match=msg):
+            load_config("paper", {"vehicle": over})

@@ -7,7 +7,8 @@ A policy file (``policy.npz``) holds the flat parameters and everything needed t
 controller: ``weights`` (D,), ``P`` (6, 6), ``variant``, ``parameterization`` (``network``,
 ``constant`` or ``residual``), ``alpha_mode``, ``input_scaling``, ``positive_actions``,
 ``certified``, ``offset`` and ``offset_scale`` (19,) (the residual's base parameters and correction
-scale; zeros and ones otherwise), ``selected``,
+scale; zeros and ones otherwise), ``filter_gain`` (the pose filter's gain l, 1 = off;
+docs/pose_filter.md), ``selected``,
 ``validation_cost``, ``config_hash``, ``plant``, ``model`` and ``model_vehicle`` (the model's
 vehicle file as JSON in the TOML layout, with its controlled DOFs: a bundle exported from a moved
 run needs no vehicle file; docs/training_and_evaluation.md §8). Files written before the tuned
@@ -63,6 +64,7 @@ def save_policy(
         certified=np.array(bool(controller.certified)),
         offset=np.zeros(19) if offset is None else np.asarray(offset, dtype=float),
         offset_scale=np.ones(19) if oscale is None else np.asarray(oscale, dtype=float),
+        filter_gain=np.array(float(np.asarray(controller.filter_gain, dtype=float).reshape(-1)[0])),
         selected=np.array(selected),
         validation_cost=np.array(validation_cost),
         config_hash=np.array(config.hash()),
@@ -109,6 +111,14 @@ def load_policy(path: str | Path, deterministic: bool = False, variant: str = "l
             raise ValueError(f"{k}: contains NaN or inf")
         return a
 
+    def number(k: str, default: float) -> float:
+        if k not in z:
+            return default
+        a = np.asarray(z[k])
+        if a.shape != () or a.dtype.kind not in "fi" or not (math.isfinite(float(a)) and float(a) > 0):
+            raise ValueError(f"{k}: expected one finite number > 0")
+        return float(a)
+
     try:
         name = text("variant")
         param = text("parameterization", "network")
@@ -126,6 +136,7 @@ def load_policy(path: str | Path, deterministic: bool = False, variant: str = "l
             positive_actions=flag("positive_actions"),
             certified=flag("certified", False),
             name=name,
+            filter_gain=number("filter_gain", 1.0),  # a file from before the pose filter: off
         )
         w = vector("weights", N_ACTION if param == "constant" else N_WEIGHTS)
         if param == "constant":

@@ -157,10 +157,27 @@ class VehicleConfig:
     plant: str = "rexrov2"
     model: str = "rexrov2"
     controlled_dofs: tuple = ()
+    # the controller's thrust allocation, overriding the model file's [allocation] table
+    # (docs/vehicle_model.md §9): "" keeps the file's, else "pinv_clip" or "bounded_ls"
+    allocation: str = ""
+    allocation_torque_weight: float = 1.0  # bounded_ls: W's torque weight (forces weigh 1)
 
     def __post_init__(self):
+        from .physics.vehicle import ALLOCATION_METHODS
+
         _str(self, "vehicle", "plant", empty=False)
         _str(self, "vehicle", "model", empty=False)
+        _str(self, "vehicle", "allocation")
+        _check(
+            self.allocation in ("", *ALLOCATION_METHODS),
+            f"vehicle.allocation: expected {' or '.join(repr(m) for m in ALLOCATION_METHODS)} "
+            f'(or "" for the model file\'s), got {self.allocation!r}',
+        )
+        _num(self, "vehicle", "allocation_torque_weight", 0, 1e12, lo_open=True)
+        _check(
+            self.allocation == "bounded_ls" or self.allocation_torque_weight == 1.0,
+            "vehicle.allocation_torque_weight is only used with vehicle.allocation = 'bounded_ls'",
+        )
         v = self.controlled_dofs
         _check(
             isinstance(v, (list, tuple)) and all(isinstance(x, str) for x in v),
@@ -180,10 +197,17 @@ class VehicleConfig:
         return load_vehicle(self.plant, check_control=False)
 
     def load_model(self):
-        """The controller's model `Vehicle`, with its controlled DOFs (checked)."""
-        from .physics.vehicle import load_vehicle
+        """The controller's model `Vehicle`, with its controlled DOFs (checked) and the
+        allocation this table names (if any)."""
+        import dataclasses
 
-        return load_vehicle(self.model, self.controlled_dofs or None)
+        from .physics.vehicle import Allocation, load_vehicle
+
+        v = load_vehicle(self.model, self.controlled_dofs or None)
+        if self.allocation:
+            spec = Allocation(self.allocation, 1.0, self.allocation_torque_weight)
+            v = dataclasses.replace(v, allocation_spec=spec)
+        return v
 
 
 @dataclass(frozen=True)
@@ -214,6 +238,9 @@ class PolicyConfig:
     residual_base: str = ""  # residual: the variant (in the same run) or policy path it corrects
     start_omega: float = 0.0  # constant search start: 0 = the naive PID, else a critically damped
     #                           PD of this natural frequency [rad/s] (uuvpid.learning.train.pd_start)
+    filter_gain: float = 1.0  # the pose filter's gain l in (0, 1]; 1 = off (docs/pose_filter.md)
+    tune_filter: bool = False  # tune l with the gains (its log is one more search coordinate,
+    #                            started at filter_gain; constant and residual parameterisations)
 
     def __post_init__(self):
         t = "policy"
@@ -226,6 +253,13 @@ class PolicyConfig:
         _str(self, t, "parameterization", PARAMETERIZATIONS)
         _str(self, t, "residual_base")
         _num(self, t, "start_omega", 0, 100, hi_open=True)
+        _num(self, t, "filter_gain", 0, 1, lo_open=True)
+        _bool(self, t, "tune_filter")
+        _check(
+            not self.tune_filter or self.parameterization != "network",
+            "policy.tune_filter needs parameterization = 'constant' or 'residual' (the network's "
+            "search starts from random weights, not from a filter gain)",
+        )
         _check(
             self.certified is not True or self.P_kind != "uniform",
             "policy.certified needs P_kind = 'orthogonal' or 'identity' (with the paper's "
@@ -486,6 +520,14 @@ class Config:
             d["vehicle"][k] = _vehicle_identity(d["vehicle"][k])
         if not d["vehicle"]["controlled_dofs"]:
             del d["vehicle"]["controlled_dofs"]  # the hash of a config from before the key existed
+        for table, k, off in (  # options at their defaults: the hash from before the keys existed
+            ("policy", "filter_gain", 1.0),
+            ("policy", "tune_filter", False),
+            ("vehicle", "allocation", ""),
+            ("vehicle", "allocation_torque_weight", 1.0),
+        ):
+            if d[table][k] == off:
+                del d[table][k]
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
     def with_local_vehicles(self, out: str | Path) -> Config:

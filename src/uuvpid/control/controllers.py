@@ -112,13 +112,7 @@ def loop_options(ck: ControllerKernel, *, dof_mask=None, filter_gain=None) -> Co
             raise ValueError(f"dof_mask: expected 6 zeros and ones, at least one 1, got {dof_mask!r}")
         kw["dof_mask"] = np.ascontiguousarray(m)
     if filter_gain is not None:
-        try:
-            g = np.array(np.broadcast_to(np.asarray(filter_gain, dtype=float), (B,)))
-        except (TypeError, ValueError):
-            raise ValueError(f"filter_gain: expected a number or {B} numbers, got {filter_gain!r}") from None
-        if not np.all(g > 0.0) or not np.all(np.isfinite(g)):
-            raise ValueError(f"filter_gain: expected numbers > 0 (>= 1: off), got {filter_gain!r}")
-        kw["filter_gain"] = np.ascontiguousarray(g)
+        kw["filter_gain"] = np.ascontiguousarray(check_filter_gain(filter_gain, B))
     return ck._replace(**kw)
 
 
@@ -188,12 +182,14 @@ class LyapunovPID:
     eps: float = NAIVE_EPS
     alpha_mode: str = "corrected"
     name: str = "naive"
+    filter_gain: float = 1.0  # the pose filter's gain l (docs/pose_filter.md); >= 1: off
 
     def __post_init__(self):
         if self.alpha_mode not in ALPHA_MODES:
             raise ValueError(f"alpha_mode must be one of {sorted(ALPHA_MODES)}, got {self.alpha_mode!r}")
         if np.shape(self.M) != (3, 6, 6):
             raise ValueError(f"M: expected shape (3, 6, 6), got {np.shape(self.M)}")
+        check_filter_gain(self.filter_gain)
 
     @classmethod
     def naive(cls, alpha_mode: str = "corrected") -> LyapunovPID:
@@ -215,6 +211,7 @@ class LyapunovPID:
             eps=float(self.eps),
             fixed_params_positive=positive,
             alpha_mode=ALPHA_MODES[self.alpha_mode],
+            filter_gain=np.full(batch, float(self.filter_gain)),
         )
 
 
@@ -247,6 +244,9 @@ class LBPolicy:
         ``offset`` exactly.
     offset_scale : ndarray, shape (19,), optional
         The residual's correction scale (ones if omitted).
+    filter_gain : float or ndarray (n,)
+        The pose filter's gain l (docs/pose_filter.md), for every policy or one per policy row;
+        l >= 1 (the default) is off: the policy reads the measured pose.
     """
 
     weights: np.ndarray
@@ -259,6 +259,7 @@ class LBPolicy:
     certified: bool = False
     offset: np.ndarray | None = None
     offset_scale: np.ndarray | None = None
+    filter_gain: float | np.ndarray = 1.0
 
     def __post_init__(self):
         w = np.asarray(self.weights)
@@ -271,6 +272,7 @@ class LBPolicy:
         for k in ("offset", "offset_scale"):
             if getattr(self, k) is not None and np.shape(getattr(self, k)) != (N_ACTION,):
                 raise ValueError(f"{k}: expected shape ({N_ACTION},), got {np.shape(getattr(self, k))}")
+        check_filter_gain(self.filter_gain, 1 if w.ndim == 1 else w.shape[0])
 
     def kernel(self, batch: int, member=None) -> ControllerKernel:
         """Arrays for the compiled loop; ``member`` (B,) maps vehicles to policy rows."""
@@ -295,6 +297,7 @@ class LBPolicy:
             action_scale=(
                 np.ones(N_ACTION) if self.offset_scale is None else np.asarray(self.offset_scale, dtype=float)
             ),
+            filter_gain=_filter_rows(self.filter_gain, m, w.shape[0]),
         )
 
 
@@ -305,6 +308,23 @@ def _member(batch: int, member, n: int) -> np.ndarray:
     return m
 
 
+def check_filter_gain(filter_gain, n: int = 1) -> np.ndarray:
+    """The pose filter's gain l (docs/pose_filter.md) as an array (n,): one number for every
+    parameter set, or one per set; 0 < l, and l >= 1 is off. Errors name the field."""
+    try:
+        g = np.array(np.broadcast_to(np.asarray(filter_gain, dtype=float), (n,)))
+    except (TypeError, ValueError):
+        raise ValueError(f"filter_gain: expected a number or {n} numbers, got {filter_gain!r}") from None
+    if not (np.all(np.isfinite(g)) and np.all(g > 0.0)):
+        raise ValueError(f"filter_gain: expected numbers > 0 (>= 1: off), got {filter_gain!r}")
+    return g
+
+
+def _filter_rows(filter_gain, member: np.ndarray, n: int) -> np.ndarray:
+    """The filter gain of every vehicle (B,): parameter set ``member[b]``'s."""
+    return check_filter_gain(filter_gain, n)[member]
+
+
 @dataclass(frozen=True)
 class ConstantGains:
     """The paper's gain map with its 19 parameters held constant over the episode.
@@ -313,7 +333,8 @@ class ConstantGains:
     through the same map as an LB action: used as they are, through softplus
     (``positive_actions``) or through the certified map (``certified``); then
     M_i = P diag(Lambda_i) P^-1 and the gain map of `uuvpid.control.lyapunov` at every step (kd and kp
-    still follow the pose through M_eta).
+    still follow the pose through M_eta). ``filter_gain``: the pose filter's gain l
+    (docs/pose_filter.md), one number or one per parameter row; l >= 1 (the default) is off.
     """
 
     params: np.ndarray
@@ -322,6 +343,7 @@ class ConstantGains:
     positive_actions: bool = False
     certified: bool = False
     name: str = "constant"
+    filter_gain: float | np.ndarray = 1.0
 
     def __post_init__(self):
         a = np.asarray(self.params)
@@ -331,6 +353,7 @@ class ConstantGains:
             raise ValueError(f"P: expected shape (6, 6), got {np.shape(self.P)}")
         if self.alpha_mode not in ALPHA_MODES:
             raise ValueError(f"alpha_mode must be one of {sorted(ALPHA_MODES)}, got {self.alpha_mode!r}")
+        check_filter_gain(self.filter_gain, 1 if a.ndim == 1 else a.shape[0])
 
     def action(self) -> np.ndarray:
         """The applied parameters (..., 19) after the map."""
@@ -345,13 +368,15 @@ class ConstantGains:
         """Arrays for the compiled loop; ``member`` (B,) maps vehicles to parameter rows."""
         a = np.atleast_2d(np.asarray(self.params, dtype=float))
         P = np.asarray(self.P, dtype=float)
+        m = _member(batch, member, a.shape[0])
         return _base_kernel(
             KIND_CONSTANT,
             batch,
             P=P,
             P_inv=np.linalg.inv(P),
             weights=a,
-            member=_member(batch, member, a.shape[0]),
+            member=m,
+            filter_gain=_filter_rows(self.filter_gain, m, a.shape[0]),
             alpha_mode=ALPHA_MODES[self.alpha_mode],
             positive_actions=bool(self.positive_actions or self.certified),
             deterministic=True,

@@ -163,7 +163,11 @@ def bundle_from_controller(
         Pi = np.linalg.inv(P)
         M = np.stack([P @ np.diag(a[6 * k : 6 * k + 6]) @ Pi for k in range(3)])
         controller = LyapunovPID(
-            M=M, eps=float(a[18]), alpha_mode=controller.alpha_mode, name=controller.name
+            M=M,
+            eps=float(a[18]),
+            alpha_mode=controller.alpha_mode,
+            name=controller.name,
+            filter_gain=_filter_gain(controller),
         )
     if isinstance(controller, LBPolicy):
         w = np.asarray(controller.weights, dtype=float)
@@ -178,7 +182,7 @@ def bundle_from_controller(
         for k, arr in arrays.items():
             if arr is not None and not np.all(np.isfinite(np.asarray(arr, dtype=float))):
                 raise ValueError(f"cannot export {controller.name!r}: its {k} contain NaN or inf")
-        b["controller"] = {"kind": "policy", "name": controller.name}
+        b["controller"] = {"kind": "policy", "name": controller.name, **_filter_entry(controller)}
         b["policy"] = {
             "layers": [dict(layer) for layer in LAYERS],
             "weights": w.tolist(),  # x = [p, eta_tilde, I] (io.policy_input) times input_scale
@@ -210,6 +214,7 @@ def bundle_from_controller(
             "name": controller.name,
             "M": np.asarray(controller.M).tolist(),
             "eps": controller.eps,
+            **_filter_entry(controller),
         }
         b["gain_map"] = {
             "alpha_mode": controller.alpha_mode,
@@ -286,6 +291,21 @@ def onnx_available() -> bool:
     import importlib.util
 
     return importlib.util.find_spec("onnx") is not None
+
+
+def _filter_gain(controller) -> float:
+    """The one pose-filter gain l of a controller (docs/pose_filter.md); 1 = off."""
+    g = np.asarray(getattr(controller, "filter_gain", 1.0), dtype=float).reshape(-1)
+    if g.size != 1:
+        raise ValueError("export one controller (one filter gain), not a population")
+    return float(g[0])
+
+
+def _filter_entry(controller) -> dict:
+    """The bundle's ``controller.filter_gain`` (only when the filter is on: an older runtime reads
+    a bundle without it as unfiltered, which it is)."""
+    g = _filter_gain(controller)
+    return {"filter_gain": g} if g < 1.0 else {}
 
 
 def export_onnx(

@@ -453,6 +453,8 @@ class Controller:
         self.action_scale = np.array(g.get("action_scale", [1.0] * 19), dtype=float)
         self.deterministic = bool(g["deterministic"])
         self.kind = bundle["controller"]["kind"]
+        # the pose filter run before the law (docs/pose_filter.md); a bundle without it: off
+        self.filter_gain = float(bundle["controller"].get("filter_gain", 1.0))
         if self.kind == "fixed":
             self.M_fixed = np.array(bundle["controller"]["M"], dtype=float)
             self.eps_fixed = float(bundle["controller"]["eps"])
@@ -545,9 +547,23 @@ class Controller:
             raise ValueError(f"{p}: {exc}") from None
 
     def reset(self) -> None:
-        """Start a new episode: the integral of the error and the last safe command are zero."""
+        """Start a new episode: the integral of the error and the last safe command are zero, and
+        the pose filter (if the bundle has one) starts again from the next measured pose."""
         self.integral = np.zeros(6)
         self.last_forces = np.zeros(self.n_thrusters)
+        self.eta_hat: np.ndarray | None = None  # the pose filter's estimate (None: not started)
+        self.nu_prev = np.zeros(6)
+
+    def filtered_pose(self, eta, nu, dt: float) -> np.ndarray:
+        """The pose the law uses: eta itself, or the velocity-aided filter's estimate
+        (docs/pose_filter.md): pred = eta_hat + dt J(eta_hat) (nu_prev + nu) / 2,
+        eta_hat = pred + l (eta - pred) with the angles' innovation wrapped. No state changes."""
+        if self.filter_gain >= 1.0 or self.eta_hat is None:
+            return np.array(eta, dtype=float)
+        pred = self.eta_hat + dt * (_jac(self.eta_hat) @ (0.5 * (self.nu_prev + nu)))
+        innov = eta - pred
+        innov[3:] = _wrap(innov[3:])
+        return pred + self.filter_gain * innov
 
     def rotor_speeds(self, forces) -> np.ndarray:
         """Rotor-speed set-points (n,) [rad/s] of thruster forces (n,) [N]: sign(f) sqrt(|f| / k(f)).
@@ -703,6 +719,7 @@ class Controller:
                 )
         with np.errstate(all="ignore"):
             try:
+                eta = self.filtered_pose(eta, nu, dt)
                 forces, info, integral = self._law(eta, nu, eta_d, xi, dt)
             except (ArithmeticError, np.linalg.LinAlgError) as exc:
                 raise ValueError(
@@ -718,6 +735,9 @@ class Controller:
             )
         self.integral = integral
         self.last_forces = forces.copy()
+        if self.filter_gain < 1.0:
+            self.eta_hat, self.nu_prev = eta, nu.copy()
+            info["eta_hat"] = eta
         return forces, info
 
     def _law(self, eta, nu, eta_d, xi, dt):

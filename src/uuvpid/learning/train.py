@@ -135,7 +135,7 @@ class Parameterization:
 
     dim: int
     x0: np.ndarray | None  # start of the search (None: the optimiser's default)
-    build: Callable[[np.ndarray, str], Any]  # (X (n, D) or (D,), name) -> controller with kernel()
+    build: Callable[..., Any]  # (X (n, D) or (D,), name) -> controller with kernel()
 
 
 LOG_PARAM_CLIP = (-30.0, 25.0)  # log-coordinates of the constant search: exp() stays finite
@@ -182,13 +182,51 @@ def pd_start(pc: PolicyConfig, M: np.ndarray, omega: float, zeta: float = 1.0) -
     return np.log(np.maximum(a - floor, 1e-12))
 
 
+FILTER_GAIN_MIN = 1e-3  # the smallest pose-filter gain the tuner may choose (docs/pose_filter.md §4)
+
+
+def filter_gain_of(z) -> np.ndarray:
+    """The pose filter's gain l = exp(z) from the search's log-coordinate z, within
+    [FILTER_GAIN_MIN, 1] (1: off)."""
+    return np.exp(np.clip(np.asarray(z, dtype=float), math.log(FILTER_GAIN_MIN), 0.0))
+
+
+def _with_filter(space: Parameterization, start_gain: float) -> Parameterization:
+    """``space`` with one more coordinate, the log of the pose filter's gain, started at
+    ``start_gain``: the gains and the filter are tuned together (docs/pose_filter.md §4)."""
+    d = space.dim
+    assert space.x0 is not None  # the constant and residual searches start from a point
+    x0 = np.append(space.x0, math.log(min(max(start_gain, FILTER_GAIN_MIN), 1.0)))
+
+    def build(X, name):
+        X = np.asarray(X, dtype=float)
+        g = filter_gain_of(X[..., d])
+        return space.build(X[..., :d], name, float(g) if g.ndim == 0 else g)
+
+    return Parameterization(d + 1, x0, build)
+
+
 def parameterization(config: Config, base=None) -> Parameterization:
-    """The search space of a variant's resolved config; ``base`` is a residual's constant."""
+    """The search space of a variant's resolved config; ``base`` is a residual's constant.
+
+    The pose filter (docs/pose_filter.md): the controller carries ``policy.filter_gain``, or a
+    residual its base's gain; with ``policy.tune_filter`` the gain's log is one more coordinate.
+    """
     pc = config.policy
     P = make_P(pc)
     common: dict[str, Any] = dict(
         P=P, alpha_mode=pc.alpha_mode, positive_actions=pc.positive_actions, certified=pc.certified
     )
+    space = _space(config, pc, base, common)
+    if pc.tune_filter:
+        start = pc.filter_gain if base is None or pc.parameterization != "residual" else base.filter_gain
+        return _with_filter(space, float(np.min(start)))
+    return space
+
+
+def _space(config: Config, pc: PolicyConfig, base, common: dict[str, Any]) -> Parameterization:
+    """The gains' search space; its ``build(X, name, filter_gain)`` takes the filter gain too."""
+    P = common["P"]
     if pc.parameterization == "constant":
         x0 = (
             naive_start(pc)
@@ -196,7 +234,11 @@ def parameterization(config: Config, base=None) -> Parameterization:
             else pd_start(pc, config.vehicle.load_model().M, pc.start_omega)
         )
         return Parameterization(
-            N_ACTION, x0, lambda X, name: ConstantGains(params=constant_params(X, pc), name=name, **common)
+            N_ACTION,
+            x0,
+            lambda X, name, g=pc.filter_gain: ConstantGains(
+                params=constant_params(X, pc), name=name, filter_gain=g, **common
+            ),
         )
     if pc.parameterization == "residual":
         if not isinstance(base, ConstantGains):
@@ -217,21 +259,27 @@ def parameterization(config: Config, base=None) -> Parameterization:
         return Parameterization(
             N_WEIGHTS,
             np.zeros(N_WEIGHTS),
-            lambda X, name: LBPolicy(
+            lambda X, name, g=base.filter_gain: LBPolicy(
                 weights=X,
                 input_scaling=pc.input_scaling,
                 deterministic=True,
                 offset=off,
                 offset_scale=scale,
                 name=name,
+                filter_gain=g,
                 **common,
             ),
         )
     return Parameterization(
         N_WEIGHTS,
         None,
-        lambda X, name: LBPolicy(
-            weights=X, input_scaling=pc.input_scaling, deterministic=False, name=name, **common
+        lambda X, name, g=pc.filter_gain: LBPolicy(
+            weights=X,
+            input_scaling=pc.input_scaling,
+            deterministic=False,
+            name=name,
+            filter_gain=g,
+            **common,
         ),
     )
 

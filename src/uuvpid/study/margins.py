@@ -41,6 +41,7 @@ __all__ = [
     "margins_available",
     "margins_of",
     "plant_at_rest",
+    "with_pose_filter",
 ]
 
 MISSING_MESSAGE = "disk margins need python-control >= 0.10.2 with slycot: pip install 'uuvpid[control]'"
@@ -156,7 +157,7 @@ def linear_controller(controller, model, *, dt: float, name: str | None = None) 
     B = np.concatenate([-dt * np.eye(6), np.zeros((6, 6))], axis=1)
     D = np.concatenate([X1, D_nu], axis=1)
     kd = -D_nu
-    return LinearController(
+    lin = LinearController(
         A=A,
         B=B,
         C=ki,
@@ -164,6 +165,37 @@ def linear_controller(controller, model, *, dt: float, name: str | None = None) 
         dt=float(dt),
         name=name or str(getattr(controller, "name", "controller")),
         info={"kd": kd, "ki": ki, "dtau_deta": X1},
+    )
+    gain = float(np.min(controller.kernel(1).filter_gain))
+    return with_pose_filter(lin, gain) if gain < 1.0 else lin
+
+
+def with_pose_filter(lin: LinearController, gain: float) -> LinearController:
+    """``lin`` reading the pose filter's estimate instead of the measured pose (in series).
+
+    The first command of a rollout does not see the filter (it starts at the measurement), so
+    `linear_controller` differentiates the law alone and adds the filter here, linearised at
+    rest (J = I; docs/pose_filter.md §1): with z = [eta_hat_{k-1}, nu_{k-1}] and a = 1 - l,
+
+        eta_hat_k = a eta_hat_{k-1} + a dt/2 nu_{k-1} + l eta_k + a dt/2 nu_k,
+
+    the law's input [eta_hat_k, nu_k] = Cy z + Dy y_k, and the series connection has the states
+    [s, z] (ns + 12).
+    """
+    l, dt, a = float(gain), lin.dt, 1.0 - float(gain)
+    I6, Z6 = np.eye(6), np.zeros((6, 6))
+    Cf = np.hstack([a * I6, 0.5 * a * dt * I6])  # eta_hat from z
+    Df = np.hstack([l * I6, 0.5 * a * dt * I6])  # eta_hat from y = [eta_m, nu_m]
+    Af = np.vstack([Cf, np.zeros((6, 12))])  # z' = [eta_hat, nu]
+    Bf = np.vstack([Df, np.hstack([Z6, I6])])
+    Cy = np.vstack([Cf, np.zeros((6, 12))])
+    Dy = np.vstack([Df, np.hstack([Z6, I6])])
+    ns = lin.A.shape[0]
+    A = np.block([[lin.A, lin.B @ Cy], [np.zeros((12, ns)), Af]])
+    B = np.vstack([lin.B @ Dy, Bf])
+    C = np.hstack([lin.C, lin.D @ Cy])
+    return LinearController(
+        A=A, B=B, C=C, D=lin.D @ Dy, dt=dt, name=lin.name, info={**lin.info, "filter_gain": l}
     )
 
 
