@@ -34,12 +34,17 @@ def _episodes(n=3, steps=60, scenario="sensor_noise", seed=4):
         ({"policy": {"filter_gain": 0.0}}, "policy.filter_gain"),
         ({"policy": {"filter_gain": 1.5}}, "policy.filter_gain"),
         ({"policy": {"tune_filter": 1}}, "policy.tune_filter"),
-        ({"policy": {"tune_filter": True}}, "policy.tune_filter"),  # the paper's network: refused
     ],
 )
 def test_bad_filter_options_name_the_field(override, field):
     with pytest.raises(ValueError, match=field.replace(".", r"\.")):
         load_config("paper", override)
+
+
+def test_the_network_cannot_tune_the_filter():
+    cfg = load_config("paper", {"policy": {"tune_filter": True}})  # loads: another variant may use it
+    with pytest.raises(ValueError, match=r"policy\.tune_filter needs parameterization"):
+        parameterization(cfg.for_variant("lb"))
 
 
 def test_filter_off_keeps_the_config_hash():

@@ -254,12 +254,7 @@ class PolicyConfig:
         _str(self, t, "residual_base")
         _num(self, t, "start_omega", 0, 100, hi_open=True)
         _num(self, t, "filter_gain", 0, 1, lo_open=True)
-        _bool(self, t, "tune_filter")
-        _check(
-            not self.tune_filter or self.parameterization != "network",
-            "policy.tune_filter needs parameterization = 'constant' or 'residual' (the network's "
-            "search starts from random weights, not from a filter gain)",
-        )
+        _bool(self, t, "tune_filter")  # with the network: refused when it is trained (train.py)
         _check(
             self.certified is not True or self.P_kind != "uniform",
             "policy.certified needs P_kind = 'orthogonal' or 'identity' (with the paper's "

@@ -218,6 +218,13 @@ def parameterization(config: Config, base=None) -> Parameterization:
         P=P, alpha_mode=pc.alpha_mode, positive_actions=pc.positive_actions, certified=pc.certified
     )
     space = _space(config, pc, base, common)
+    if pc.tune_filter and pc.parameterization == "network":
+        # checked here, not in the config: a run's resolved config carries its variant's policy
+        # table, and the network variants beside it must still load
+        raise ValueError(
+            "policy.tune_filter needs parameterization = 'constant' or 'residual' (the network's "
+            "search starts from random weights, not from a filter gain)"
+        )
     if pc.tune_filter:
         start = pc.filter_gain if base is None or pc.parameterization != "residual" else base.filter_gain
         return _with_filter(space, float(np.min(start)))
