@@ -41,7 +41,7 @@ LAYERS = (
     ("physics", ("uuvpid.physics",)),
     ("control", ("uuvpid.control", "uuvpid.artifacts")),
     ("optimisers", ("uuvpid.learning.optim",)),
-    ("configuration", ("uuvpid.config",)),
+    ("configuration", ("uuvpid.config", "uuvpid.config_fields")),
     ("learning", ("uuvpid.learning",)),
     ("study", ("uuvpid.study",)),
     ("interop", ("uuvpid.interop",)),
