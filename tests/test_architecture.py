@@ -41,7 +41,7 @@ LAYERS = (
     ("physics", ("uuvpid.physics",)),
     ("control", ("uuvpid.control", "uuvpid.artifacts")),
     ("optimisers", ("uuvpid.learning.optim",)),
-    ("configuration", ("uuvpid.config",)),
+    ("configuration", ("uuvpid.config", "uuvpid.resolved")),
     ("learning", ("uuvpid.learning",)),
     ("study", ("uuvpid.study",)),
     ("interop", ("uuvpid.interop",)),
@@ -510,3 +510,69 @@ def test_light_modules_do_not_load_heavy_packages(module, heavy):
     assert r.returncode == 0, r.stderr[-3000:]
     bad, own = (r.stdout.splitlines() + ["", ""])[:2]
     assert bad == "", f"import {module} loads {bad}; it loaded these uuvpid modules: {own}"
+
+
+# ---------------------------------------------------------------------------------------------
+# The run directory's file names live in uuvpid/rundir.py (issue 25, item 4)
+
+# Modules allowed to spell a run-directory file name as a path, with why; each entry is removed
+# when its module switches to `uuvpid.rundir` (TrainDir / RunDir). uuvpid.artifacts uses it already.
+RUNDIR_NAME_ALLOWED = {
+    # the lead's file this session (PLAN2.md): TrainDir(out).reference / .log / .checkpoint / ...
+    "uuvpid.learning.train": {
+        "reference.json",
+        "train_log.csv",
+        "checkpoint.npz",
+        "config.toml",
+        "policy.npz",
+    },
+    # prepare_run_dir, the same check as rundir.TrainDir.prepare, until train.py calls that
+    # (fileio sits below rundir: it cannot import the names)
+    "uuvpid.fileio": {"checkpoint.npz", "train_log.csv", "policy.npz", "config.toml"},
+}
+
+
+def _run_dir_names() -> list[str]:
+    from uuvpid import rundir
+
+    return sorted(
+        v for k, v in vars(rundir).items() if k.isupper() and isinstance(v, str) and re.search(r"\.\w+$", v)
+    )
+
+
+def _string_constants(tree: ast.AST):
+    """(line, text) of every string constant that is not a docstring."""
+    docs = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+                docs.add(id(body[0].value))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in docs:
+            yield node.lineno, node.value
+
+
+def test_run_directory_file_names_are_spelled_only_in_rundir():
+    names = _run_dir_names()
+    assert {"metrics.json", "timeseries.npz", "policy.npz", "config.toml", "train_log.csv"} <= set(names)
+    # a path: the name alone, or after folders ("train/*/policy.npz"); the name inside a sentence
+    # (an error message, a help text) is prose for the user, not a path the code builds
+    pattern = re.compile(r"^(?:[\w.*<>{}-]*/)*(" + "|".join(map(re.escape, names)) + r")$")
+    found: dict[str, set[str]] = {}
+    where: list[str] = []
+    for mod, path in module_files().items():
+        if mod == "uuvpid.rundir":
+            continue
+        for line, text in _string_constants(ast.parse(path.read_text(encoding="utf-8"))):
+            for name in pattern.findall(text.strip()):
+                found.setdefault(mod, set()).add(name)
+                if name not in RUNDIR_NAME_ALLOWED.get(mod, set()):
+                    where.append(f"{_rel(path)}:{line}: {name!r}")
+    assert not where, (
+        "run-directory file names outside uuvpid/rundir.py (use RunDir/TrainDir):\n" + "\n".join(where)
+    )
+    stale = {
+        m: sorted(a - found.get(m, set())) for m, a in RUNDIR_NAME_ALLOWED.items() if a - found.get(m, set())
+    }
+    assert not stale, f"allowed but no longer spelled (shorten RUNDIR_NAME_ALLOWED): {stale}"

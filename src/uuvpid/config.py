@@ -494,8 +494,9 @@ class Config:
         (docs/training_and_evaluation.md §8)."""
         from .fileio import atomic_write_text
         from .physics.vehicle import builtin_vehicles
+        from .rundir import RunDir
 
-        folder = Path(out) / "vehicles"
+        folder = RunDir(out).vehicles
         new: dict = {}
         for k in ("plant", "model"):
             v = getattr(self.vehicle, k)

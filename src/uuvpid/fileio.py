@@ -485,7 +485,10 @@ def check_in_dir(path: str | Path, option: str, what: str = "run directory", wri
 
 
 def prepare_run_dir(out: Path, overwrite: bool = False, resume: bool = False) -> None:
-    """Create ``out``; refuse an existing non-empty one unless overwrite/resume says otherwise."""
+    """Create ``out``; refuse an existing non-empty one unless overwrite/resume says otherwise.
+
+    Kept for `uuvpid.learning.train` until it calls `uuvpid.rundir.TrainDir.prepare`, the same
+    check, which owns the file names (this module is below rundir and cannot import it)."""
     if out.exists() and not out.is_dir():
         raise RunDirError(f"{out} exists and is not a directory")
     if out.exists() and _has_content(out) and not (overwrite or resume):

@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+from .. import rundir
+from ..rundir import RunDir, TrainDir
 from .support import (  # noqa: F401
     _COMMAND,
     ANIMATE_FPS,
@@ -35,10 +37,6 @@ from .support import (  # noqa: F401
 # Subcommands
 
 
-def _train_files(out: Path) -> tuple[str, ...]:
-    return ("config.toml", "train_log.csv", "checkpoint.npz", "policy.npz")
-
-
 def _resume_config(args, out: Path):
     """The config of a resumed run: the run's own ``config.toml`` (or --config if given), with
     the epoch budget of the run unless --epochs changes it."""
@@ -46,17 +44,16 @@ def _resume_config(args, out: Path):
 
     from ..config import load_config
 
-    if not (out / "checkpoint.npz").is_file():
-        raise UsageError(f"{out}: nothing to resume (no checkpoint.npz)")
-    saved = (
-        load_config(out / "config.toml", check_variants=False) if (out / "config.toml").is_file() else None
-    )
+    td = TrainDir(out)
+    if not td.checkpoint.is_file():
+        raise UsageError(f"{out}: nothing to resume (no {rundir.CHECKPOINT})")
+    saved = load_config(td.config, check_variants=False) if td.config.is_file() else None
     if saved is None and (args.epochs is None or args.config is None):
         raise UsageError(
-            f"{out}: no config.toml, so the run's configuration is unknown; pass the "
+            f"{out}: no {rundir.CONFIG}, so the run's configuration is unknown; pass the "
             "run's --config and --epochs"
         )
-    cfg = _config(args, path=out / "config.toml" if args.config is None else None)
+    cfg = _config(args, path=td.config if args.config is None else None)
     vc = cfg.for_variant(args.variant)
     if args.epochs is not None:
         epochs = args.epochs
@@ -101,7 +98,7 @@ def cmd_train(args) -> int:
                 base=args.base,
             )
         except KeyboardInterrupt:
-            if (out / "checkpoint.npz").is_file():
+            if TrainDir(out).checkpoint.is_file():
                 print(
                     f"uuvpid train: interrupted; continue with: uuvpid train --out {out} --variant "
                     f"{args.variant} --resume",
@@ -117,8 +114,8 @@ def cmd_train(args) -> int:
                 raise
             if _snapshot(out) != before or (created and out.exists()):  # a fresh run failed: remove it
                 if before:  # --overwrite of an older run: its files were already replaced
-                    for name in _train_files(out):
-                        (out / name).unlink(missing_ok=True)
+                    for p in TrainDir(out).files():
+                        p.unlink(missing_ok=True)
                 _remove_new(out, before, created)
                 raise UsageError(f"{exc} (the partial run in {out} was removed)") from None
             raise
@@ -130,7 +127,7 @@ def cmd_train(args) -> int:
             f"elite mean {last['elite_mean_cost']:.4g}; kept the {res.selected} "
             f"(validation cost {res.validation_cost:.4g}); {time.perf_counter() - t0:.1f} s",
         )
-    _say(args, f"policy: {out / 'policy.npz'}")
+    _say(args, f"policy: {TrainDir(out).policy}")
     return 0
 
 
@@ -160,7 +157,6 @@ def _policies(specs: list[str], config=None) -> dict:
 
 def cmd_evaluate(args) -> int:
     from ..config import CONTROLLERS
-    from ..fileio import atomic_write_text
     from ..study.evaluate import evaluate
 
     _check_flags(args)
@@ -185,36 +181,36 @@ def cmd_evaluate(args) -> int:
         res = evaluate(
             cfg, pols, out, controllers=controllers, scenarios=args.scenario, progress=_progress(args)
         )
-        atomic_write_text(out / "config.toml", cfg.to_toml(base=out))
+        RunDir(out).write_config(cfg)
     _print_table(args, res.metrics)
-    _say(args, f"metrics: {out / 'metrics.json'} ({res.wall_s:.1f} s)")
+    _say(args, f"metrics: {RunDir(out).metrics} ({res.wall_s:.1f} s)")
     return 0
 
 
 def cmd_plot(args) -> int:
-    from ..fileio import check_in_dir, load_json
+    from ..fileio import check_in_dir
     from ..study.plots import check_run, plot_run
     from ..study.report import write_report
 
-    run = Path(args.run_dir)
+    run, rd = Path(args.run_dir), RunDir(args.run_dir)
     if not run.exists():
-        raise UsageError(f"RUN_DIR {run}: no such run directory (no metrics.json)")
+        raise UsageError(f"RUN_DIR {run}: no such run directory (no {rundir.METRICS})")
     check_in_dir(run, "RUN_DIR", "run directory")
-    if not (run / "metrics.json").is_file():
-        raise UsageError(f"{run} is not a run directory (no metrics.json)")
+    if not rd.metrics.is_file():
+        raise UsageError(f"{run} is not a run directory (no {rundir.METRICS})")
     check_in_dir(run, "RUN_DIR", "run directory", write="the figures and the report")
     from ..locks import check_unlocked
 
     check_unlocked(run)  # a run still being written (docs/file_safety.md §6)
-    drawn = [p for p in (run / "report.md", run / "report.html") if os.path.lexists(p)]
-    if (run / "figures").is_dir():
-        drawn += sorted((run / "figures").glob("*.png"))
+    drawn = [p for p in (rd.report, rd.report_html) if os.path.lexists(p)]
+    if rd.figures.is_dir():
+        drawn += sorted(rd.figures.glob("*.png"))
     if drawn and not args.overwrite:
         raise UsageError(
             f"{drawn[0]} already exists (pass --overwrite to draw the figures and the report again)"
         )
     check_run(run)  # every file it reads, before a figure is written
-    info = load_json(run / "run.json", "run facts file") if (run / "run.json").is_file() else None
+    info = rd.read_run()
     try:
         paths = plot_run(run)
         report = write_report(run, info)
@@ -223,10 +219,10 @@ def cmd_plot(args) -> int:
         write_html_report(run)
     except (KeyError, TypeError, IndexError, AttributeError) as exc:  # content of another layout
         raise UsageError(
-            f"{run}: metrics.json or timeseries.npz does not have the layout uuvpid "
+            f"{run}: {rundir.METRICS} or {rundir.TIMESERIES} does not have the layout uuvpid "
             f"writes ({type(exc).__name__}: {exc})"
         ) from None
-    _say(args, f"{len(paths)} figures in {run / 'figures'}; report: {report}")
+    _say(args, f"{len(paths)} figures in {rd.figures}; report: {report}")
     return 0
 
 
@@ -236,9 +232,9 @@ def cmd_robustness(args) -> int:
     run = Path(args.run_dir)
     if not run.is_dir():
         raise UsageError(f"{run}: no such run directory")
-    for need in ("config.toml", "metrics.json"):
-        if not (run / need).is_file():
-            raise UsageError(f"{run} is not an evaluated run directory (no {need})")
+    for need in (RunDir(run).config, RunDir(run).metrics):
+        if not need.is_file():
+            raise UsageError(f"{run} is not an evaluated run directory (no {need.name})")
     try:
         scales = (
             tuple(float(x) for x in args.scales.split(",") if x.strip()) if args.scales else DEFAULT_SCALES
@@ -270,7 +266,8 @@ def cmd_robustness(args) -> int:
             print(f"  skipped (not rebuilt from train/): {', '.join(res['skipped'])}")
     _say(
         args,
-        f"robustness: {run / 'robustness.json'}, {run / 'figures/robustness.png'} ({res['wall_s']:.1f} s)",
+        f"robustness: {RunDir(run).robustness}, {RunDir(run).figure('robustness.png')} "
+        f"({res['wall_s']:.1f} s)",
     )
     return 0
 
@@ -329,7 +326,6 @@ def _quick_variants(cfg, quick):
 
 
 def cmd_seeds(args) -> int:
-    from ..fileio import atomic_write_text
     from ..study.seeds import seed_study
 
     _check_flags(args)
@@ -342,7 +338,7 @@ def cmd_seeds(args) -> int:
         raise UsageError(f"--seeds: need at least two distinct seeds >= 0, got {args.seeds!r}")
     out = Path(args.out or f"runs/{cfg.name}-seeds")
     with _output_dir(out, args.overwrite):
-        atomic_write_text(out / "config.toml", cfg.to_toml(base=out))
+        RunDir(out).write_config(cfg)
         _say(
             args,
             f"[seeds] {len(seeds)} training seeds x the LB variants of {cfg.name}; "
@@ -357,7 +353,7 @@ def cmd_seeds(args) -> int:
                     f"    {c:<18} MSE {m['mse']['mean']:.4g} ± {m['mse']['std']:.2g}   state "
                     f"{m['state_stability_pct']['mean']:.1f} ± {m['state_stability_pct']['std']:.1f} %"
                 )
-    _say(args, f"{res['wall_s']:.0f} s; summary: {out / 'seeds.md'}")
+    _say(args, f"{res['wall_s']:.0f} s; summary: {RunDir(out).seeds_report}")
     return 0
 
 
@@ -421,7 +417,6 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_baseline(args) -> int:
-    from ..fileio import atomic_write_text
     from ..interop.baseline import require_sb3, train_baseline
     from ..study.evaluate import write_results
 
@@ -441,13 +436,13 @@ def cmd_baseline(args) -> int:
             f"{cfg.train.scenario}, then {cfg.evaluate.episodes} x {cfg.evaluate.steps}-step "
             "episodes per scenario",
         )
-        res = train_baseline(args.algo, cfg, args.steps, out / "agent", action_map=args.action_map)
+        res = train_baseline(args.algo, cfg, args.steps, RunDir(out).agent, action_map=args.action_map)
         write_results(out, res["metrics"], res["series"])
-        atomic_write_text(out / "config.toml", cfg.to_toml(base=out))
+        RunDir(out).write_config(cfg)
     _print_table(args, res["metrics"])
     _say(
         args,
         f"trained in {res['train_wall_s']:.1f} s, evaluated in {res['eval_wall_s']:.1f} s; "
-        f"metrics: {out / 'metrics.json'} (uuvpid plot {out} draws the figures)",
+        f"metrics: {RunDir(out).metrics} (uuvpid plot {out} draws the figures)",
     )
     return 0

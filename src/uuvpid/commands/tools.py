@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import rundir
+from ..rundir import RunDir
 from .support import (  # noqa: F401
     _COMMAND,
     ANIMATE_FPS,
@@ -57,7 +59,7 @@ def cmd_export(args) -> int:
             args.variant = rec["variant"]
             _say(args, f"exporting {rec['reason']}; --variant picks another")
         else:
-            args.variant = "tuned" if (Path(args.source) / "train" / "tuned").is_dir() else "lb"
+            args.variant = "tuned" if RunDir(args.source).train("tuned").is_dir() else "lb"
     if args.vehicle is not None and args.model is not None and args.vehicle != args.model:
         raise UsageError("--vehicle and --model name the controller's model twice, differently")
     model = args.vehicle or args.model
@@ -194,8 +196,8 @@ def cmd_animate(args) -> int:
     from ..study.animate import animate
 
     run = check_in_dir(args.run_dir, "RUN_DIR", "run directory")
-    if not (run / "timeseries.npz").is_file():
-        raise UsageError(f"{run} is not an evaluated run directory (no timeseries.npz)")
+    if not RunDir(run).timeseries.is_file():
+        raise UsageError(f"{run} is not an evaluated run directory (no {rundir.TIMESERIES})")
     if Path(args.out).suffix.lower() not in (".gif", ".mp4"):
         raise UsageError(f"--out: expected a .gif or .mp4 file, got {Path(args.out).name!r}")
     _check_out_file(args.out, args.overwrite, "--out")

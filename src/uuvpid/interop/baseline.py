@@ -63,6 +63,7 @@ from ..config import Config
 from ..control.controllers import ActionPID
 from ..control.lyapunov import make_P
 from ..control.policy import DEFAULT_INPUT_SCALE
+from ..rundir import BASELINE_FACTS
 from .action_maps import ACTION_BOUND, ACTION_MAPS, DEFAULT_ACTION_MAP, gain_parameters
 
 __all__ = [
@@ -335,7 +336,7 @@ def load_agent(path: str | Path, config: Config, *, algo: str | None = None, nam
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: no such agent file (expected <algo>_agent.zip from uuvpid baseline)")
-    facts_file = path.parent / "baseline.json"
+    facts_file = path.parent / BASELINE_FACTS
     facts: dict = {}
     if facts_file.is_file():
         from ..fileio import load_json
@@ -363,7 +364,7 @@ def load_agent(path: str | Path, config: Config, *, algo: str | None = None, nam
 def _write_facts(out: Path, info: dict) -> None:
     from ..fileio import atomic_write_text
 
-    atomic_write_text(out / "baseline.json", json.dumps(info, indent=2) + "\n")
+    atomic_write_text(out / BASELINE_FACTS, json.dumps(info, indent=2) + "\n")
 
 
 def train_baseline(

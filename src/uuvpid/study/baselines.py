@@ -61,10 +61,11 @@ def _concat(eps: list[Episodes], plant=None) -> Episodes:
     return Episodes.concat(eps)
 
 
-def validation_episodes(config: Config) -> Episodes:
-    """The baselines' validation episodes: every evaluation scenario, one batch (module docstring)."""
+def validation_episodes(config: Config, plant=None) -> Episodes:
+    """The baselines' validation episodes: every evaluation scenario, one batch (module docstring);
+    ``plant``: the config's, when already loaded."""
     bc = config.baselines
-    plant = config.vehicle.load_plant()
+    plant = config.vehicle.load_plant() if plant is None else plant
     return _concat(
         [
             sample_episodes(
@@ -81,8 +82,7 @@ def validation_episodes(config: Config) -> Episodes:
     )
 
 
-def _validation_mse(config: Config, ctrl, ep: Episodes) -> float:
-    plant, model = config.vehicle.load_plant(), config.vehicle.load_model()
+def _validation_mse(config: Config, ctrl, ep: Episodes, plant, model) -> float:
     log, _, _ = wrench_rollout(plant, ctrl, ep, model=model, dt=config.sim.dt, substeps=config.sim.substeps)
     mse = np.mean(squared_error(log.logged("eta")[:, 1:]), axis=1)
     return float(np.mean(mse)) if np.all(np.isfinite(mse)) else float("inf")
@@ -93,15 +93,18 @@ def _lqr(r: float, gain: float, observer_gain: float, name: str = "lqr"):
     return inner if gain >= 1.0 else Filtered(inner, gain)
 
 
-def tune_lqr(config: Config) -> tuple[object, dict]:
-    """The LQR with the (r, filter gain) of lowest validation MSE; facts: the grid's costs."""
+def tune_lqr(config: Config, *, plant=None, model=None) -> tuple[object, dict]:
+    """The LQR with the (r, filter gain) of lowest validation MSE; facts: the grid's costs.
+    ``plant``, ``model``: the config's vehicles, when already loaded."""
     bc = config.baselines
-    ep = validation_episodes(config)
+    plant = config.vehicle.load_plant() if plant is None else plant
+    model = config.vehicle.load_model() if model is None else model
+    ep = validation_episodes(config, plant)
     t0 = time.perf_counter()
     costs = {}
     for r in bc.r_grid:
         for g in bc.filter_gains:
-            costs[(r, g)] = _validation_mse(config, _lqr(r, g, bc.observer_gain), ep)
+            costs[(r, g)] = _validation_mse(config, _lqr(r, g, bc.observer_gain), ep, plant, model)
     r, g = min(costs, key=lambda k: costs[k])
     facts = {
         "r": r,
@@ -115,19 +118,21 @@ def tune_lqr(config: Config) -> tuple[object, dict]:
     return _lqr(r, g, bc.observer_gain), facts
 
 
-def make_baseline(name: str, config: Config, lqr_facts: dict | None = None) -> tuple[object, dict]:
+def make_baseline(
+    name: str, config: Config, lqr_facts: dict | None = None, *, plant=None, model=None
+) -> tuple[object, dict]:
     """The baseline ``name`` ("lqr" or "mpc") for ``config``, and the facts of its choice.
 
     ``lqr_facts``: the LQR's validated choice (`tune_lqr`'s facts), which the MPC takes; tuned
-    here when not given."""
+    here when not given. ``plant``, ``model``: the config's vehicles, when already loaded."""
     if name == "lqr":
-        return tune_lqr(config)
+        return tune_lqr(config, plant=plant, model=model)
     if name != "mpc":
         raise ValueError(f"baseline: expected one of {', '.join(BASELINES)}, got {name!r}")
     from ..control.mpc import LinearMPC
 
     if lqr_facts is None:
-        lqr_facts = tune_lqr(config)[1]
+        lqr_facts = tune_lqr(config, plant=plant, model=model)[1]
     bc = config.baselines
     g = lqr_facts["filter_gain"]
     mpc = LinearMPC(

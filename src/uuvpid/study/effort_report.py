@@ -98,7 +98,7 @@ def _robustness_lines(rob: dict) -> list[str]:
 def effort_section(run: Path, metrics: dict, fig: Callable[[str, str], list[str]]) -> list[str]:
     """Markdown lines of the section; ``fig(name, caption)`` places a figure of ``figures/`` (it
     returns no line when the figure is not there). Empty when the run has none of the three."""
-    from ..fileio import load_json
+    from ..rundir import RunDir
 
     L: list[str] = []
     rows = _effort_rows(metrics)
@@ -156,8 +156,8 @@ def effort_section(run: Path, metrics: dict, fig: Callable[[str, str], list[str]
                 "",
             ]
         L += [f"- {n}" for n in notes] + ([""] if notes else [])
-    if (run / "robustness.json").is_file():
-        rob = load_json(run / "robustness.json", "robustness file")
+    rob = RunDir(run).read_robustness()
+    if rob is not None:
         L += ["### Robustness map", ""]
         what = ", ".join(k.replace("_", " ") for k in rob.get("factors", {}))
         L += [

@@ -52,7 +52,6 @@ a wall time, the one entry of metrics.json that differs between two runs of the 
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -70,8 +69,8 @@ from ..control.dofs import masked_kernel
 from ..control.lyapunov import make_P
 from ..control.resolve import resolve_controller
 from ..control.wrench_protocol import WrenchController, is_wrench_controller
-from ..fileio import atomic_savez, atomic_write_text
 from ..physics.scenarios import Episodes, sample_episodes
+from ..physics.vehicle import Vehicle
 from .baselines import baseline_names, make_baseline
 from .effort import effort_metrics
 from .metrics import NON_CONTROLLER_KEYS, add_paired_statistics, episode_metrics, squared_error, summarize
@@ -315,6 +314,8 @@ def evaluate(
     floor: bool | None = None,
     raise_if_all_diverged: bool = True,
     margins: bool = True,
+    plant: Vehicle | None = None,
+    model: Vehicle | None = None,
 ) -> EvalResult:
     """Evaluate the configured controllers on the configured scenarios.
 
@@ -342,6 +343,9 @@ def evaluate(
         Add each controller's disk margins at rest (`uuvpid.study.margins.margins_of`) as its
         ``margins`` entry in every scenario (the same numbers: the loop at rest has no
         disturbance); without the extra ``control`` the entry says so.
+    plant, model : Vehicle, optional
+        The config's vehicles when already loaded (`uuvpid.resolved.ResolvedRun`); loaded from
+        ``config.vehicle`` when not given.
     """
     t0 = time.perf_counter()
     policies = policies or {}
@@ -351,12 +355,14 @@ def evaluate(
     scenarios = tuple(scenarios or config.evaluate.scenarios)
     for s in scenarios:
         config.scenario(s)  # validates the name
+    plant = config.vehicle.load_plant() if plant is None else plant
+    model = config.vehicle.load_model() if model is None else model
     # the LQR and MPC baselines, built from the model with weights chosen on validation
     # episodes (uuvpid.study.baselines), unless given
     choices: dict = {}
     policies = dict(policies)
     for c in baseline_names([c for c, obj in controllers.items() if obj is None and c not in policies]):
-        policies[c], choices[c] = make_baseline(c, config, choices.get("lqr"))
+        policies[c], choices[c] = make_baseline(c, config, choices.get("lqr"), plant=plant, model=model)
     ctrls = {
         c: (
             resolve_controller(c, policies=policies, deterministic=config.policy.deterministic)
@@ -376,8 +382,6 @@ def evaluate(
         if "tuned" in ctrls and "tuned" in policies
         else None
     )
-    plant = config.vehicle.load_plant()
-    model = config.vehicle.load_model()
     # an under-actuated model: metrics over its controlled DOFs, the passive ones reported beside
     # (final_abs_error_per_dof); all ones otherwise (docs/vehicle_model.md §15)
     mask = None if len(model.controlled_dofs) == 6 else model.dof_mask
@@ -652,31 +656,10 @@ def write_results(out_dir: str | Path, metrics: dict, series: dict) -> None:
     """Write ``metrics.json`` and ``timeseries.npz`` (the layout `uuvpid plot` reads)."""
     from ..rundir import RunDir
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(
-        RunDir(out).metrics, json.dumps(_strict_json(metrics), indent=2, allow_nan=False) + "\n"
-    )
-    atomic_savez(
-        RunDir(out).timeseries,
-        compressed=True,
-        **{f"{k}__{f}": v for k, d in series.items() for f, v in d.items()},
-    )
-
-
-def _strict_json(x):
-    """``x`` with every non-finite float replaced by None (strict JSON has no NaN or inf)."""
-    if isinstance(x, dict):
-        return {k: _strict_json(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_strict_json(v) for v in x]
-    if isinstance(x, (float, np.floating)):
-        return float(x) if np.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
+    rd = RunDir(out_dir)
+    rd.root.mkdir(parents=True, exist_ok=True)
+    rd.write_metrics(metrics)
+    rd.write_timeseries(series)
 
 
 def merge_results(a: EvalResult, metrics: dict, series: dict) -> EvalResult:
@@ -692,8 +675,8 @@ def merge_results(a: EvalResult, metrics: dict, series: dict) -> EvalResult:
 
 
 def load_timeseries(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
-    """Read ``timeseries.npz`` back into ``{"scenario__controller": {field: array}}``: the one
-    reader of that file, `uuvpid.study.plots.read_timeseries` (a damaged file is a ValueError)."""
-    from .plots import read_timeseries
+    """Read ``timeseries.npz`` back into ``{"scenario__controller": {field: array}}``
+    (`uuvpid.rundir.read_timeseries`, the one reader of that file; damaged: ValueError)."""
+    from ..rundir import read_timeseries
 
     return read_timeseries(path)

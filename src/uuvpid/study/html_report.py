@@ -258,15 +258,16 @@ def write_html_report(run_dir: str | Path, *, interactive: bool | None = None) -
     """Write ``run_dir/report.html`` (after ``report.md``); ``interactive`` defaults to whether plotly
     is installed. Returns its path."""
     from ..fileio import atomic_write_text
-    from .plots import _run_dt_and_steps, read_metrics, read_timeseries, read_train_logs
+    from ..rundir import RunDir
+    from .plots import _run_dt_and_steps, read_train_logs
 
-    run = Path(run_dir)
-    metrics = read_metrics(run / "metrics.json")
-    ts = read_timeseries(run / "timeseries.npz") if (run / "timeseries.npz").is_file() else {}
+    run, rd = Path(run_dir), RunDir(run_dir)
+    metrics = rd.read_metrics()
+    ts = rd.read_timeseries() if rd.timeseries.is_file() else {}
     dt, _ = _run_dt_and_steps(run)
     interactive = have_plotly() if interactive is None else interactive
-    md = (run / "report.md").read_text(encoding="utf-8") if (run / "report.md").is_file() else ""
-    logs = read_train_logs(run / "train")
+    md = rd.report.read_text(encoding="utf-8") if rd.report.is_file() else ""
+    logs = read_train_logs(rd.train())
     placed: set[str] = set()
 
     def image(src: str, alt: str) -> str:
@@ -319,6 +320,6 @@ def write_html_report(run_dir: str | Path, *, interactive: bool | None = None) -
         f"<style>{_CSS}</style></head><body>\n{note}\n{index}\n{body}\n{''.join(extra)}\n"
         f'<script type="application/json" id="uuvpid-metrics">{mjson}</script>\n{js}\n</body></html>\n'
     )
-    out = run / "report.html"
+    out = rd.report_html
     atomic_write_text(out, page)
     return out

@@ -32,6 +32,7 @@ import numpy as np
 
 from ..constants import RIGOROUS_TOL
 from ..physics.angles import wrap
+from ..rundir import NON_CONTROLLER_KEYS  # entries of a scenario in metrics.json that are not controllers
 
 __all__ = [
     "METRIC_KEYS",
@@ -52,8 +53,6 @@ METRIC_KEYS = (
     "param_stability_paper_pct",
     "param_stability_rigorous_pct",
 )
-# entries of a scenario in metrics.json that are not controllers
-NON_CONTROLLER_KEYS = frozenset({"floor", "floor_lag"})
 
 
 def controllers_of(per_scenario: dict) -> list[str]:

@@ -14,13 +14,13 @@ and ``uuvpid export`` share (docs/tuning.md §6):
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
 from ..control.registry import TUNED_VARIANTS
+from ..rundir import RunDir
 from .tables import fmt as _f
 from .tables import markdown_table
 
@@ -61,7 +61,7 @@ def recommend(run_dir: str | Path, rtol: float = SIMPLER_RTOL) -> dict | None:
     run = Path(run_dir)
     costs = {}
     for v in TUNED_VARIANTS:
-        p = run / "train" / v / "policy.npz"
+        p = RunDir(run).policy(v)
         if p.is_file():
             c = _validation_cost(p)
             if math.isfinite(c):
@@ -174,8 +174,10 @@ def _effort(ts, scenario: str, controller: str, plant) -> tuple[float, float] | 
     return 100.0 * float(np.mean(r)), 100.0 * float(np.mean(r >= 0.999))
 
 
-def owner_section(run: Path, metrics: dict, cfg, ts=None) -> list[str]:
-    """Markdown lines of the owner's section (module docstring); [] without tuned controllers."""
+def owner_section(run: Path, metrics: dict, cfg, ts=None, vehicles: tuple | None = None) -> list[str]:
+    """Markdown lines of the owner's section (module docstring); [] without tuned controllers.
+    ``vehicles``: the run's (plant, model) when already loaded
+    (`uuvpid.study.report_setup.run_vehicles`), else loaded from ``cfg``."""
     rec = recommend(run)
     if rec is None:
         return []
@@ -184,12 +186,11 @@ def owner_section(run: Path, metrics: dict, cfg, ts=None) -> list[str]:
     name = v if scen and v in metrics[scen[0]] else "tuned"
     L = ["## Recommended controller", ""]
     L += [f"**{v}** ({rec['reason']}).", ""]
-    model = plant = None
-    if cfg is not None:
-        try:
-            model, plant = cfg.vehicle.load_model(), cfg.vehicle.load_plant()
-        except ValueError:
-            model = plant = None
+    if vehicles is None:
+        from .report_setup import run_vehicles
+
+        vehicles = run_vehicles(cfg)
+    plant, model = vehicles
     controlled = tuple(range(6)) if model is None else model.controlled_dofs
     if model is not None and len(controlled) < 6:
         L += [
@@ -202,7 +203,7 @@ def owner_section(run: Path, metrics: dict, cfg, ts=None) -> list[str]:
     try:
         from ..artifacts import load_policy
 
-        pol = load_policy(run / "train" / v / "policy.npz", variant=v, deterministic=True)
+        pol = load_policy(RunDir(run).policy(v), variant=v, deterministic=True)
         gs = setpoint_gains(pol, model if model is not None else "rexrov2")
     except (ValueError, OSError) as exc:
         L += [f"(Gains at the set-point unavailable: {exc}.)", ""]
@@ -294,8 +295,4 @@ def _default_export(run: Path) -> str:
 
 def tuned_json(run: Path) -> dict:
     """``train/tuned/tuned.json`` of a run ({} if absent)."""
-    p = run / "train" / "tuned" / "tuned.json"
-    try:
-        return json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError):
-        return {}
+    return RunDir(run).read_tuned()

@@ -15,14 +15,15 @@ this module needs no upper layer: the command line builds the DRL one from
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 from ..config import Config
-from ..fileio import atomic_write_bytes, atomic_write_text, check_out_dir
+from ..fileio import check_out_dir
+from ..resolved import resolve
+from ..rundir import RunDir
 
 __all__ = ["ExtraController", "reproduce"]
 
@@ -109,12 +110,15 @@ def reproduce(
     # the run carries its vehicle files (out/vehicles/) and names them relative to itself: it
     # works from any directory and after it is moved (docs/training_and_evaluation.md §8)
     config = config.with_local_vehicles(out)
-    atomic_write_text(out / "config.toml", config.to_toml(base=out))
+    rd = RunDir(out)
+    rd.write_config(config)
+    # the names resolved once: the vehicles parsed, each variant's config built (uuvpid.resolved)
+    run = resolve(config)
     pols: dict = {}  # trained controllers by variant
     train_wall: dict = {}
     val_cost: dict = {}
-    for v in config.trained_variants():
-        vc = config.for_variant(v)
+    for v in run.trained_variants():
+        vc = run.for_variant(v)
         say(
             f"[train] {v}: {vc.train.epochs} epochs x {vc.optimizer.name} population x "
             f"{vc.train.episodes_per_candidate} episode(s) x {vc.train.steps} steps"
@@ -122,7 +126,7 @@ def reproduce(
         base = pols.get(vc.policy.residual_base) if vc.policy.residual_base else None
         if vc.policy.residual_base and base is None:
             base = vc.policy.residual_base  # a policy path given in the config
-        r = train(config, v, out / "train" / v, overwrite=overwrite, progress=progress, base=base)
+        r = train(config, v, rd.train(v), overwrite=overwrite, progress=progress, base=base)
         pols[v], train_wall[v], val_cost[v] = r.policy, round(r.wall_s, 2), r.validation_cost
         say(f"        kept the {r.selected} (validation cost {r.validation_cost:.4g}), {r.wall_s:.1f} s")
     info: dict = {
@@ -136,21 +140,14 @@ def reproduce(
         if best is None:
             raise ValueError("controller 'tuned' needs a trained certified tuned variant")
         pols["tuned"] = pols[best]
-        tdir = out / "train" / "tuned"
-        tdir.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(tdir / "policy.npz", (out / "train" / best / "policy.npz").read_bytes())
-        atomic_write_text(
-            tdir / "tuned.json",
-            json.dumps(
-                {
-                    "variant": best,
-                    "validation_cost": {
-                        v: val_cost[v] for v in val_cost if v in ("constant_certified", "residual_certified")
-                    },
-                },
-                indent=2,
-            )
-            + "\n",
+        rd.write_tuned(
+            best,
+            rd.policy(best),
+            {
+                "validation_cost": {
+                    v: val_cost[v] for v in val_cost if v in ("constant_certified", "residual_certified")
+                }
+            },
         )
         info["tuned_variant"] = best
         say(f"[tuned] {best} (the certified variant with the lower validation cost)")
@@ -159,7 +156,7 @@ def reproduce(
         f"[evaluate] {len(ev.controllers)} controllers x {len(ev.scenarios)} scenarios x "
         f"{ev.episodes} episodes x {ev.steps} steps" + (" + the thrust-limited floor" if ev.floor else "")
     )
-    res = evaluate(config, pols, out, progress=progress)
+    res = evaluate(config, pols, out, progress=progress, plant=run.plant, model=run.model)
     info["eval_wall_s"] = round(res.wall_s, 2)
     info["margins_wall_s"] = res.margins_wall_s  # part of eval_wall_s
     facts = {}
@@ -167,11 +164,17 @@ def reproduce(
         describe = getattr(x, "describe", None)
         what = describe() if callable(describe) else x.name
         say(f"[baseline] {what}")
-        ctrl, f = x.train(config, out / "baseline")
+        ctrl, f = x.train(config, rd.baseline)
         # the study's episodes, without the floor (already there) and without refusing an agent
         # whose every episode diverged: that is its result
         b = evaluate(
-            config, controllers={x.name: ctrl}, progress=progress, floor=False, raise_if_all_diverged=False
+            config,
+            controllers={x.name: ctrl},
+            progress=progress,
+            floor=False,
+            raise_if_all_diverged=False,
+            plant=run.plant,
+            model=run.model,
         )
         res = merge_results(res, b.metrics, b.timeseries)
         facts[x.name] = {**f, "eval_wall_s": round(b.wall_s, 2)}
@@ -199,16 +202,18 @@ def reproduce(
             },
             episodes=min(DEFAULT_EPISODES, ev.episodes),
             steps=min(DEFAULT_STEPS, ev.steps),
+            plant=run.plant,
+            model=run.model,
         )
         write_robustness(out, rob)
         info["robustness_wall_s"] = rob["wall_s"]
         say(f"[robustness] {len(rob['factors'])} plant factors, {rob['wall_s']:.1f} s")
     t_plot = time.perf_counter()
-    paths = plot_run(out)
+    paths = plot_run(out, plant=run.plant)
     info["plot_wall_s"] = round(time.perf_counter() - t_plot, 2)
     info["total_wall_s"] = round(time.perf_counter() - t0, 2)
-    atomic_write_text(out / "run.json", json.dumps(info, indent=2) + "\n")
-    report = write_report(out, info)
+    rd.write_run(info)
+    report = write_report(out, info, resolved=run)
     from .html_report import write_html_report
 
     write_html_report(out)  # report.html beside report.md (docs/training_and_evaluation.md §8)

@@ -27,7 +27,6 @@ controllers at 100 % parameter stability) stay distinguishable.
 
 from __future__ import annotations
 
-import json
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -119,16 +118,8 @@ def _seconds_axis(ax, dt: float) -> None:
 
 def read_train_references(train_dir: str | Path) -> dict[str, float]:
     """The naive PID's validation cost of each variant's validation episodes
-    (``train_dir/<variant>/reference.json``, written by `uuvpid.learning.train.train`)."""
-    out: dict[str, float] = {}
-    for p in sorted(Path(train_dir).glob("*/reference.json")):
-        try:
-            c = float(json.loads(p.read_text())["naive_validation_cost"])
-        except (OSError, ValueError, KeyError, TypeError):
-            continue
-        if np.isfinite(c) and c > 0:
-            out[p.parent.name] = c
-    return out
+    (``train_dir/<variant>/reference.json``, `uuvpid.rundir.read_references`)."""
+    return rundir.read_references(train_dir)
 
 
 def read_train_logs(train_dir: str | Path) -> dict[str, dict[str, np.ndarray]]:
@@ -142,7 +133,7 @@ def read_train_logs(train_dir: str | Path) -> dict[str, dict[str, np.ndarray]]:
         return out
     from ..fileio import read_csv_rows
 
-    for log in sorted(root.glob("*/train_log.csv")):
+    for log in sorted(root.glob(f"*/{rundir.TRAIN_LOG}")):
         rows = read_csv_rows(log, "training log")
         if not rows:
             continue
@@ -566,7 +557,7 @@ def _run_dt_and_steps(run: Path) -> tuple[float, int | None]:
     """Control period and training-episode length from the run's config (defaults if absent)."""
     from ..config import load_config
 
-    for p in [RunDir(run).config, *sorted(RunDir(run).train().glob(f"*/{rundir.CONFIG}"))]:
+    for p in [RunDir(run).config, *RunDir(run).train_configs()]:
         if p.is_file():
             try:
                 cfg = load_config(p)
@@ -577,46 +568,15 @@ def _run_dt_and_steps(run: Path) -> tuple[float, int | None]:
 
 
 def read_metrics(path: str | Path) -> dict:
-    """``metrics.json`` of a run: {scenario: {controller: {metric: value}}}, checked.
-
-    A damaged file, or one that is not a non-empty table of scenarios each naming at least one
-    controller (``[]``, ``{}``), is one ValueError naming it.
-    """
-    from ..fileio import load_json
-
-    m = load_json(path, "metrics file")
-    if not isinstance(m, dict) or not m:
-        raise ValueError(
-            f"{path}: expected a non-empty table {{scenario: {{controller: metrics}}}}, "
-            f"got {json.dumps(m)[:40]}"
-        )
-    for s, per in m.items():
-        if not isinstance(per, dict) or not controllers_of(per):
-            raise ValueError(
-                f"{path}: scenario {s!r}: expected a table of controllers, got {json.dumps(per)[:40]}"
-            )
-        for c, v in per.items():
-            if not isinstance(v, dict):
-                raise ValueError(f"{path}: {s}.{c}: expected a table of metrics, got {json.dumps(v)[:40]}")
-    return m
+    """``metrics.json`` of a run: {scenario: {controller: {metric: value}}}, checked
+    (`uuvpid.rundir.read_metrics`; a damaged file is one ValueError naming it)."""
+    return rundir.read_metrics(path)
 
 
 def read_timeseries(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
-    """``timeseries.npz`` of a run as {"scenario__controller": {field: array}}; damaged: ValueError."""
-    from ..fileio import load_npz
-
-    out: dict[str, dict[str, np.ndarray]] = {}
-    for key, a in load_npz(path, "timeseries file").items():
-        pair, sep, fld = key.rpartition("__")
-        if not sep or not pair or not fld:
-            raise ValueError(
-                f"{path}: not a uuvpid timeseries file (array {key!r} is not scenario__controller__field)"
-            )
-        out.setdefault(pair, {})[fld] = a
-    for pair, d in out.items():
-        if "eta" not in d or d["eta"].ndim != 3 or d["eta"].shape[-1] != 6:
-            raise ValueError(f"{path}: {pair}: expected eta of shape (episodes, steps, 6)")
-    return out
+    """``timeseries.npz`` of a run as {"scenario__controller": {field: array}}; damaged: ValueError
+    (`uuvpid.rundir.read_timeseries`, the one reader of that file)."""
+    return rundir.read_timeseries(path)
 
 
 def check_run(run_dir: str | Path) -> None:
@@ -627,22 +587,19 @@ def check_run(run_dir: str | Path) -> None:
         raise ValueError(f"{run}: no {rundir.METRICS} (not an evaluated run directory)")
     if not rd.timeseries.is_file():
         raise ValueError(f"{run}: no {rundir.TIMESERIES} (not an evaluated run directory)")
-    read_metrics(rd.metrics)
-    read_timeseries(rd.timeseries)
-    if rd.run.exists():
-        from ..fileio import load_json
-
-        info = load_json(rd.run, "run facts file")
-        if not isinstance(info, dict):
-            raise ValueError(f"{rd.run}: expected a table of run facts")
+    rd.read_metrics()
+    rd.read_timeseries()
+    rd.read_run()
     read_train_logs(rd.train())
 
 
-def plot_run(run_dir: str | Path, *, dpi: int = FIGURE_DPI) -> list[Path]:
+def plot_run(run_dir: str | Path, *, dpi: int = FIGURE_DPI, plant=None) -> list[Path]:
     """Draw every figure of a run directory into ``run_dir/figures/`` (PNG).
 
     Reads ``metrics.json`` (scenario and controller order), ``timeseries.npz`` and, when present,
     ``train/*/train_log.csv`` (the training curve is skipped for evaluate-only run directories).
+    ``plant``: the run's plant `Vehicle` when already loaded (its thruster limits), else the
+    plant of its ``config.toml``.
 
     Returns
     -------
@@ -655,8 +612,8 @@ def plot_run(run_dir: str | Path, *, dpi: int = FIGURE_DPI) -> list[Path]:
         raise ValueError(f"{run}: no {rundir.METRICS} (not an evaluated run directory)")
     if not tpath.is_file():
         raise ValueError(f"{run}: no {rundir.TIMESERIES} (not an evaluated run directory)")
-    metrics = read_metrics(mpath)
-    ts = read_timeseries(tpath)
+    metrics = rd.read_metrics()
+    ts = rd.read_timeseries()
     dt, train_steps = _run_dt_and_steps(run)
     figdir = rd.figures
     figdir.mkdir(parents=True, exist_ok=True)
@@ -668,9 +625,10 @@ def plot_run(run_dir: str | Path, *, dpi: int = FIGURE_DPI) -> list[Path]:
         atomic_savefig(fig, p, dpi=dpi)
         written.append(p)
 
+    limits = _run_limits(run, plant)  # once: the plant's thruster limits
     logs = read_train_logs(rd.train())
     if logs:
-        refs = read_train_references(run / "train")
+        refs = rd.read_references()
         save(plot_training_curves(logs, episode_steps=train_steps, reference=refs), "training_curve.png")
     for s, per in metrics.items():
         ctrls = [c for c in _order(controllers_of(per)) if f"{s}__{c}" in ts]
@@ -683,28 +641,28 @@ def plot_run(run_dir: str | Path, *, dpi: int = FIGURE_DPI) -> list[Path]:
         for c, name in zip(ctrls, names[2:]):
             save(plot_errors(data[c]["eta"], s, c, dt=dt), name)
         with_thrust = {c: data[c]["thrust"] for c in ctrls if "thrust" in data[c]}
-        limits = _run_limits(run)
         if with_thrust and limits is not None:
             save(
                 plot_thrust(with_thrust, *limits, scenario=s, dt=dt),
                 figure_names([s], ctrls, training=False, effort=True)["thrust"][0],
             )
-    if (run / "robustness.json").is_file():
-        from ..fileio import load_json
-
-        save(plot_robustness(load_json(run / "robustness.json", "robustness file")), "robustness.png")
+    rob = rd.read_robustness()
+    if rob is not None:
+        save(plot_robustness(rob), "robustness.png")
     return written
 
 
-def _run_limits(run: Path) -> tuple[np.ndarray, np.ndarray] | None:
-    """The thruster limits (forward, reverse) [N] of the run's plant, None without a config."""
-    from ..config import load_config
+def _run_limits(run: Path, plant=None) -> tuple[np.ndarray, np.ndarray] | None:
+    """The thruster limits (forward, reverse) [N] of ``plant``, or of the run's plant (None
+    without a config)."""
+    if plant is None:
+        from ..config import load_config
 
-    p = run / "config.toml"
-    if not p.is_file():
-        return None
-    try:
-        v = load_config(p).vehicle.load_plant()
-    except ValueError:
-        return None
-    return v.max_thrust, v.max_thrust_reverse
+        p = RunDir(run).config
+        if not p.is_file():
+            return None
+        try:
+            plant = load_config(p).vehicle.load_plant()
+        except ValueError:
+            return None
+    return plant.max_thrust, plant.max_thrust_reverse

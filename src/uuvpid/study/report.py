@@ -13,13 +13,14 @@ never verdicts on the paper.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
+from .. import rundir
 from ..control.registry import order as _order
+from ..rundir import RunDir
 from .claims import (
     FULL_PCT,
     GAP_PP,
@@ -34,7 +35,7 @@ from .claims_prose import render_claim
 from .comparison import comparison_table
 from .metrics import RIGOROUS_TOL, controllers_of
 from .plots import controller_label, figure_names, scenario_title
-from .report_setup import _BASELINE_INTRO, _baseline_facts, _load_run_config, _setup
+from .report_setup import _BASELINE_INTRO, _baseline_facts, _load_run_config, _setup, report_run
 from .tables import fmt as _f
 from .tables import fmt_pm, markdown_table
 
@@ -79,12 +80,12 @@ _CLAIMS_INTRO = (
     '{similar:g} percentage points; "well above" = more than {gap:g} points).'
 )
 _FILES = {
-    "config.toml": "resolved configuration",
-    "metrics.json": "metrics per scenario and controller",
-    "timeseries.npz": "per-step time series",
-    "run.json": "run facts",
-    "figures": "PNG figures",
-    "train": "per variant: training log, policy, checkpoint",
+    rundir.CONFIG: "resolved configuration",
+    rundir.METRICS: "metrics per scenario and controller",
+    rundir.TIMESERIES: "per-step time series",
+    rundir.RUN: "run facts",
+    rundir.FIGURES: "PNG figures",
+    rundir.TRAIN: "per variant: training log, policy, checkpoint",
 }
 
 
@@ -435,13 +436,13 @@ def _table(per: dict) -> list[str]:
 
 
 def _fig(run: Path, name: str, caption: str, used: set) -> list[str]:
-    if not (run / "figures" / name).is_file():
+    if not RunDir(run).figure(name).is_file():
         return []
     used.add(name)
     return [f"![{caption}](figures/{name})", ""]
 
 
-def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
+def write_report(run_dir: str | Path, run_info: dict | None = None, *, resolved=None) -> Path:
     """Write ``run_dir/report.md`` and return its path.
 
     Parameters
@@ -452,25 +453,24 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
     run_info : dict, optional
         Extra run facts, e.g. ``{"train_wall_s": {"lb": 4.2}, "eval_wall_s": 3.1,
         "total_wall_s": 9.0}``; merged over ``run.json`` (keys given here win).
+    resolved : uuvpid.resolved.ResolvedRun, optional
+        The study's resolved run (its vehicles); else the report resolves the run's ``config.toml``
+        once.
     """
-    run = Path(run_dir)
-    mpath = run / "metrics.json"
-    if not mpath.is_file():
-        raise ValueError(f"{run}: no metrics.json (not an evaluated run directory)")
-    metrics = _null_as_nan(json.loads(mpath.read_text()))
+    run, rd = Path(run_dir), RunDir(run_dir)
+    if not rd.metrics.is_file():
+        raise ValueError(f"{run}: no {rundir.METRICS} (not an evaluated run directory)")
+    metrics = _null_as_nan(rd.read_metrics())
     info: dict = {}
-    if (run / "run.json").is_file():
-        try:
-            info.update(json.loads((run / "run.json").read_text()))
-        except json.JSONDecodeError:
-            pass
+    try:
+        info.update(rd.read_run() or {})
+    except ValueError:  # damaged run facts: the report goes without them
+        pass
     info.update(run_info or {})
-    ts = None
-    if (run / "timeseries.npz").is_file():
-        from .evaluate import load_timeseries
-
-        ts = load_timeseries(run / "timeseries.npz")
+    ts = rd.read_timeseries() if rd.timeseries.is_file() else None
     cfg, _ = _load_run_config(run)
+    resolved = report_run(cfg, resolved)  # the names resolved once for the whole report
+    vehicles = (None, None) if resolved is None else (resolved.plant, resolved.model)
 
     ctrls = _order({c for p in metrics.values() for c in controllers_of(p)})
     baseline = _baseline_facts(run)
@@ -487,13 +487,13 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
     ]
     from .owner import owner_section  # the owner's section first (docs/tuning.md §6)
 
-    L += owner_section(run, metrics, cfg, ts)
-    L += _setup(run, metrics, info)
+    L += owner_section(run, metrics, cfg, ts, vehicles)
+    L += _setup(run, metrics, info, resolved)
 
     used: set[str] = set()
     L += ["## Results", ""]
     L += [_RESULTS_INTRO.format(tol=RIGOROUS_TOL), ""]
-    if (run / "figures" / "training_curve.png").is_file():
+    if rd.figure("training_curve.png").is_file():
         L += ["### Training", ""]
         L += _fig(
             run,
@@ -502,7 +502,7 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
             "same validation episodes, and below, each validation cost relative to it",
             used,
         )
-    if not (run / "figures").is_dir():
+    if not rd.figures.is_dir():
         L += ["(No figures yet: run `uuvpid plot RUN_DIR` to draw them.)", ""]
     for s, per in metrics.items():
         L += [f"### Scenario `{s}`: {scenario_title(s)}", ""]
@@ -515,7 +515,7 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
     from .effort_report import effort_section  # effort, disk margins, robustness map
 
     L += effort_section(run, metrics, lambda name, caption: _fig(run, name, caption, used))
-    extra = sorted(p.name for p in (run / "figures").glob("*.png")) if (run / "figures").is_dir() else []
+    extra = sorted(p.name for p in rd.figures.glob("*.png")) if rd.figures.is_dir() else []
     extra = [n for n in extra if n not in used]
     if extra:
         L += ["### Other figures", ""]
@@ -555,9 +555,9 @@ def write_report(run_dir: str | Path, run_info: dict | None = None) -> Path:
             for k, v in _FILES.items()
             if (run / k).exists()
         ]
-        + ["- `report.md`: this report", ""]
+        + [f"- `{rundir.REPORT}`: this report", ""]
     )
-    out = run / "report.md"
+    out = rd.report
     from ..fileio import atomic_write_text
 
     atomic_write_text(out, "\n".join(L))

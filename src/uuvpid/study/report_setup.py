@@ -4,9 +4,10 @@ the vehicles, the scenarios, training and evaluation budgets, wall times, and a 
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
+from .. import rundir
+from ..rundir import RunDir
 from .metrics import RIGOROUS_TOL
 from .plots import read_train_logs
 from .tables import markdown_table
@@ -21,7 +22,8 @@ _OPT_NAMES = {"cem": "CEM", "cmaes": "CMA-ES"}
 def _load_run_config(run: Path):
     from ..config import load_config
 
-    for p in [run / "config.toml", *sorted(run.glob("train/*/config.toml"))]:
+    rd = RunDir(run)
+    for p in [rd.config, *rd.train_configs()]:
         if p.is_file():
             try:
                 return load_config(p), p.relative_to(run)
@@ -30,10 +32,32 @@ def _load_run_config(run: Path):
     return None, None
 
 
+def report_run(cfg, resolved=None):
+    """The run's names resolved once for its report (`uuvpid.resolved.ResolvedRun`): ``resolved``
+    (the study's), else ``cfg`` resolved; None without a config or when a vehicle does not load."""
+    if resolved is not None or cfg is None:
+        return resolved
+    from ..resolved import resolve
+
+    try:
+        return resolve(cfg)
+    except ValueError:
+        return None
+
+
+def run_vehicles(cfg, resolved=None) -> tuple:
+    """(plant, model) of `report_run` ((None, None) without one)."""
+    run = report_run(cfg, resolved)
+    return (None, None) if run is None else (run.plant, run.model)
+
+
 def _actuator_text(sc, plant) -> str:
-    """The actuator noise of a scenario in newtons on ``plant`` ("?" if the plant does not load)."""
+    """The actuator noise of a scenario in newtons on ``plant`` (a `Vehicle` or its name; "?" if
+    it does not load)."""
     if not sc.has_actuator_noise:
         return "0"
+    if plant is None:
+        return "?"
     try:
         from ..physics.vehicle import load_vehicle
 
@@ -62,15 +86,13 @@ def _actuator_note(cfg, names) -> list[str]:
     ]
 
 
-def _mismatch(cfg) -> list[str]:
-    """A bullet on the model-mismatch case (plant and controller model differ), [] otherwise."""
+def _mismatch(cfg, vehicles: tuple | None = None) -> list[str]:
+    """A bullet on the model-mismatch case (plant and controller model differ), [] otherwise;
+    ``vehicles``: (plant, model) when already loaded (`run_vehicles`)."""
     if cfg.vehicle.model == cfg.vehicle.plant:
         return []
-    try:
-        from ..physics.vehicle import load_vehicle
-
-        p, m = load_vehicle(cfg.vehicle.plant), load_vehicle(cfg.vehicle.model)
-    except ValueError:
+    p, m = run_vehicles(cfg) if vehicles is None else vehicles
+    if p is None or m is None:
         return []
     drag = lambda v: v.D_lin[0, 0] * 0.5 + v.D_quad[0] * 0.25  # noqa: E731  surge drag at 0.5 m/s
     return [
@@ -82,7 +104,7 @@ def _mismatch(cfg) -> list[str]:
     ]
 
 
-def _scenario_row(name: str, sc, plant: str = "rexrov2") -> list[str]:
+def _scenario_row(name: str, sc, plant="rexrov2") -> list[str]:
     cur = "none"
     if sc.has_current:
         s = sc.current_speed
@@ -124,14 +146,8 @@ _BASELINE_INTRO = (
 def _baseline_facts(run: Path) -> dict:
     """The facts of a baseline-only run (`uuvpid baseline`: ``agent/baseline.json`` and no
     ``train/``), else {}."""
-    facts = run / "agent" / "baseline.json"
-    if (run / "train").is_dir() or not facts.is_file():
-        return {}
-    try:
-        data = json.loads(facts.read_text())
-    except (OSError, json.JSONDecodeError):
-        return {}
-    return data if isinstance(data, dict) else {}
+    rd = RunDir(run)
+    return {} if rd.train().is_dir() else rd.read_baseline_facts()
 
 
 def _baseline_training(facts: dict, tr) -> list[str]:
@@ -152,14 +168,17 @@ def _baseline_training(facts: dict, tr) -> list[str]:
     ]
 
 
-def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
+def _setup(run: Path, metrics: dict, info: dict, resolved=None) -> list[str]:
+    """The section's lines; ``resolved``: the run's `report_run` when already built."""
     cfg, src = _load_run_config(run)
+    resolved = report_run(cfg, resolved)
+    vehicles = None if resolved is None else (resolved.plant, resolved.model)
     baseline = _baseline_facts(run)
     L = ["## Set-up", ""]
     if cfg is None:
         L += ["No `config.toml` in the run directory: the set-up below comes from `metrics.json` only.", ""]
     else:
-        if src != Path("config.toml"):
+        if src != Path(rundir.CONFIG):
             L += [f"(Configuration read from `{src}`; the run directory has no top-level `config.toml`.)", ""]
         pc, cem, tr, ev = cfg.policy, cfg.cem, cfg.train, cfg.evaluate
         model = (
@@ -173,7 +192,7 @@ def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
             f"- **Vehicle**: plant `{cfg.vehicle.plant}`; the controller's internal model is {model}. "
             f"Control at {1 / cfg.sim.dt:g} Hz (dt {cfg.sim.dt:g} s), RK4 with {cfg.sim.substeps} "
             "substep(s) per control period, thrusters with rotor lag and saturation.",
-            *_mismatch(cfg),
+            *_mismatch(cfg, vehicles),
             "- **Controller**: the paper's nonlinear MIMO PID "
             "tau = g(eta) + J^T (kp e + ki ∫e - kd eta_dot), "
             "gains from the Lyapunov map kd = M_eta + M1, ki = M2, kp = kd + (2/alpha) ki + M3, "
@@ -205,9 +224,11 @@ def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
             f"check counts a margin only above {RIGOROUS_TOL:g}; per-episode paired ratios "
             "against the naive PID; the thrust-limited floor as a yardstick (docs/tuning.md §4-§5)."
         ]
-        tuned = [v for v in cfg.trained_variants() if cfg.for_variant(v).optimizer.name != "cem"]
+        variant_of = cfg.for_variant if resolved is None else resolved.for_variant
+        trained = cfg.trained_variants() if resolved is None else resolved.trained_variants()
+        tuned = [v for v in trained if variant_of(v).optimizer.name != "cem"]
         for v in tuned:
-            vc = cfg.for_variant(v)
+            vc = variant_of(v)
             n_params = 19 if vc.policy.parameterization == "constant" else 2918
             L += [
                 f"- **Tuning of `{v}`**: {_OPT_NAMES[vc.optimizer.name]} "
@@ -240,7 +261,11 @@ def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
                     "actuator sigma [N]",
                     "current",
                 ],
-                [_scenario_row(s, cfg.scenario(s), cfg.vehicle.plant) for s in metrics if s in cfg.scenarios],
+                [
+                    _scenario_row(s, cfg.scenario(s), None if vehicles is None else vehicles[0])
+                    for s in metrics
+                    if s in cfg.scenarios
+                ],
             ),
             "",
             *_actuator_note(cfg, metrics),
@@ -254,7 +279,7 @@ def _setup(run: Path, metrics: dict, info: dict) -> list[str]:
         ]
     walls = {k: v for k, v in info.items() if k.endswith("wall_s")}
     if "train_wall_s" not in walls:
-        logs = read_train_logs(run / "train")
+        logs = read_train_logs(RunDir(run).train())
         if logs:
             walls["train_wall_s"] = {v: float(d["wall_s"][-1]) for v, d in logs.items() if "wall_s" in d}
     if walls:

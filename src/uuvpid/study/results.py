@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..plotting import Plot
+from ..rundir import RunDir
 from .evaluate import EvalResult
 
 __all__ = ["StudyResult"]
@@ -34,7 +35,7 @@ class StudyResult(dict):
         from ..learning.train_plot import plot_training_curves
         from .plots import read_train_logs
 
-        logs = read_train_logs(self.out / "train")
+        logs = read_train_logs(RunDir(self.out).train())
         if not logs:
             raise ValueError(f"{self.out}: no training log to draw (train/*/train_log.csv)")
         return Plot.of(plot_training_curves(logs, ax=ax))

@@ -13,7 +13,6 @@ percentage of diverged episodes.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -21,10 +20,11 @@ from typing import Any
 
 import numpy as np
 
+from .. import rundir
 from ..config import Config
-from ..fileio import atomic_write_text
 from ..physics.scenarios import sample_episodes
 from ..physics.vehicle import Vehicle, load_vehicle
+from ..rundir import RunDir
 from .metrics import squared_error
 
 __all__ = [
@@ -94,6 +94,8 @@ def robustness_map(
     episodes: int = DEFAULT_EPISODES,
     steps: int = DEFAULT_STEPS,
     scenario: str | None = None,
+    plant: Vehicle | None = None,
+    model: Vehicle | None = None,
 ) -> dict:
     """MSE and divergence of each controller over plants scaled one factor at a time.
 
@@ -111,6 +113,8 @@ def robustness_map(
     scenario : str, optional
         Whose initial states (default ``nominal`` when the config has it, else its first
         scenario); its disturbances are switched off.
+    plant, model : Vehicle, optional
+        The config's vehicles when already loaded (`uuvpid.resolved.ResolvedRun`).
 
     Returns
     -------
@@ -138,8 +142,8 @@ def robustness_map(
         name=f"{sname} (no disturbance)",
         **{k: getattr(base, k) for k in ("init_position", "init_roll_pitch", "init_yaw")},
     )
-    plant0 = config.vehicle.load_plant()
-    model = config.vehicle.load_model()
+    plant0 = config.vehicle.load_plant() if plant is None else plant
+    model = config.vehicle.load_model() if model is None else model
     ep = sample_episodes(
         quiet,
         episodes,
@@ -216,12 +220,11 @@ def robustness_map(
 def _run_controllers(run: Path, config: Config) -> tuple[dict, list[str]]:
     """The controllers of a run directory's ``metrics.json`` that can be rebuilt from its files."""
     from ..control.resolve import resolve_controller
-    from ..fileio import load_json
     from .metrics import controllers_of
 
-    metrics = load_json(run / "metrics.json", "metrics file")
+    metrics = RunDir(run).read_metrics()
     names = controllers_of(next(iter(metrics.values())))
-    pols = {p.parent.name: p for p in sorted(run.glob("train/*/policy.npz"))}
+    pols = {p.parent.name: p for p in sorted(RunDir(run).train().glob(f"*/{rundir.POLICY}"))}
     ctrls, skipped = {}, []
     for c in names:
         try:
@@ -251,37 +254,25 @@ def robustness_of_run(
     from ..fileio import atomic_savefig
     from .plots import plot_robustness
 
-    run = Path(run_dir)
+    run, rd = Path(run_dir), RunDir(run_dir)
     if config is None:
-        if not (run / "config.toml").is_file():
-            raise ValueError(f"{run}: no config.toml (not a run directory)")
-        config = load_config(run / "config.toml")
+        if not rd.config.is_file():
+            raise ValueError(f"{run}: no {rundir.CONFIG} (not a run directory)")
+        config = load_config(rd.config)
     skipped: list[str] = []
     if controllers is None:
-        if not (run / "metrics.json").is_file():
-            raise ValueError(f"{run}: no metrics.json (not an evaluated run directory)")
+        if not rd.metrics.is_file():
+            raise ValueError(f"{run}: no {rundir.METRICS} (not an evaluated run directory)")
         controllers, skipped = _run_controllers(run, config)
     res = robustness_map(config, controllers, scales=scales, episodes=episodes, steps=steps)
     if skipped:
         res["skipped"] = skipped
     write_robustness(run, res)
-    (run / "figures").mkdir(parents=True, exist_ok=True)
-    atomic_savefig(plot_robustness(res), run / "figures" / "robustness.png")
+    rd.figures.mkdir(parents=True, exist_ok=True)
+    atomic_savefig(plot_robustness(res), rd.figure("robustness.png"))
     return res
 
 
 def write_robustness(run_dir: str | Path, result: dict) -> Path:
     """``run_dir/robustness.json`` (strict JSON: an MSE over no episode is null)."""
-    p = Path(run_dir) / "robustness.json"
-    atomic_write_text(p, json.dumps(_strict(result), indent=2, allow_nan=False) + "\n")
-    return p
-
-
-def _strict(x):
-    if isinstance(x, dict):
-        return {k: _strict(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_strict(v) for v in x]
-    if isinstance(x, float):
-        return x if np.isfinite(x) else None
-    return x
+    return RunDir(run_dir).write_robustness(result)

@@ -27,7 +27,8 @@ import numpy as np
 
 from ..artifacts import load_policy, save_policy
 from ..config import Config
-from ..fileio import atomic_savefig, atomic_write_bytes, atomic_write_text, prepare_run_dir
+from ..fileio import atomic_savefig, atomic_write_bytes, atomic_write_text
+from ..rundir import RunDir, TrainDir
 from .evaluate import evaluate, pick_tuned
 from .metrics import METRIC_KEYS, NON_CONTROLLER_KEYS
 from .sweep import EXTRA_CONTROLLERS, CellStore, SerialExecutor, make_sweep, run_sweep
@@ -134,7 +135,7 @@ def seed_study(config: Config, seeds, out_dir: str | Path, progress: bool = Fals
         sweep = make_sweep(config, {"seed": seeds}, controllers=extra)
         _check_evaluation(config, sweep)
         for c in sweep.cells:  # an existing run directory is refused before anything trains
-            prepare_run_dir(out / f"seed{c.seed}" / c.variant)
+            TrainDir(out / f"seed{c.seed}" / c.variant).prepare()
         with tempfile.TemporaryDirectory(prefix="uuvpid-seeds-") as tmp:
             run_sweep(sweep, tmp, SerialExecutor(), max_retries=0, progress=progress, write_results=False)
             learned_m = _from_cells(config, learned, sweep, CellStore(tmp), out)
@@ -147,9 +148,10 @@ def seed_study(config: Config, seeds, out_dir: str | Path, progress: bool = Fals
         m = learned_m[str(s)]
         per_seed[str(s)] = {sc: {**base[sc], **m[sc]} for sc in m}
     summary = summarize_seeds(per_seed)
-    (out / "figures").mkdir(parents=True, exist_ok=True)
+    rd = RunDir(out)
+    rd.figures.mkdir(parents=True, exist_ok=True)
     for sc in summary:
-        _plot(summary, per_seed, sc, out / "figures" / f"seeds_{sc}.png")
+        _plot(summary, per_seed, sc, rd.figure(f"seeds_{sc}.png"))
     result = {
         "seeds": seeds,
         "evaluation_seed": config.seed,
@@ -158,7 +160,7 @@ def seed_study(config: Config, seeds, out_dir: str | Path, progress: bool = Fals
         "summary": summary,
         "per_seed": per_seed,
     }
-    atomic_write_text(out / "seeds.json", json.dumps(result, indent=2) + "\n")
+    atomic_write_text(rd.seeds, json.dumps(result, indent=2) + "\n")
     _write_md(out, result)
     return result
 
@@ -241,11 +243,12 @@ def _write_run_dir(config: Config, variant: str, cell: Path, info: dict, d: Path
     config hash are the seed study's (a cell's config names its own evaluation). There is no
     checkpoint.npz: a cell trains in memory."""
     cfg = config.for_variant(variant).replace(variants={})
-    atomic_write_text(d / "config.toml", cfg.to_toml())
-    atomic_write_bytes(d / "train_log.csv", (cell / "train_log.csv").read_bytes())
+    td, cd = TrainDir(d), TrainDir(cell)
+    atomic_write_text(td.config, cfg.to_toml())
+    atomic_write_bytes(td.log, cd.log.read_bytes())
     save_policy(
-        d / "policy.npz",
-        load_policy(cell / "policy.npz", variant=variant),
+        td.policy,
+        load_policy(cd.policy, variant=variant),
         cfg,
         variant,
         info["selected"][variant],
@@ -288,4 +291,4 @@ def _write_md(out: Path, result: dict) -> None:
     from .variation_claim import render_variation_claim, variation_claim
 
     L += render_variation_claim(variation_claim(result.get("per_seed", {})))
-    atomic_write_text(out / "seeds.md", "\n".join(L) + "\n")
+    atomic_write_text(RunDir(out).seeds_report, "\n".join(L) + "\n")

@@ -32,6 +32,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from .. import rundir
 from ..config import (
     config_from_dict,
 )
@@ -128,9 +129,9 @@ def _run_cell(spec: Mapping, info: dict) -> dict:
             pre = "" if v == variants[-1] else f"base/{v}/"
             pol = Path(tmp) / f"{v}.npz"
             save_policy(pol, r.policy, configs[v], v, r.selected, r.validation_cost)
-            out[pre + "policy.npz"] = pol.read_bytes()
-            out[pre + "train_log.csv"] = _csv_bytes(LOG_COLUMNS, r.log)
-            out[pre + "config.toml"] = configs[v].to_toml().encode()
+            out[pre + rundir.POLICY] = pol.read_bytes()
+            out[pre + rundir.TRAIN_LOG] = _csv_bytes(LOG_COLUMNS, r.log)
+            out[pre + rundir.CONFIG] = configs[v].to_toml().encode()
             info.setdefault("validation_cost", {})[v] = r.validation_cost
             info.setdefault("selected", {})[v] = r.selected
     variant = variants[-1]
@@ -142,7 +143,7 @@ def _run_cell(spec: Mapping, info: dict) -> dict:
         controllers=list(cfg.evaluate.controllers),
     )
     info["eval_wall_s"] = round(time.perf_counter() - t, 3)
-    out["metrics.json"] = (json.dumps(_strict(ev.metrics), indent=1, allow_nan=False) + "\n").encode()
+    out[rundir.METRICS] = (json.dumps(_strict(ev.metrics), indent=1, allow_nan=False) + "\n").encode()
     return out
 
 

@@ -15,6 +15,7 @@ import shutil
 from collections.abc import Mapping
 from pathlib import Path
 
+from .. import rundir
 from ..fileio import LOCK_NAME, RunDirError, atomic_write_bytes, atomic_write_text, check_out_dir, load_json
 from .sweep_executors import _strict
 from .sweep_spec import FORMAT, Cell
@@ -48,7 +49,7 @@ class CellStore:
             return None
         if not isinstance(d, dict) or d.get("id") != cid or d.get("status") not in ("ok", "failed"):
             return None
-        if d["status"] == "ok" and not (self.root / cid / "metrics.json").is_file():
+        if d["status"] == "ok" and not (self.root / cid / rundir.METRICS).is_file():
             return None
         return d
 
@@ -58,7 +59,7 @@ class CellStore:
         return "missing" if d is None else ("done" if d["status"] == "ok" else "failed")
 
     def metrics(self, cid: str) -> dict:
-        return load_json(self.root / cid / "metrics.json", "cell metrics file")
+        return load_json(self.root / cid / rundir.METRICS, "cell metrics file")
 
     def clean(self) -> None:
         """Remove what an interrupted write left (``.tmp-*``, ``.old-*``); under the sweep lock."""
