@@ -515,21 +515,9 @@ def test_light_modules_do_not_load_heavy_packages(module, heavy):
 # ---------------------------------------------------------------------------------------------
 # The run directory's file names live in uuvpid/rundir.py (issue 25, item 4)
 
-# Modules allowed to spell a run-directory file name as a path, with why; each entry is removed
-# when its module switches to `uuvpid.rundir` (TrainDir / RunDir). uuvpid.artifacts uses it already.
-RUNDIR_NAME_ALLOWED = {
-    # the lead's file this session (PLAN2.md): TrainDir(out).reference / .log / .checkpoint / ...
-    "uuvpid.learning.train": {
-        "reference.json",
-        "train_log.csv",
-        "checkpoint.npz",
-        "config.toml",
-        "policy.npz",
-    },
-    # prepare_run_dir, the same check as rundir.TrainDir.prepare, until train.py calls that
-    # (fileio sits below rundir: it cannot import the names)
-    "uuvpid.fileio": {"checkpoint.npz", "train_log.csv", "policy.npz", "config.toml"},
-}
+# Modules allowed to spell a run-directory file name as a path, with why (none: every module
+# names them through `uuvpid.rundir`, RunDir / TrainDir).
+RUNDIR_NAME_ALLOWED: dict[str, set[str]] = {}
 
 
 def _run_dir_names() -> list[str]:

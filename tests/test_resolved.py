@@ -20,10 +20,9 @@ from uuvpid.resolved import ResolvedRun, resolve
 
 VEHICLES = Path(vehicle_module.__file__).resolve().parents[1] / "data" / "vehicles"
 
-# learning/train.py and artifacts.py (the lead's files this session) still load the vehicles of
-# the config they are given: `train` its plant and model, `save_policy` the model, once per
-# trained variant. Set to 0 when `train` takes the resolved run.
-PARSES_PER_TRAINED_VARIANT = 3
+# learning/train.py and artifacts.py take the resolved run's vehicles (`train(..., resolved=)`,
+# `save_policy(..., model=)`): a trained variant parses no vehicle file of its own
+PARSES_PER_TRAINED_VARIANT = 0
 _OWN_LOADS = ("learning/train.py", "uuvpid/artifacts.py")
 
 

@@ -42,9 +42,17 @@ def find_policy(run_dir: str | Path, variant: str = "lb") -> Path:
 
 
 def save_policy(
-    path: str | Path, controller, config, variant: str, selected: str, validation_cost: float
+    path: str | Path,
+    controller,
+    config,
+    variant: str,
+    selected: str,
+    validation_cost: float,
+    *,
+    model=None,
 ) -> Path:
-    """Write a trained controller (an `LBPolicy` or `ConstantGains`) to an .npz file, atomically."""
+    """Write a trained controller (an `LBPolicy` or `ConstantGains`) to an .npz file, atomically;
+    ``model`` is the controller's model `Vehicle` (default: the config's)."""
     if isinstance(controller, ConstantGains):
         param, weights, offset, oscale = "constant", controller.params, None, None
         scaling = False
@@ -70,7 +78,7 @@ def save_policy(
         config_hash=np.array(config.hash()),
         plant=np.array(config.vehicle.plant),
         model=np.array(config.vehicle.model),
-        model_vehicle=np.array(json.dumps(config.vehicle.load_model().to_dict())),
+        model_vehicle=np.array(json.dumps((model or config.vehicle.load_model()).to_dict())),
     )
 
 

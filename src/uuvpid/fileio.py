@@ -51,7 +51,6 @@ __all__ = [
     "load_json",
     "load_npz",
     "npz_path",
-    "prepare_run_dir",
     "read_csv_rows",
     "remove_stale_temporaries",
     "write_target",
@@ -482,20 +481,3 @@ def check_in_dir(path: str | Path, option: str, what: str = "run directory", wri
     if write and not _writable(p):
         raise PathError(f"{option} {p}: the {what} is not writable ({write} go into it)")
     return p
-
-
-def prepare_run_dir(out: Path, overwrite: bool = False, resume: bool = False) -> None:
-    """Create ``out``; refuse an existing non-empty one unless overwrite/resume says otherwise.
-
-    Kept for `uuvpid.learning.train` until it calls `uuvpid.rundir.TrainDir.prepare`, the same
-    check, which owns the file names (this module is below rundir and cannot import it)."""
-    if out.exists() and not out.is_dir():
-        raise RunDirError(f"{out} exists and is not a directory")
-    if out.exists() and _has_content(out) and not (overwrite or resume):
-        raise RunDirError(f"{out} already exists and is not empty (use --overwrite, or --resume)")
-    if resume and not (out / "checkpoint.npz").is_file():
-        raise RunDirError(f"{out}: nothing to resume (no checkpoint.npz)")
-    if overwrite and not resume and out.exists():
-        for name in ("checkpoint.npz", "train_log.csv", "policy.npz", "config.toml"):
-            (out / name).unlink(missing_ok=True)
-    out.mkdir(parents=True, exist_ok=True)

@@ -68,7 +68,7 @@ def resolve(
     if model is None:
         model = vc.load_model()
     if plant is None:
-        same = vc.plant == vc.model and not vc.controlled_dofs
+        same = vc.plant == vc.model and not vc.controlled_dofs and not vc.allocation
         plant = model if same else vc.load_plant()
     trained = tuple(config.trained_variants())
     return ResolvedRun(config, plant, model, {v: config.for_variant(v) for v in trained}, trained)

@@ -58,8 +58,9 @@ from ..control.dofs import masked_kernel
 from ..control.lyapunov import N_ACTION, NAIVE_EPS
 from ..control.lyapunov import make_P as _make_P
 from ..control.policy import N_WEIGHTS
-from ..fileio import RunDirError, append_text, atomic_savez, atomic_write_text, load_npz, prepare_run_dir
+from ..fileio import RunDirError, append_text, atomic_savez, atomic_write_text, load_npz
 from ..physics.scenarios import Episodes, PlantSchedule, sample_episodes
+from ..rundir import TrainDir
 from .objective import effort_terms, needs_thrust, risk
 from .optim import make_optimizer
 
@@ -84,7 +85,7 @@ def _write_reference(out: Path, plant, model, vep: Episodes, config: Config) -> 
     c = np.where(np.isfinite(r.cost), r.cost, np.nan)
     ref = float(np.nanmean(c)) if np.isfinite(c).any() else None
     atomic_write_text(
-        out / "reference.json",
+        TrainDir(out).reference,
         json.dumps({"naive_validation_cost": ref, "episodes": int(c.size)}, allow_nan=False) + "\n",
     )
 
@@ -206,8 +207,9 @@ def _with_filter(space: Parameterization, start_gain: float) -> Parameterization
     return Parameterization(d + 1, x0, build)
 
 
-def parameterization(config: Config, base=None) -> Parameterization:
-    """The search space of a variant's resolved config; ``base`` is a residual's constant.
+def parameterization(config: Config, base=None, model=None) -> Parameterization:
+    """The search space of a variant's resolved config; ``base`` is a residual's constant,
+    ``model`` the controller's model `Vehicle` (default: the config's).
 
     The pose filter (docs/pose_filter.md): the controller carries ``policy.filter_gain``, or a
     residual its base's gain; with ``policy.tune_filter`` the gain's log is one more coordinate.
@@ -217,7 +219,7 @@ def parameterization(config: Config, base=None) -> Parameterization:
     common: dict[str, Any] = dict(
         P=P, alpha_mode=pc.alpha_mode, positive_actions=pc.positive_actions, certified=pc.certified
     )
-    space = _space(config, pc, base, common)
+    space = _space(config, pc, base, common, model)
     if pc.tune_filter and pc.parameterization == "network":
         # checked here, not in the config: a run's resolved config carries its variant's policy
         # table, and the network variants beside it must still load
@@ -231,14 +233,14 @@ def parameterization(config: Config, base=None) -> Parameterization:
     return space
 
 
-def _space(config: Config, pc: PolicyConfig, base, common: dict[str, Any]) -> Parameterization:
+def _space(config: Config, pc: PolicyConfig, base, common: dict[str, Any], model) -> Parameterization:
     """The gains' search space; its ``build(X, name, filter_gain)`` takes the filter gain too."""
     P = common["P"]
     if pc.parameterization == "constant":
         x0 = (
             naive_start(pc)
             if pc.start_omega == 0
-            else pd_start(pc, config.vehicle.load_model().M, pc.start_omega)
+            else pd_start(pc, (model or config.vehicle.load_model()).M, pc.start_omega)
         )
         return Parameterization(
             N_ACTION,
@@ -442,14 +444,14 @@ def _load_checkpoint(path: Path, config: Config, opt):
             last = json.loads(str(d.pop("log_last_json")))
             if n < 0:
                 raise ValueError(f"log_epochs = {n}")
-            rows = _read_log(path.parent / "train_log.csv", n)
+            rows = _read_log(TrainDir(path.parent).log, n)
             if rows:  # a stopped run scored its last mean into the log's last row, not the checkpoint's
                 same = isinstance(last, dict) and all(
                     rows[-1][k] == last.get(k) for k in LOG_COLUMNS if k != "validation_cost"
                 )
                 if not same:
                     raise RunDirError(
-                        f"{path.parent / 'train_log.csv'}: epoch {n} differs from the checkpoint's "
+                        f"{TrainDir(path.parent).log}: epoch {n} differs from the checkpoint's "
                         "(the log was edited); the run cannot be resumed"
                     )
                 rows[-1] = {k: last[k] for k in LOG_COLUMNS}
@@ -495,6 +497,7 @@ def train(
     progress: bool = False,
     stop_after: int | None = None,
     base=None,
+    resolved=None,
 ) -> TrainResult:
     """Train one variant.
 
@@ -515,6 +518,9 @@ def train(
     base : ConstantGains or path, optional
         A residual variant's constant solution (a trained ``constant_certified``, or its policy
         file / run directory).
+    resolved : uuvpid.resolved.ResolvedRun, optional
+        The run's names resolved once (its vehicles and the variant's config); default: resolved
+        from ``config`` here.
     """
     if not isinstance(config, Config):
         raise ValueError(f"config: expected a uuvpid.config.Config, got {type(config).__name__}")
@@ -524,11 +530,13 @@ def train(
         raise ValueError(f"stop_after: expected an integer >= 0, got {stop_after!r}")
     if resume and out_dir is None:
         raise RunDirError("resume needs the run directory (out_dir)")
-    config = config.for_variant(variant)
+    if resolved is not None:
+        config, plant, model = resolved.for_variant(variant), resolved.plant, resolved.model
+    else:
+        config = config.for_variant(variant)
+        plant, model = config.vehicle.load_plant(), config.vehicle.load_model()
     config = config.replace(variants={})  # folded in already (a resolved config may carry them)
     pc = config.policy
-    plant = config.vehicle.load_plant()
-    model = config.vehicle.load_model()
     if pc.parameterization == "residual" and base is None:
         raise ValueError(
             f"variant {variant!r} corrects a constant solution: give it with --base "
@@ -538,13 +546,13 @@ def train(
         base = load_policy(base, variant=pc.residual_base or "constant_certified")
         if not isinstance(base, ConstantGains):
             raise ValueError("base: expected a constant-gain policy")
-    space = parameterization(config, base)
+    space = parameterization(config, base, model)
     opt_ss, ep_ss, val_ss = np.random.SeedSequence(config.seed).spawn(3)
     tr = config.train
     K = tr.episodes_per_candidate
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
-        prepare_run_dir(out, overwrite=overwrite, resume=resume)
+        TrainDir(out).prepare(overwrite=overwrite, resume=resume)
     opt = make_optimizer(
         config.optimizer.name,
         space.dim,
@@ -559,7 +567,7 @@ def train(
     if resume:
         if out is None:
             raise RunDirError("resume needs the run directory (out_dir)")
-        wall0, rows, best = _load_checkpoint(out / "checkpoint.npz", config, opt)
+        wall0, rows, best = _load_checkpoint(TrainDir(out).checkpoint, config, opt)
         if len(rows) > tr.epochs:
             raise RunDirError(
                 f"{out}: the checkpoint already has {len(rows)} epochs, more than "
@@ -571,8 +579,8 @@ def train(
         wall0, rows = 0.0, []
     key = _resume_key(config)
     if out is not None:
-        atomic_write_text(out / "config.toml", config.to_toml(base=out))  # vehicle paths relative
-        _write_log(out / "train_log.csv", rows)
+        atomic_write_text(TrainDir(out).config, config.to_toml(base=out))  # vehicle paths relative
+        _write_log(TrainDir(out).log, rows)
 
     nv = tr.validation_episodes
     vep = draw_episodes(config, nv, np.random.default_rng(val_ss), plant)
@@ -679,8 +687,8 @@ def train(
                 }
             )
             if out is not None:  # the log first: a checkpoint never has more epochs than the log
-                _append_log(out / "train_log.csv", rows[-1])
-                _save_checkpoint(out / "checkpoint.npz", opt, key, rows[-1]["wall_s"], rows, best)
+                _append_log(TrainDir(out).log, rows[-1])
+                _save_checkpoint(TrainDir(out).checkpoint, opt, key, rows[-1]["wall_s"], rows, best)
             bar.update(1)
             bar.set_postfix(best=f"{rows[-1]['best_cost']:.3g}", elite=f"{rows[-1]['elite_mean_cost']:.3g}")
     finally:
@@ -706,8 +714,8 @@ def train(
     policy = space.build(x, variant)
     wall = time.perf_counter() - t0
     if out is not None:
-        _write_log(out / "train_log.csv", rows)
-        save_policy(out / "policy.npz", policy, config, variant, selected, vbest)
+        _write_log(TrainDir(out).log, rows)
+        save_policy(TrainDir(out).policy, policy, config, variant, selected, vbest, model=model)
     return TrainResult(
         policy=policy,
         log=rows,

@@ -126,7 +126,7 @@ def reproduce(
         base = pols.get(vc.policy.residual_base) if vc.policy.residual_base else None
         if vc.policy.residual_base and base is None:
             base = vc.policy.residual_base  # a policy path given in the config
-        r = train(config, v, rd.train(v), overwrite=overwrite, progress=progress, base=base)
+        r = train(config, v, rd.train(v), overwrite=overwrite, progress=progress, base=base, resolved=run)
         pols[v], train_wall[v], val_cost[v] = r.policy, round(r.wall_s, 2), r.validation_cost
         say(f"        kept the {r.selected} (validation cost {r.validation_cost:.4g}), {r.wall_s:.1f} s")
     info: dict = {
