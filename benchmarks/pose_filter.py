@@ -49,7 +49,8 @@ def main() -> None:
     pid = load_policy(a.policy, variant=a.variant) if a.controller == "pid" else None
     if pid is not None:
         print(f"{a.policy}: its own filter gain {float(np.asarray(pid.filter_gain)):.4g}")
-    print(f"{a.config} {a.controller} r={a.r:g}: MSE on {a.episodes} x {a.steps} validation episodes")
+    what = f"{a.controller} r={a.r:g}" if pid is None else f"pid {a.variant}"
+    print(f"{a.config} {what}: MSE on {a.episodes} x {a.steps} validation episodes")
     print(f"{'filter gain':>12} " + " ".join(f"{s:>22}" for s in a.scenarios))
     eps = {
         s: sample_episodes(

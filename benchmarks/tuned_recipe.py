@@ -37,6 +37,7 @@ RECIPES = {  # name: (vehicle overrides, constant_certified's policy, its train)
     "previous": ({"allocation": "pinv_clip", "allocation_torque_weight": 1.0}, {}, _PREVIOUS_OBJECTIVE),
     "filter": ({"allocation": "pinv_clip", "allocation_torque_weight": 1.0}, _FILTER, _PREVIOUS_OBJECTIVE),
     "filter_bls": ({"allocation": "bounded_ls"}, _FILTER, _PREVIOUS_OBJECTIVE),
+    "filter_mean": ({"allocation": "pinv_clip", "allocation_torque_weight": 1.0}, _FILTER, _OBJECTIVE),
     "filter_bls_mean": ({"allocation": "bounded_ls"}, _FILTER, _OBJECTIVE),
     "preset": ({}, {}, {}),  # the preset as shipped
 }
