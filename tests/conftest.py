@@ -81,7 +81,7 @@ def snapshot():
 class MetricKeys(NamedTuple):
     summary: frozenset  # what `summarize` gives for every controller
     diagnostics: frozenset  # the Lyapunov diagnostics evaluate adds
-    extra: frozenset  # per-DOF final errors, the smallest margin, the ratio to the floor
+    extra: frozenset  # per-DOF final errors, the smallest margin, the ratios to the floors, ...
 
 
 @pytest.fixture(scope="session")
@@ -93,8 +93,19 @@ def metric_keys() -> MetricKeys:
     return MetricKeys(
         frozenset({*METRIC_KEYS, *(f"{k}_std" for k in METRIC_KEYS), "episodes", "steps", "mse_per_episode"}),
         frozenset({"P_posdef_pct", "Q_posdef_pct", "fd_sign_agreement_pct"}),
-        # effort and disk margins: docs/effort_and_margins.md
-        frozenset({"final_abs_error_per_dof", "min_margin", "mse_over_floor", "effort", "margins"}),
+        # effort and disk margins: docs/effort_and_margins.md; the ratio to the floor with the rotor
+        # lag when the run has that floor; the measured compute time per step (a wall time)
+        frozenset(
+            {
+                "final_abs_error_per_dof",
+                "min_margin",
+                "mse_over_floor",
+                "mse_over_floor_lag",
+                "effort",
+                "margins",
+                "compute",
+            }
+        ),
     )
 
 

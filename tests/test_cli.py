@@ -235,6 +235,7 @@ def test_cli_evaluate_with_a_trained_policy(trained_policy, tmp_path, run_cli, m
         "mse_nominal.png",
         "stability_nominal.png",
         "errors_nominal_naive.png",
+        "thrust_nominal.png",
     }
     assert "`nominal`" in (out2 / "report.md").read_text()
 

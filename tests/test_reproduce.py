@@ -189,8 +189,10 @@ def test_plot_regenerates_figures_and_report(quick_run, tmp_path, run_cli):
     shutil.copytree(quick_run["out"], run)
     report_before = (run / "report.md").read_bytes()
     names_before = sorted(p.name for p in (run / "figures").glob("*.png"))
+    assert (run / "report.html").is_file()
     shutil.rmtree(run / "figures")
     (run / "report.md").unlink()
+    (run / "report.html").unlink()  # plot draws both reports: either one left is refused
     rc, stdout, stderr = run_cli(["plot", run])
     assert rc == 0, stderr
     assert stderr == ""
@@ -199,6 +201,7 @@ def test_plot_regenerates_figures_and_report(quick_run, tmp_path, run_cli):
     for n in names_before:
         _png_ok(run / "figures" / n)
     assert (run / "report.md").read_bytes() == report_before  # same facts (run.json) -> same report
+    assert (run / "report.html").is_file()
 
 
 def test_reproduce_refuses_existing_run_dir_and_keeps_its_bytes(quick_run, run_cli, snapshot):

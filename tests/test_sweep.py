@@ -445,12 +445,38 @@ def ray_cluster():
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def _without_compute(m):
+    """metrics.json without the measured compute time per step (a wall time), every other entry kept."""
+    if isinstance(m, dict):
+        return {k: _without_compute(v) for k, v in m.items() if k != "compute"}
+    return m
+
+
+# results.csv columns that differ from run to run: where and how long a cell ran, and the measured
+# compute time per step
+_RUN_FACTS = {"attempts", "host", "node_id", "wall_s", "train_wall_s", "eval_wall_s"}
+
+
+def _results_table(path: Path) -> list[list[str]]:
+    """results.csv without the columns of `_RUN_FACTS` and the ``compute_step_ms_*`` ones."""
+    import csv
+
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    keep = [i for i, h in enumerate(rows[0]) if h not in _RUN_FACTS and not h.startswith("compute_step_ms")]
+    assert len(keep) < len(rows[0]) and "mse" in [rows[0][i] for i in keep]
+    return [[r[i] for i in keep] for r in rows]
+
+
 def _same_results(a: Path, b: Path, ids) -> None:
     for i in ids:
         for name in ("metrics.json", "policy.npz", "train_log.csv", "config.toml"):
             if name == "train_log.csv":  # its last column is the wall time
                 strip = lambda t: [r.rsplit(",", 1)[0] for r in t.splitlines()]  # noqa: E731
                 assert strip((a / i / name).read_text()) == strip((b / i / name).read_text())
+            elif name == "metrics.json":  # the numbers as written (repr floats), bit for bit
+                ma, mb = (json.loads((d / i / name).read_text()) for d in (a, b))
+                assert json.dumps(_without_compute(ma)) == json.dumps(_without_compute(mb)), (i, name)
             else:
                 assert (a / i / name).read_bytes() == (b / i / name).read_bytes(), (i, name)
 
@@ -470,8 +496,9 @@ def test_ray_cluster_two_nodes_bit_identical_to_serial(tmp_path, ray_cluster):
     s = run_sweep(sw, tmp_path / "serial", SerialExecutor())
     assert sorted(s.ran) == sorted(r.ran)
     _same_results(tmp_path / "ray" / "cells", tmp_path / "serial" / "cells", r.ran)
-    strip = lambda p: [ln.rsplit(",", 7)[0] for ln in p.read_text().splitlines()]  # noqa: E731  # cell facts
-    assert strip(tmp_path / "ray" / "results.csv") == strip(tmp_path / "serial" / "results.csv")
+    assert _results_table(tmp_path / "ray" / "results.csv") == _results_table(
+        tmp_path / "serial" / "results.csv"
+    )
 
 
 @pytest.mark.slow  # end-to-end sweeps (Ray clusters, trained cells)
