@@ -22,10 +22,13 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install -q -e .
 	touch $@
 
-# the fast suite (pytest's default: -m 'not slow', pyproject.toml), with the slowest tests listed
+# the fast suite (pytest's default: -m 'not slow', pyproject.toml), with the slowest tests listed.
+# Two pytest-xdist workers, one per core, a file each at a time; one numba thread each (the
+# workers already fill both cores; the parallel kernels are checked against the serial ones by
+# the slow tests). tests/conftest.py has the workers compile the closed loop together, once.
 test: $(VENV)/.installed-test
-	@echo "make test: the fast suite, about 5-6 minutes on 2 cores (the slowest tests are listed at the end; everything: make test-all)"
-	$(BIN)/python -m pytest -q --durations=15
+	@echo "make test: the fast suite, about 3 minutes on 2 cores from a fresh clone (the slowest tests are listed at the end; everything: make test-all)"
+	NUMBA_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2 --dist loadfile --durations=15
 
 # only the tests marked slow (cold compiles, fork safety, end-to-end studies, the DRL baseline)
 test-slow: $(VENV)/.installed-test

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 import time
 import traceback
 from pathlib import Path
@@ -17,6 +18,48 @@ import pytest
 
 # The package is imported inside the fixtures, not here: a test file that needs none of them
 # (test_architecture.py reads the source only) still runs while a module of the package is broken.
+
+# ------------------------------------------------------------------------------------ compiling once
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _closed_loop_compiled_once(tmp_path_factory):
+    """Under pytest-xdist (``make test``: two workers), the closed loop's kernels are compiled by
+    the two workers together, once, instead of by each on its own.
+
+    On an empty cache nearly every test file needs the closed loop, so both workers would compile
+    its ~60 kernels at the same time. As `uuvpid.control.warmup` splits that compilation between
+    a process and a helper (docs/architecture.md §8), worker gw0 compiles the control law and the
+    plant then the episode loop, holding a lock, while the other worker compiles the Lyapunov
+    metrics' kernels and then waits for the lock: its rollout then loads everything from numba's
+    cache. On a warm cache this takes a second. Without xdist it does nothing (the package's own
+    two-core compilation applies)."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    if worker is None or os.environ.get("NUMBA_DISABLE_JIT") == "1":
+        return
+    import fcntl
+
+    import numpy as np
+
+    try:
+        from uuvpid.control import warmup
+        from uuvpid.control.closed_loop import rollout
+        from uuvpid.control.controllers import LyapunovPID
+        from uuvpid.physics.scenarios import sample_episodes
+        from uuvpid.physics.vehicle import load_vehicle
+    except Exception:  # a broken package: the tests say what is wrong, not this fixture
+        return
+    lock = tmp_path_factory.getbasetemp().parent / "closed-loop-compile.lock"
+    with contextlib.suppress(Exception), open(lock, "a") as f:  # only an optimisation
+        if worker != "gw0":
+            warmup.compile_metrics()
+        fcntl.flock(f, fcntl.LOCK_EX)  # released when the file closes (or the worker dies)
+        if worker == "gw0":
+            warmup._compile_control_and_plant()
+        plant = load_vehicle("rexrov2")
+        ep = sample_episodes("nominal", 1, 2, plant, np.random.default_rng(0))
+        rollout(plant, LyapunovPID.naive().kernel(1), ep, log=0)  # the one episode-loop signature
+
 
 # ------------------------------------------------------------------------------------ vehicles
 

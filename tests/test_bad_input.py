@@ -669,19 +669,36 @@ def test_random_edits_of_the_vehicle_file_load_or_raise_value_error(tmp_path, da
     _must_load_or_value_error(uuvpid.load_vehicle, p)
 
 
-@pytest.mark.parametrize("preset", sorted(_PRESETS))
-@settings(
-    max_examples=30,
-    deadline=None,
-    derandomize=True,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
-)
-@given(data=st.data())
-def test_random_edits_of_the_presets_load_or_raise_value_error(tmp_path, preset, data):
+def _presets_load_or_raise_value_error(tmp_path, preset, data):
     d = data.draw(_edited(_PRESETS[preset]))
     p = tmp_path / f"{preset}-edited.toml"
     p.write_text(_dump(d))
     _must_load_or_value_error(load_config, p)
+
+
+def _preset_settings(n: int):
+    return settings(
+        max_examples=n,
+        deadline=None,
+        derandomize=True,
+        suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+    )
+
+
+@pytest.mark.parametrize("preset", sorted(_PRESETS))
+@_preset_settings(10)
+@given(data=st.data())
+def test_random_edits_of_the_presets_load_or_raise_value_error(tmp_path, preset, data):
+    """10 edits of each preset here; 100 in the slow twin below."""
+    _presets_load_or_raise_value_error(tmp_path, preset, data)
+
+
+@pytest.mark.slow  # 100 edits of each of the presets (loading a preset resolves its vehicles)
+@pytest.mark.parametrize("preset", sorted(_PRESETS))
+@_preset_settings(100)
+@given(data=st.data())
+def test_many_random_edits_of_the_presets_load_or_raise_value_error(tmp_path, preset, data):
+    _presets_load_or_raise_value_error(tmp_path, preset, data)
 
 
 def test_eta0_accepts_a_negative_first_value_without_equals(tmp_path, capsys):

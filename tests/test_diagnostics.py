@@ -72,6 +72,7 @@ def test_a_constant_current_is_a_galilean_change_of_frame():
     np.testing.assert_allclose(moving.y[3:6], still.y[3:6], atol=1e-6)
 
 
+@pytest.mark.slow  # read-only broadcast inputs: three more compilations of the gain map (~8 s)
 def test_gains_from_action_broadcasts_eta_and_action():
     v = load_vehicle("rexrov2")
     rng = np.random.default_rng(0)

@@ -43,8 +43,9 @@ def _true_cost(eta):
     [
         ("gains", "nominal"),
         ("wrench", "nominal"),
-        ("gains", "actuator_noise_current"),
-        ("wrench", "sensor_noise"),
+        # the disturbed scenarios: the same checks (about 2 s each)
+        pytest.param("gains", "actuator_noise_current", marks=pytest.mark.slow),
+        pytest.param("wrench", "sensor_noise", marks=pytest.mark.slow),
     ],
 )
 def test_check_env_passes(action_mode, scenario):

@@ -238,7 +238,7 @@ def _mean_cost(plant, weights, P, ep):
     return float(rollout(plant, LBPolicy(weights, P).kernel(ep.batch), ep, log=0).cost.mean())
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow)])
 def test_training_beats_random_policies(rexrov2, seed):
     """6 CEM epochs: the kept policy costs clearly less than policies drawn from the initial
     search distribution N(0, I), all judged on the same fresh episodes (not used in training)."""

@@ -356,3 +356,50 @@ def test_run_in_threads_covers_every_row_once_and_propagates_errors(monkeypatch)
     for row in (0, 24):  # the first slice (taken first) and the last one
         with pytest.raises(RuntimeError, match=f"row {row}"):
             _jit.run_in_threads(fail_at(row), 25, 2)
+
+
+@pytest.mark.slow  # compiles the four parallel twins (make test runs one numba thread: serial twins)
+def test_parallel_twins_give_the_serial_twins_numbers_bit_for_bit(rexrov2, monkeypatch):
+    """Each stepper and the open-loop simulator run their parallel kernel from a batch of
+    `STEP_PARALLEL_MIN` (`ROLLOUT_PARALLEL_MIN`) with more than one numba thread configured, the
+    serial twin otherwise: the same states and outputs either way."""
+    import numba
+
+    from uuvpid._jit import STEP_PARALLEL_MIN
+    from uuvpid.control.closed_loop import LoopStepper, WrenchStepper
+    from uuvpid.control.controllers import ActionPID
+    from uuvpid.control.lyapunov import make_P
+    from uuvpid.physics.scenarios import sample_episodes
+    from uuvpid.physics.simulator import BatchSimulator, simulate_open_loop
+
+    B, T = STEP_PARALLEL_MIN, 6
+    ep = sample_episodes("actuator_noise_current", B, T, rexrov2, np.random.default_rng(21))
+    rng = np.random.default_rng(22)
+    actions = np.abs(rng.normal(0.5, 0.2, (T, B, 19)))
+    wrenches = rng.normal(0.0, 200.0, (T, B, 6))
+
+    def run(threads: int) -> list:
+        monkeypatch.setattr(numba.config, "NUMBA_NUM_THREADS", threads)
+        out = []
+        ls = LoopStepper(rexrov2, ActionPID(make_P("uniform", 0)), B)
+        ls.reset(ep)
+        out += [ls.step(actions[k], metrics=True) for k in range(T)]
+        ws = WrenchStepper(rexrov2, B)
+        ws.reset(ep)
+        out += [ws.step(wrenches[k]) for k in range(T)]
+        sim = BatchSimulator(rexrov2, B)
+        sim.reset(episodes=ep)
+        out += [sim.step(wrenches[k]) for k in range(T)]
+        tr = simulate_open_loop(rexrov2, ep.eta0, ep.nu0, wrenches[0], steps=20)
+        return [*out, (tr.eta, tr.nu)]
+
+    serial, parallel = run(1), run(2)
+    from uuvpid.control.closed_loop import _loop_step, _wrench_step
+    from uuvpid.physics.simulator import _open_loop, _step_batch
+
+    for k in (_loop_step, _wrench_step, _step_batch, _open_loop):  # the parallel ones did run
+        assert k.signatures, k.py_func.__qualname__
+    for a, b in zip(serial, parallel, strict=True):
+        pairs = zip(a.values(), b.values(), strict=True) if isinstance(a, dict) else zip(a, b, strict=True)
+        for x, y in pairs:
+            assert np.array_equal(x, y, equal_nan=True)
