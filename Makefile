@@ -27,14 +27,15 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 # workers already fill both cores; the parallel kernels are checked against the serial ones by
 # the slow tests). tests/conftest.py has the workers compile the closed loop together, once.
 test: $(VENV)/.installed-test
-	@echo "make test: the fast suite, about 3 minutes on 2 cores from a fresh clone (the slowest tests are listed at the end; everything: make test-all)"
+	@echo "make test: the fast suite, about 2.5 minutes on 2 cores from a fresh clone, 1-2 once numba's cache is filled (the slowest tests are listed at the end; everything: make test-all)"
 	NUMBA_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2 --dist loadfile --durations=15
 
-# only the tests marked slow (cold compiles, fork safety, end-to-end studies, the DRL baseline)
+# only the tests marked slow (cold compiles, fork safety, end-to-end studies, Ray, the DRL baseline):
+# about 20 minutes of CPU (the held-out plants and the tuned preset end to end are 40% of it)
 test-slow: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -q -m slow --durations=15
 
-# everything, fast and slow
+# everything, fast and slow, in one process: about 25 minutes of CPU
 test-all: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -q -m '' --durations=25
 
@@ -50,7 +51,7 @@ format: $(VENV)/.installed-dev
 typecheck: $(VENV)/.installed-dev
 	$(BIN)/mypy
 
-# what CI runs: lint, types, then the fast test suite (`make test-all` adds the tests marked slow)
+# lint, types, then the fast test suite; CI (.ci/run) runs this, then make test-slow
 check: lint typecheck
 	$(MAKE) test
 
