@@ -31,7 +31,8 @@ test: $(VENV)/.installed-test
 	NUMBA_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2 --dist loadfile --durations=15
 
 # only the tests marked slow (cold compiles, fork safety, end-to-end studies, Ray, the DRL baseline):
-# about 20 minutes of CPU (the held-out plants and the tuned preset end to end are 40% of it)
+# about 20 minutes of CPU, 36 on a loaded 2-core machine (a third of it: the held-out plants and the
+# tuned preset end to end)
 test-slow: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -q -m slow --durations=15
 
