@@ -53,12 +53,34 @@ def _closed_loop_compiled_once(tmp_path_factory):
     with contextlib.suppress(Exception), open(lock, "a") as f:  # only an optimisation
         if worker != "gw0":
             warmup.compile_metrics()
+            _compile_steppers()  # while gw0 compiles the episode loop: the other half of the work
         fcntl.flock(f, fcntl.LOCK_EX)  # released when the file closes (or the worker dies)
         if worker == "gw0":
             warmup._compile_control_and_plant()
         plant = load_vehicle("rexrov2")
         ep = sample_episodes("nominal", 1, 2, plant, np.random.default_rng(0))
         rollout(plant, LyapunovPID.naive().kernel(1), ep, log=0)  # the one episode-loop signature
+
+
+def _compile_steppers() -> None:
+    """One step of the two steppers (the gymnasium environments' `LoopStepper`, the wrench-level
+    controllers' `WrenchStepper`): each compiles its own copy of the control step, which the
+    fast suite would otherwise pay for in the middle of its tests."""
+    import numpy as np
+
+    from uuvpid.control.closed_loop import LoopStepper, WrenchStepper
+    from uuvpid.control.controllers import ActionPID
+    from uuvpid.physics.scenarios import sample_episodes
+    from uuvpid.physics.vehicle import load_vehicle
+
+    plant = load_vehicle("rexrov2")
+    ep = sample_episodes("nominal", 1, 3, plant, np.random.default_rng(0))
+    ls = LoopStepper(plant, ActionPID(np.eye(6)), 1)
+    ls.reset(ep)
+    ls.step(np.full((1, 19), 0.5))
+    ws = WrenchStepper(plant, 1)
+    ws.reset(ep)
+    ws.step(np.zeros((1, 6)))
 
 
 # ------------------------------------------------------------------------------------ vehicles

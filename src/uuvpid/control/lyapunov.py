@@ -490,8 +490,9 @@ def _gain_batch(vehicle, eta, Ms, eps, alpha_mode) -> Gains:
     v = load_vehicle(vehicle)
     e, lead = as_batch(eta, 6, "eta")
     n = e.shape[0]
-    Ms = np.ascontiguousarray(np.broadcast_to(Ms, lead + (3, 6, 6)).reshape(n, 3, 6, 6), dtype=float)
-    eps = np.ascontiguousarray(np.broadcast_to(eps, lead).reshape(n), dtype=float)
+    # writable C copies (as `as_batch`): one compiled specialisation whatever the caller passes
+    Ms = np.require(np.broadcast_to(Ms, lead + (3, 6, 6)).reshape(n, 3, 6, 6), float, ["C", "W"])
+    eps = np.require(np.broadcast_to(eps, lead).reshape(n), float, ["C", "W"])
     out = np.empty((n, 8, 6, 6))
     alpha = np.empty(n)
     _gains_many(v.M, e, Ms, eps, ALPHA_MODES[alpha_mode], out, alpha)
@@ -570,8 +571,8 @@ def mass_matrix_ned_derivatives(vehicle, eta) -> np.ndarray:
 def _gain_arrays(gains: Gains, n: int) -> tuple[np.ndarray, np.ndarray]:
     stack = np.stack([getattr(gains, f) for f in _GAIN_FIELDS], axis=-3)
     return (
-        np.ascontiguousarray(np.broadcast_to(stack, (n, 8, 6, 6)).reshape(n, 8, 6, 6)),
-        np.ascontiguousarray(np.broadcast_to(gains.alpha, (n,)).reshape(n), dtype=float),
+        np.require(np.broadcast_to(stack, (n, 8, 6, 6)).reshape(n, 8, 6, 6), float, ["C", "W"]),
+        np.require(np.broadcast_to(gains.alpha, (n,)).reshape(n), float, ["C", "W"]),
     )
 
 

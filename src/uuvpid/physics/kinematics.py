@@ -258,7 +258,9 @@ def as_batch(x: ArrayLike, last: int, name: str) -> tuple[np.ndarray, tuple[int,
         raise ValueError(f"{name}: expected shape (..., {last}), got {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{name}: contains NaN or inf")
-    return np.ascontiguousarray(a.reshape(-1, last)), a.shape[:-1]
+    # C-ordered and writable: a read-only view (np.broadcast_to) would compile another
+    # specialisation of every kernel it reaches; a writable C array passes as it is
+    return np.require(a.reshape(-1, last), float, ["C", "W"]), a.shape[:-1]
 
 
 POSE_COS_MIN = 1e-3  # |cos(pitch)| below this (within ~0.057 deg of +-90 deg) is refused as a pose
