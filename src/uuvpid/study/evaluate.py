@@ -68,6 +68,7 @@ from ..control.controllers import ActionPID, ControllerKernel
 from ..control.dofs import masked_kernel
 from ..control.lyapunov import make_P
 from ..control.resolve import resolve_controller
+from ..control.simulate import LOGGED
 from ..control.wrench_protocol import WrenchController, is_wrench_controller
 from ..physics.scenarios import Episodes, sample_episodes
 from ..physics.vehicle import Vehicle
@@ -149,6 +150,11 @@ def _default_pid(config: Config) -> ActionPID:
     )
 
 
+# what a stepper's step returns and the step-by-step rollout logs (the closed-loop result's
+# logged quantities, `uuvpid.control.simulate.LOGGED`, but the running cost and the divergence)
+_STEP_KEYS = tuple(k for k in LOGGED if k not in ("cost", "diverged_step"))
+
+
 def step_rollout(
     plant, controller, episodes: Episodes, *, pid: ActionPID, model=None, dt: float, substeps: int
 ) -> RolloutLog:
@@ -203,18 +209,7 @@ def step_rollout(
                 f"act() returned shape {a.shape}, expected ({B}, {N_ACTION})"
             )
         info = loop.step(a, metrics=True)
-        for key in (
-            "tau_cmd",
-            "action",
-            "alpha",
-            "V",
-            "V_dot",
-            "V_next",
-            "margins",
-            "lmin_PQ",
-            "paper_ok",
-            "thrust",
-        ):
+        for key in _STEP_KEYS:
             log[key][:, k] = info[key]
         log["eta"][:, k + 1], log["nu"][:, k + 1] = loop.eta, loop.nu
         if k + 1 < T:
