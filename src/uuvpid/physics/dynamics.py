@@ -109,7 +109,7 @@ def _nu_dot(vk, eta, nu, tau, v_c, out, work, R):
     _nu_dot_R(vk, R, eta, nu, tau, v_c, out, work)
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _nu_dot_R(vk, R, eta, nu, tau, v_c, out, work):
     """As `_nu_dot`, with R(eta) (3, 3) already computed."""
     nu_r = work[0]
@@ -150,7 +150,7 @@ def _nu_dot_R(vk, R, eta, nu, tau, v_c, out, work):
         out[i] = s
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _rhs(vk, eta, nu, tau, v_c, deta, dnu, work, R):
     """Both halves of the state derivative, sharing R: deta = J(eta) nu, dnu = nu_dot."""
     cf, sf = math.cos(eta[3]), math.sin(eta[3])

@@ -90,18 +90,20 @@ def _bank_row(bank, p):
     )
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _rk4(vk, eta, nu, tau0, tauh, tau1, v_c, h, ws, J, R):
-    """One classical RK4 step of (eta, nu) in place; tau0, tauh, tau1 at t, t + h/2, t + h."""
+    """One classical RK4 step of (eta, nu) in place; tau0, tauh, tau1 at t, t + h/2, t + h.
+
+    Inlined, with `_rhs` inlined once (one call site for the four stages): a call passes the
+    whole VehicleKernel, flattened, as some 190 machine words (docs/architecture.md §7)."""
     ke, kn = ws[WS_KE : WS_KE + 4], ws[WS_KN : WS_KN + 4]
     et, nt, wk = ws[WS_ETA_T], ws[WS_NU_T], ws[WS_WORK : WS_WORK + 4]
-    _rhs(vk, eta, nu, tau0, v_c, ke[0], kn[0], wk, R)
-    for s in range(1, 4):
+    for s in range(4):
         c = 0.5 * h if s < 3 else h
-        for i in range(6):
-            et[i] = eta[i] + c * ke[s - 1, i]
-            nt[i] = nu[i] + c * kn[s - 1, i]
-        _rhs(vk, et, nt, tauh if s < 3 else tau1, v_c, ke[s], kn[s], wk, R)
+        for i in range(6):  # the stage's trial state (the state itself at the first stage)
+            et[i] = eta[i] if s == 0 else eta[i] + c * ke[s - 1, i]
+            nt[i] = nu[i] if s == 0 else nu[i] + c * kn[s - 1, i]
+        _rhs(vk, et, nt, tau0 if s == 0 else tauh if s < 3 else tau1, v_c, ke[s], kn[s], wk, R)
     for i in range(6):
         eta[i] += h / 6.0 * (ke[0, i] + 2.0 * ke[1, i] + 2.0 * ke[2, i] + ke[3, i])
         nu[i] += h / 6.0 * (kn[0, i] + 2.0 * kn[1, i] + 2.0 * kn[2, i] + kn[3, i])

@@ -136,7 +136,7 @@ def _wrench(vk, omega0, omega_cmd, t, tau):
         _add_thrust(vk, i, _lagged_by(omega0[i], omega_cmd[i], _decay(vk, i, t)), tau)
 
 
-@njit(nrt=False)
+@njit(nrt=False, inline="always")
 def _wrench_decayed(vk, omega0, omega_cmd, decay, tau):
     """As `_wrench`, with the lag's decay exp(-t / T_i) (n,) at that time given."""
     for j in range(6):
