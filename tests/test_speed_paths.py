@@ -312,6 +312,49 @@ def test_precomputed_rotor_decays_give_the_per_stage_exponentials():
                 assert np.array_equal(x, y)
 
 
+def test_rk4_stage_loop_gives_the_textbook_steps_bit_for_bit():
+    """`_rk4` evaluates its four stages at one call site (so that the state derivative is inlined
+    once into the plant's period): the reference below is the former code, k1 at the state, then
+    k2..k4 at the trial states; states agree bit for bit."""
+    from uuvpid._jit import njit
+    from uuvpid.physics.dynamics import _rhs
+    from uuvpid.physics.simulator import _new_workspace, _rk4
+    from uuvpid.physics.vehicle import load_vehicle
+
+    @njit(cache=False)
+    def textbook(vk, eta, nu, tau0, tauh, tau1, v_c, h):
+        ws, J, R = _new_workspace()
+        ke, kn, et, nt, wk = ws[0:4], ws[4:8], ws[8], ws[9], ws[12:16]
+        _rhs(vk, eta, nu, tau0, v_c, ke[0], kn[0], wk, R)
+        for s in range(1, 4):
+            c = 0.5 * h if s < 3 else h
+            for i in range(6):
+                et[i] = eta[i] + c * ke[s - 1, i]
+                nt[i] = nu[i] + c * kn[s - 1, i]
+            _rhs(vk, et, nt, tauh if s < 3 else tau1, v_c, ke[s], kn[s], wk, R)
+        for i in range(6):
+            eta[i] += h / 6.0 * (ke[0, i] + 2.0 * ke[1, i] + 2.0 * ke[2, i] + ke[3, i])
+            nu[i] += h / 6.0 * (kn[0, i] + 2.0 * kn[1, i] + 2.0 * kn[2, i] + kn[3, i])
+
+    @njit(cache=False)
+    def stage_loop(vk, eta, nu, tau0, tauh, tau1, v_c, h):
+        ws, J, R = _new_workspace()
+        _rk4(vk, eta, nu, tau0, tauh, tau1, v_c, h, ws, J, R)
+
+    rng = np.random.default_rng(12)
+    for name in ("rexrov2", "bluerov2-heavy"):
+        vk = load_vehicle(name).kernel()
+        for _ in range(40):
+            eta = np.concatenate([rng.normal(0, 2, 3), rng.normal(0, 0.4, 3)])
+            nu = rng.normal(0, 0.5, 6)
+            taus = [rng.normal(0, 300, 6) for _ in range(3)]
+            v_c, h = rng.normal(0, 0.3, 3), float(rng.uniform(0.005, 0.1))
+            a, b = (eta.copy(), nu.copy()), (eta.copy(), nu.copy())
+            textbook(vk, *a, *taus, v_c, h)
+            stage_loop(vk, *b, *taus, v_c, h)
+            assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
 def test_guided_slices_cover_the_batch_and_end_in_single_rows():
     from uuvpid._jit import guided_slices
 

@@ -3,7 +3,7 @@
 numba compiles one function after another on one core. The first closed-loop rollout on an empty
 cache compiles about 60 kernels (20-30 s); the other core idles. `compile_closed_loop` splits
 that work: a helper process compiles the Lyapunov metrics' kernels (`_metrics_now`, `_V_next` and
-what they call) while this process compiles the control law (`_control`), the bounded allocation
+what they call) and the episode loop's `_fill_diverged` while this process compiles the control law (`_control`), the bounded allocation
 (`_bounded_ls`) and the plant's period (`_thruster_period`); both write numba's on-disk cache.
 Then this process waits for the helper and compiles the episode loop, which finds its callees in
 the cache. The result is the same machine code as a one-process compilation (the same
@@ -46,14 +46,24 @@ def _loop_arrays(n_thr: int) -> tuple:
 
 
 def compile_metrics() -> None:
-    """Compile the Lyapunov metrics' kernels for the closed loop's signatures (the helper's half)."""
+    """Compile the Lyapunov metrics' kernels for the closed loop's signatures, and the episode
+    loop's filler of diverged episodes (the helper's half)."""
     from ..physics.vehicle import load_vehicle
+    from .loop_kernels import Logs, _fill_diverged
     from .step_metrics import _metrics_now, _V_next
 
     vk = load_vehicle("rexrov2").kernel()
-    s, a = _loop_arrays(vk.allocation.shape[1])
+    n = vk.allocation.shape[1]
+    s, a = _loop_arrays(n)
     _metrics_now(vk, vk, s, 0.5, a["current"])
     _V_next(vk, s.eta, s.nu, s.integral, a["sensor_next"], 0.05, s.gw, 0.5, s.v6, s.z)
+    z = np.zeros
+    logs = Logs(
+        *(z((1, 2, 6)), z((1, 2, 6)), z((1, 1, 6)), z((1, 1, n)), z((1, 1, 19))),
+        *(z((1, 1)), z((1, 1)), z((1, 1)), z((1, 1)), z((1, 1, 5)), z((1, 1, 2))),
+        z((1, 1), dtype=bool),
+    )
+    _fill_diverged(0, 0, logs, 0)
 
 
 def _compile_control_and_plant() -> None:

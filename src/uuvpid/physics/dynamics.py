@@ -111,7 +111,7 @@ def _nu_dot(vk, eta, nu, tau, v_c, out, work, R):
 
 @njit(nrt=False, inline="always")
 def _nu_dot_R(vk, R, eta, nu, tau, v_c, out, work):
-    """As `_nu_dot`, with R(eta) (3, 3) already computed."""
+    """As `_nu_dot`, with R(eta) (3, 3) already computed (inlined into `_nu_dot` and `_rhs`)."""
     nu_r = work[0]
     rhs = work[1]
     tmp = work[2]
@@ -152,7 +152,8 @@ def _nu_dot_R(vk, R, eta, nu, tau, v_c, out, work):
 
 @njit(nrt=False, inline="always")
 def _rhs(vk, eta, nu, tau, v_c, deta, dnu, work, R):
-    """Both halves of the state derivative, sharing R: deta = J(eta) nu, dnu = nu_dot."""
+    """Both halves of the state derivative, sharing R: deta = J(eta) nu, dnu = nu_dot (inlined
+    into the plant's RK4 step, `physics.simulator._rk4`)."""
     cf, sf = math.cos(eta[3]), math.sin(eta[3])
     ct, st = math.cos(eta[4]), math.sin(eta[4])
     _rotation_trig(cf, sf, ct, st, math.cos(eta[5]), math.sin(eta[5]), R)

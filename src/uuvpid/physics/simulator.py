@@ -94,8 +94,9 @@ def _bank_row(bank, p):
 def _rk4(vk, eta, nu, tau0, tauh, tau1, v_c, h, ws, J, R):
     """One classical RK4 step of (eta, nu) in place; tau0, tauh, tau1 at t, t + h/2, t + h.
 
-    Inlined, with `_rhs` inlined once (one call site for the four stages): a call passes the
-    whole VehicleKernel, flattened, as some 190 machine words (docs/architecture.md §7)."""
+    Inlined into its callers, with `_rhs` inlined once (one call site for the four stages; the
+    first stage's trial state is the state itself, copied): a compiled call passes the whole
+    VehicleKernel, flattened, as about 160 machine words (docs/architecture.md §6)."""
     ke, kn = ws[WS_KE : WS_KE + 4], ws[WS_KN : WS_KN + 4]
     et, nt, wk = ws[WS_ETA_T], ws[WS_NU_T], ws[WS_WORK : WS_WORK + 4]
     for s in range(4):
@@ -135,7 +136,11 @@ def _new_decays(vk, dt, n_sub):
 @njit(nrt=False)
 def _thruster_period(vk, eta, nu, omega, omega_cmd, v_c, dt, n_sub, ws, J, R, decays):
     """Advance (eta, nu, omega) in place over one control period with rotor set-points omega_cmd;
-    ``decays`` is `_period_decays` of (vk, dt, n_sub)."""
+    ``decays`` is `_period_decays` of (vk, dt, n_sub).
+
+    One compiled function: the thrust (`_wrench_decayed`), RK4 (`_rk4`), the state derivative
+    (`_rhs`, `_nu_dot_R`) are inlined into it, so a period makes one call that passes the vehicle
+    instead of 24 (docs/architecture.md §6)."""
     h = dt / n_sub
     tau0, tauh, t0 = ws[WS_TAU0], ws[WS_TAUH], ws[WS_TAU1]  # rows _rk4 leaves alone
     _wrench_decayed(vk, omega, omega_cmd, decays[0], t0)

@@ -138,7 +138,8 @@ def _wrench(vk, omega0, omega_cmd, t, tau):
 
 @njit(nrt=False, inline="always")
 def _wrench_decayed(vk, omega0, omega_cmd, decay, tau):
-    """As `_wrench`, with the lag's decay exp(-t / T_i) (n,) at that time given."""
+    """As `_wrench`, with the lag's decay exp(-t / T_i) (n,) at that time given (inlined into the
+    plant's period, `physics.simulator._thruster_period`)."""
     for j in range(6):
         tau[j] = 0.0
     for i in range(omega0.shape[0]):
