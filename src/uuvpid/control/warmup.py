@@ -3,8 +3,9 @@
 numba compiles one function after another on one core. The first closed-loop rollout on an empty
 cache compiles about 60 kernels (20-30 s); the other core idles. `compile_closed_loop` splits
 that work: a helper process compiles the Lyapunov metrics' kernels (`_metrics_now`, `_V_next` and
-what they call) and the episode loop's `_fill_diverged` while this process compiles the control law (`_control`), the bounded allocation
-(`_bounded_ls`) and the plant's period (`_thruster_period`); both write numba's on-disk cache.
+what they call) and the episode loop's `_fill_diverged`, while this process compiles the control
+law (`_control`), the bounded allocation (`_bounded_ls`) and the plant's period
+(`_thruster_period`); both write numba's on-disk cache.
 Then this process waits for the helper and compiles the episode loop, which finds its callees in
 the cache. The result is the same machine code as a one-process compilation (the same
 signatures, the same cache entries).
