@@ -46,13 +46,13 @@ from .loop_kernels import (
     PITCH_MAX,
     POSITION_MAX,
     VELOCITY_MAX,
-    Logs,
     LoopRows,
     Noise,
     Plants,
     StepOut,
     _loop_step,
     _loop_step_serial,
+    _make_logs,
     _make_scratch,
     _rollout,
     _state_ok,  # noqa: F401  (the kernels' names that tests and benchmarks use)
@@ -292,24 +292,8 @@ def rollout(
             f"controller kernel built for batch {controller_kernel.member.shape[0]}, episodes have {B}"
         )
 
-    def arr(*shape, on=1, dtype=float):
-        return np.empty(shape if log >= on else (0,) * len(shape), dtype=dtype)
-
     n_thr, n_sub = plant.n_thrusters, int(substeps)
-    logs = Logs(
-        eta=arr(B, T + 1, 6),
-        nu=arr(B, T + 1, 6),
-        tau=arr(B, T, 6),
-        thrust=arr(B, T, n_thr),
-        action=arr(B, T, N_ACTION),
-        alpha=arr(B, T),
-        V=arr(B, T, on=2),
-        Vdot=arr(B, T, on=2),
-        Vnext=arr(B, T, on=2),
-        margins=arr(B, T, 5, on=2),
-        diag=arr(B, T, 2, on=2),
-        paper=arr(B, T, on=2, dtype=np.bool_),
-    )
+    logs = _make_logs(B, T, n_thr, log)
     cost = np.empty(B)
     diverged_step = np.empty(B, np.int64)
     c = np.ascontiguousarray

@@ -162,6 +162,29 @@ class Logs(NamedTuple):
     paper: np.ndarray  # (B, T) bool
 
 
+def _make_logs(B, T, n_thr, log):
+    """Empty `Logs` for B episodes of T steps and n_thr thrusters at log level ``log`` (plain
+    numpy): the arrays a level does not record have size 0, with the same dimensions."""
+
+    def arr(*shape, on=1, dtype=float):
+        return np.empty(shape if log >= on else (0,) * len(shape), dtype=dtype)
+
+    return Logs(
+        eta=arr(B, T + 1, 6),
+        nu=arr(B, T + 1, 6),
+        tau=arr(B, T, 6),
+        thrust=arr(B, T, n_thr),
+        action=arr(B, T, N_ACTION),
+        alpha=arr(B, T),
+        V=arr(B, T, on=2),
+        Vdot=arr(B, T, on=2),
+        Vnext=arr(B, T, on=2),
+        margins=arr(B, T, N_MARGINS, on=2),
+        diag=arr(B, T, N_DIAG, on=2),
+        paper=arr(B, T, on=2, dtype=np.bool_),
+    )
+
+
 class LoopRows(NamedTuple):
     """A stepper's state, one row per vehicle (updated in place)."""
 

@@ -49,9 +49,8 @@ def _loop_arrays(n_thr: int) -> tuple:
 def compile_metrics() -> None:
     """Compile the Lyapunov metrics' kernels for the closed loop's signatures, and the episode
     loop's filler of diverged episodes (the helper's half)."""
-    from ..constants import N_ACTION
     from ..physics.vehicle import load_vehicle
-    from .loop_kernels import N_DIAG, N_MARGINS, Logs, _fill_diverged
+    from .loop_kernels import _fill_diverged, _make_logs
     from .step_metrics import _metrics_now, _V_next
 
     vk = load_vehicle("rexrov2").kernel()
@@ -59,22 +58,7 @@ def compile_metrics() -> None:
     s, a = _loop_arrays(n)
     _metrics_now(vk, vk, s, 0.5, a["current"])
     _V_next(vk, s.eta, s.nu, s.integral, a["sensor_next"], 0.05, s.gw, 0.5, s.v6, s.z)
-    z = np.zeros
-    logs = Logs(  # one episode of one step, with the dtypes and dimensions `rollout` logs
-        eta=z((1, 2, 6)),
-        nu=z((1, 2, 6)),
-        tau=z((1, 1, 6)),
-        thrust=z((1, 1, n)),
-        action=z((1, 1, N_ACTION)),
-        alpha=z((1, 1)),
-        V=z((1, 1)),
-        Vdot=z((1, 1)),
-        Vnext=z((1, 1)),
-        margins=z((1, 1, N_MARGINS)),
-        diag=z((1, 1, N_DIAG)),
-        paper=z((1, 1), dtype=np.bool_),
-    )
-    _fill_diverged(0, 0, logs, 0)
+    _fill_diverged(0, 0, _make_logs(1, 1, n, 2), 0)  # the logs' types, as `rollout` makes them
 
 
 def _compile_control_and_plant() -> None:
