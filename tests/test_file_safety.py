@@ -820,6 +820,16 @@ def test_a_read_only_install_and_a_read_only_cache_still_simulate():
             if exe is None:
                 pytest.skip("running as root without an interpreter another user can run")
             kw = {"user": 65534, "group": 65534}
+            # 'nobody' must reach the test environment's packages, which a clone in a private
+            # folder (mktemp -d makes it 0700) hides: that is the checkout's layout, not the tool's
+            probe = subprocess.run(
+                [exe, "-c", "import numpy, numba"], capture_output=True, text=True, env=env, cwd=scratch, **kw
+            )
+            if probe.returncode != 0:
+                pytest.skip(
+                    "running as root in a checkout 'nobody' cannot read (its site-packages: "
+                    f"{probe.stderr.strip().splitlines()[-1] if probe.stderr.strip() else 'unreadable'})"
+                )
         for p in (target, home):
             subprocess.run(["chmod", "-R", "a-w", str(p)], check=True)
         code = "from uuvpid.cli import main; import sys; sys.exit(main(sys.argv[1:]))"
